@@ -1,0 +1,89 @@
+"""What one agent knows of the world, and how it turns that into a command.
+
+An ``AgentBrain`` holds agent i's view: its own state as last sensed, and each peer's last
+beacon. Messages may arrive late or out of order; the view keeps the newest by send stamp and
+never goes back in time. The reference simulator and the agent process both drive a brain
+with the messages delivered to it and call ``command``; that is why their trajectories agree
+bit for bit.
+
+Before anything has been delivered, the view holds the scenario's initial states: the
+initial conditions are common knowledge, as they are in the paper.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+from agent.control import Command, control
+from agent.formation import Neighbour
+from agent.params import ControlParams
+
+Vec = tuple[float, float]
+
+PRIOR = -1  # stamp of the initial states: any real message (stamp >= 0) is newer
+
+
+@dataclass(frozen=True)
+class Known:
+    """A state as known to someone: stamp of the message it came with, position, velocity."""
+
+    stamp: int
+    z: Vec
+    v: Vec
+
+
+@dataclass(frozen=True)
+class Beacon:
+    """What agent ``sender`` tells everyone at step ``step``: its own state as it last sensed
+    it, with the stamp of that sensing."""
+
+    sender: int
+    step: int
+    sensed: Known
+
+
+class AgentBrain:
+    def __init__(
+        self,
+        agent_id: int,
+        peers: Sequence[int],
+        neighbours: Sequence[tuple[int, Vec]],
+        params: ControlParams,
+        initial: Mapping[int, tuple[Vec, Vec]],
+    ) -> None:
+        """peers: every other agent's id; neighbours: (j, c_ji) for j in N_i, sorted by j."""
+        self.id = agent_id
+        self.params = params
+        self.peers = tuple(sorted(peers))
+        self.neighbours = tuple(neighbours)
+        z, v = initial[agent_id]
+        self.own = Known(PRIOR, z, v)
+        self.heard: dict[int, tuple[int, Known]] = {
+            j: (PRIOR, Known(PRIOR, *initial[j])) for j in self.peers}
+
+    def sense(self, stamp: int, z: Vec, v: Vec) -> None:
+        """The world's report of agent i's own state at step ``stamp``."""
+        if stamp > self.own.stamp:
+            self.own = Known(stamp, z, v)
+
+    def hear(self, beacon: Beacon) -> None:
+        """A peer's beacon; an older one than what is known is ignored."""
+        last = self.heard.get(beacon.sender)
+        if last is not None and beacon.step > last[0]:
+            self.heard[beacon.sender] = (beacon.step, beacon.sensed)
+
+    def beacon(self, step: int) -> Beacon:
+        return Beacon(self.id, step, self.own)
+
+    def command(self) -> Command:
+        """u_i from the current view (eq. 8 with the Section 4 bound).
+
+        ``Command.active`` is aligned with ``self.peers``.
+        """
+        nbrs = []
+        for j, c in self.neighbours:
+            k = self.heard[j][1]
+            nbrs.append(Neighbour(k.z, k.v, c))
+        others = [self.heard[j][1].z for j in self.peers]
+        return control(self.own.z, self.own.v, nbrs, others, self.params)

@@ -1,0 +1,1 @@
+"""Command-line tools of formation-lab (the ``formation`` command)."""

@@ -1,0 +1,1 @@
+"""The world side of formation-lab: scenarios, dynamics, the reference simulator, metrics."""

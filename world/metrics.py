@@ -1,0 +1,120 @@
+"""Metrics of a run, computed from its trajectory alone.
+
+formation error(t) = max_i,c |ztilde_i,c(t)|, the largest component of ztilde = (L x I2) z - c
+(eq. 6), computed from the true states. Convergence is the first time after which it stays
+below the scenario's tolerance.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from world.scenario import Scenario, formation_offsets, laplacian, target_shape
+from world.trajectory import Trajectory
+
+
+def pairs(n: int) -> list[tuple[int, int]]:
+    return [(i, j) for i in range(n) for j in range(i + 1, n)]
+
+
+def pairwise_distances(z: np.ndarray) -> np.ndarray:
+    """(K+1, P) distances for the pairs of ``pairs(n)``."""
+    n = z.shape[1]
+    if n < 2:
+        return np.zeros((z.shape[0], 0))
+    i, j = np.triu_indices(n, k=1)
+    diff = z[:, i, :] - z[:, j, :]
+    return np.hypot(diff[..., 0], diff[..., 1])
+
+
+def position_errors(traj: Trajectory, scenario: Scenario) -> np.ndarray:
+    """ztilde over time, (K+1, n, 2), from the true states (eq. 6)."""
+    lap, c = laplacian(scenario), formation_offsets(scenario)
+    return np.einsum("ij,kjc->kic", lap, traj.z) - c
+
+
+def formation_error(traj: Trajectory, scenario: Scenario) -> np.ndarray:
+    """max |ztilde component| over time, (K+1,)."""
+    e = position_errors(traj, scenario)
+    return np.abs(e).reshape(e.shape[0], -1).max(axis=1)
+
+
+def convergence_time(err: np.ndarray, tol: float, dt: float) -> float | None:
+    """First time after which ``err`` stays below ``tol``; None if it ends above."""
+    above = np.flatnonzero(err >= tol)
+    if above.size == 0:
+        return 0.0
+    last = int(above[-1])
+    if last == err.size - 1:
+        return None
+    return (last + 1) * dt
+
+
+def switches(active: np.ndarray) -> int:
+    """On/off transitions of every delta_ij (each agent's own view), starting from off."""
+    if active.size == 0:
+        return 0
+    padded = np.concatenate([np.zeros((1, *active.shape[1:]), dtype=bool), active])
+    return int(np.count_nonzero(padded[1:] != padded[:-1]))
+
+
+def shape_error(z_final: np.ndarray, scenario: Scenario) -> float:
+    """Largest deviation [m] of the final formation from the one the c_ji describe, both
+    centred on their mean (the formation is only defined up to a translation)."""
+    target, _ = target_shape(scenario)
+    return float(np.max(np.abs((z_final - z_final.mean(axis=0)) - target)))
+
+
+def summarize(traj: Trajectory, scenario: Scenario) -> dict[str, Any]:
+    """The run's summary: the keys of ``formation simulate --json``."""
+    ids, dt, p = traj.ids, traj.dt, scenario.control
+    t = traj.t
+    out: dict[str, Any] = {
+        "scenario": scenario.name,
+        "method": p.method,
+        "agents": len(ids),
+        "steps": traj.steps,
+        "dt": dt,
+        "duration": traj.steps * dt,
+        "epsilon": p.epsilon,
+    }
+    dist = pairwise_distances(traj.z)
+    prs = pairs(len(ids))
+    if dist.shape[1]:
+        k, q = np.unravel_index(int(np.argmin(dist)), dist.shape)
+        out["min_distance"] = float(dist[k, q])
+        out["min_distance_time"] = float(t[k])
+        out["min_distance_pair"] = [ids[prs[q][0]], ids[prs[q][1]]]
+        collisions = []
+        for q2, (a, b) in enumerate(prs):
+            inside = np.flatnonzero(dist[:, q2] <= p.d)
+            if inside.size:
+                collisions.append({"pair": [ids[a], ids[b]], "first_time": float(t[inside[0]]),
+                                   "min_distance": float(dist[:, q2].min())})
+        out["collisions"] = collisions
+    else:
+        out.update(min_distance=None, min_distance_time=None, min_distance_pair=None,
+                   collisions=[])
+    err = formation_error(traj, scenario)
+    conv = convergence_time(err, scenario.convergence_tol, dt)
+    out["converged"] = conv is not None
+    out["convergence_time"] = conv
+    out["convergence_tol"] = scenario.convergence_tol
+    out["final_formation_error"] = float(err[-1])
+    out["shape_error"] = shape_error(traj.z[-1], scenario)
+    absu = np.abs(traj.u)
+    out["max_abs_u"] = float(absu.max()) if absu.size else 0.0
+    out["max_abs_u_xy"] = [float(absu[..., 0].max()), float(absu[..., 1].max())] \
+        if absu.size else [0.0, 0.0]
+    out["max_norm_u"] = float(np.hypot(traj.u[..., 0], traj.u[..., 1]).max()) \
+        if absu.size else 0.0
+    out["max_speed"] = float(np.hypot(traj.v[..., 0], traj.v[..., 1]).max())
+    out["rvf_switches"] = switches(traj.active)
+    out["amax_active_time"] = float(np.count_nonzero(traj.amax.any(axis=1)) * dt)
+    out["amax_active_agent_time"] = float(np.count_nonzero(traj.amax) * dt)
+    if traj.stats:
+        out["messages_lost"] = dict(traj.stats.get("lost", {}))
+    out["warnings"] = list(scenario.warnings)
+    return out

@@ -1,0 +1,569 @@
+"""Load and validate a scenario (a TOML file) into frozen dataclasses.
+
+This module is the only place that reads scenario files or ``--set`` overrides. Every error
+is a ``ScenarioError`` whose message is one line naming the file (or the option), the key and
+what would be valid. Assumptions of the paper that a scenario breaks are not errors: they
+become ``Scenario.warnings`` and the run goes on.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agent import bounds
+from agent.params import METHODS, ControlParams
+from agent.saturation import KINDS
+from world.latency import CHANNELS, LatencyModel, LinkModel
+
+Vec = tuple[float, float]
+
+
+class ScenarioError(ValueError):
+    """A scenario or an override that cannot be run; str() is the one-line message."""
+
+
+# --------------------------------------------------------------------------------------------
+# The schema: section -> key -> Field. A key not listed here is unknown.
+
+REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class Field:
+    check: Callable[[Any], Any]  # returns the normalised value or raises _Bad
+    default: Any = REQUIRED
+    doc: str = ""
+
+
+class _Bad(Exception):
+    """Raised by a check with what would be valid."""
+
+
+def _number(cond: Callable[[float], bool] = lambda x: True, what: str = "a number"):
+    def check(x: Any) -> float:
+        if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+            raise _Bad(f"must be {what}")
+        if not cond(float(x)):
+            raise _Bad(f"must be {what}")
+        return float(x)
+
+    return check
+
+
+def _positive(x: Any) -> float:
+    return _number(lambda v: v > 0, "a number > 0")(x)
+
+
+def _non_negative(x: Any) -> float:
+    return _number(lambda v: v >= 0, "a number >= 0")(x)
+
+
+def _probability(x: Any) -> float:
+    return _number(lambda v: 0 <= v < 1, "a probability in [0, 1)")(x)
+
+
+def _integer(x: Any) -> int:
+    if isinstance(x, bool) or not isinstance(x, int):
+        raise _Bad("must be an integer")
+    return x
+
+
+def _agent_id(x: Any) -> int:
+    if isinstance(x, bool) or not isinstance(x, int) or x < 0:
+        raise _Bad("must be an integer >= 0")
+    return x
+
+
+def _boolean(x: Any) -> bool:
+    if not isinstance(x, bool):
+        raise _Bad("must be true or false")
+    return x
+
+
+def _string(x: Any) -> str:
+    if not isinstance(x, str):
+        raise _Bad("must be a string")
+    return x
+
+
+def _choice(options: Iterable[str]):
+    opts = tuple(options)
+
+    def check(x: Any) -> str:
+        if x not in opts:
+            raise _Bad("must be one of " + ", ".join(f'"{o}"' for o in opts))
+        return x
+
+    return check
+
+
+def _vec2(x: Any) -> Vec:
+    if (
+        not isinstance(x, list)
+        or len(x) != 2
+        or any(isinstance(e, bool) or not isinstance(e, int | float) for e in x)
+        or not all(math.isfinite(e) for e in x)
+    ):
+        raise _Bad("must be a list of two numbers, e.g. [1.0, 0.0]")
+    return (float(x[0]), float(x[1]))
+
+
+def _epsilon(x: Any) -> float | str:
+    if x == "auto":
+        return "auto"
+    try:
+        return _positive(x)
+    except _Bad:
+        raise _Bad('must be a number > 0 or "auto"') from None
+
+
+def _fraction(x: Any) -> float:
+    return _number(lambda v: 0 < v < 1, "a number in (0, 1)")(x)
+
+
+SECTIONS: dict[str, dict[str, Field]] = {
+    "scenario": {
+        "name": Field(_string, None, "a short name; defaults to the file's stem"),
+        "description": Field(_string, ""),
+        "method": Field(_choice(METHODS), "rvf", "collision avoidance: rvf, rpa or none"),
+        "dt": Field(_positive, 0.01, "control period [s]"),
+        "duration": Field(_positive, REQUIRED, "simulated time [s]"),
+        "seed": Field(_integer, 0),
+        "agent_radius": Field(_positive, 0.2, "body radius [m], for pictures"),
+    },
+    "controller": {
+        "D": Field(_positive, REQUIRED, "sensing distance [m]"),
+        "d": Field(_positive, REQUIRED, "safety distance [m]"),
+        "M1": Field(_positive, REQUIRED, "bound of sigma_1"),
+        "M2": Field(_positive, REQUIRED, "bound of sigma_2"),
+        "eta": Field(_positive, 1.0, "[1/s], eq. (10)"),
+        "epsilon": Field(_epsilon, REQUIRED, 'RVF gain, a number or "auto"'),
+        "epsilon_margin": Field(
+            _number(lambda v: v >= 1, "a number >= 1"), 1.05,
+            'epsilon = margin x Theorem 2 bound when epsilon = "auto"'),
+        "alpha": Field(_non_negative, 0.0, "M1bar = M1 + alpha"),
+        "a_max": Field(_positive, 2.0, "norm bound of u [m/s^2]"),
+        "a_max_enabled": Field(_boolean, True),
+        "rpa_gain": Field(_positive, 1.0, "k of the repulsive potential"),
+        "saturation": Field(_choice(KINDS), "hard"),
+        "saturation_linear_fraction": Field(_fraction, 0.8, "L / M of the smooth saturation"),
+    },
+    "metrics": {
+        "convergence_tol": Field(_positive, 0.01, "max |ztilde| component for convergence [m]"),
+    },
+}
+
+AGENT_KEYS: dict[str, Field] = {
+    "id": Field(_agent_id),
+    "position": Field(_vec2),
+    "velocity": Field(_vec2, [0.0, 0.0]),
+}
+
+EDGE_KEYS: dict[str, Field] = {
+    "from": Field(_agent_id, REQUIRED, "j: the agent listened to"),
+    "to": Field(_agent_id, REQUIRED, "i: the agent that listens"),
+    "c": Field(_vec2, REQUIRED, "c_ji: agent i wants z_i = z_j + c_ji"),
+}
+
+LINK_KEYS: dict[str, Field] = {
+    "delay": Field(_non_negative, 0.0, "[s]"),
+    "jitter": Field(_non_negative, 0.0, "[s], uniform extra delay"),
+    "loss": Field(_probability, 0.0, "probability that a message is lost"),
+}
+
+PEER_LINK_KEYS: dict[str, Field] = {
+    "from": Field(_agent_id, REQUIRED, "the agent that sends its beacon"),
+    "to": Field(_agent_id, REQUIRED, "the agent that hears it"),
+    # A link's missing keys take the value of [latency.peer].
+    **{k: Field(f.check, None, f.doc) for k, f in LINK_KEYS.items()},
+}
+
+LATENCY_KEYS = ("seed", *CHANNELS, "links")
+
+TOP_LEVEL = (*SECTIONS, "latency", "agents", "edges")
+
+
+# --------------------------------------------------------------------------------------------
+# The result.
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    id: int
+    position: Vec
+    velocity: Vec
+
+
+@dataclass(frozen=True)
+class Edge:
+    """Edge (R_j, R_i) of the formation graph: agent ``dst`` = i listens to ``src`` = j."""
+
+    src: int
+    dst: int
+    c: Vec
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    path: str
+    description: str
+    dt: float
+    duration: float
+    seed: int
+    agent_radius: float
+    control: ControlParams
+    epsilon_setting: float | str  # as written: a number or "auto"
+    epsilon_margin: float
+    convergence_tol: float
+    agents: tuple[AgentSpec, ...]  # sorted by id
+    edges: tuple[Edge, ...]
+    latency: LatencyModel
+    resolved: Mapping[str, Any] = field(repr=False)  # every key with its value, as TOML data
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def n(self) -> int:
+        return len(self.agents)
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        return tuple(a.id for a in self.agents)
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+    def neighbours_of(self, agent_id: int) -> tuple[tuple[int, Vec], ...]:
+        """(j, c_ji) for every j in N_i, sorted by j so every process sums in one order."""
+        return tuple(sorted((e.src, e.c) for e in self.edges if e.dst == agent_id))
+
+    def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
+        z = np.array([a.position for a in self.agents], dtype=float)
+        v = np.array([a.velocity for a in self.agents], dtype=float)
+        return z, v
+
+
+# --------------------------------------------------------------------------------------------
+# Loading.
+
+
+def load(path: str | Path, overrides: Iterable[str] = (), method: str | None = None) -> Scenario:
+    """Read, override (``KEY=VALUE`` strings, as ``--set`` gives them) and validate a scenario."""
+    path = Path(path)
+    where = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"{where}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{where}: cannot read: {exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{where}: TOML syntax error: {exc}") from None
+    data = apply_overrides(data, overrides)
+    if method is not None:
+        data.setdefault("scenario", {})["method"] = method
+    return from_dict(data, where=where, default_name=path.stem)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """'controller.epsilon=10' -> (['controller', 'epsilon'], 10). Values are TOML values;
+    a bare word that is not one (rpa, auto) is taken as a string."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ScenarioError(f"--set {text}: expected KEY=VALUE, e.g. controller.epsilon=10")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key.split("."), value
+
+
+def apply_overrides(data: dict, overrides: Iterable[str]) -> dict:
+    """Return a copy of ``data`` with every ``KEY=VALUE`` applied; unknown keys are errors."""
+    data = copy.deepcopy(data)
+    for text in overrides:
+        parts, value = parse_override(text)
+        _set_key(data, parts, value, f"--set {text}")
+    return data
+
+
+def _set_key(data: dict, parts: list[str], value: Any, where: str) -> None:
+    head = parts[0]
+    key = ".".join(parts)
+    if head in SECTIONS:
+        fields = SECTIONS[head]
+        if len(parts) != 2 or parts[1] not in fields:
+            raise ScenarioError(
+                f"{where}: unknown key '{key}'; valid keys: "
+                + ", ".join(f"{head}.{k}" for k in fields))
+        section = data.setdefault(head, {})
+        if not isinstance(section, dict):
+            raise ScenarioError(f"{where}: [{head}] in the file is not a table")
+        section[parts[1]] = value
+        return
+    if head == "latency":
+        section = data.setdefault("latency", {})
+        if parts[1:] == ["seed"]:
+            section["seed"] = value
+            return
+        if len(parts) == 3 and parts[1] in CHANNELS and parts[2] in LINK_KEYS:
+            section.setdefault(parts[1], {})[parts[2]] = value
+            return
+        raise ScenarioError(
+            f"{where}: unknown key '{key}'; valid keys: latency.seed and latency.CHANNEL.KEY "
+            f"with CHANNEL one of {', '.join(CHANNELS)} and KEY one of {', '.join(LINK_KEYS)}")
+    if head == "agents":
+        if len(parts) != 3 or parts[2] not in AGENT_KEYS or parts[2] == "id":
+            raise ScenarioError(
+                f"{where}: unknown key '{key}'; agents are set as agents.ID.position or "
+                "agents.ID.velocity, ID being an agent's id")
+        for agent in data.get("agents", []):
+            if isinstance(agent, dict) and str(agent.get("id")) == parts[1]:
+                agent[parts[2]] = value
+                return
+        ids = [str(a.get("id")) for a in data.get("agents", []) if isinstance(a, dict)]
+        raise ScenarioError(
+            f"{where}: no agent with id {parts[1]}; ids are " + ", ".join(ids))
+    raise ScenarioError(
+        f"{where}: unknown key '{key}'; keys start with one of: " + ", ".join(TOP_LEVEL))
+
+
+def _check_table(table: Any, fields: Mapping[str, Field], where: str, name: str) -> dict:
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where}: {name}: must be a table")
+    for key in table:
+        if key not in fields:
+            raise ScenarioError(
+                f"{where}: {name}.{key}: unknown key; valid keys in {name}: " + ", ".join(fields))
+    out = {}
+    for key, f in fields.items():
+        if key not in table:
+            if f.default is REQUIRED:
+                hint = f" ({f.doc})" if f.doc else ""
+                raise ScenarioError(f"{where}: {name}.{key}: missing key{hint}")
+            out[key] = f.default
+            continue
+        try:
+            out[key] = f.check(table[key])
+        except _Bad as bad:
+            raise ScenarioError(
+                f"{where}: {name}.{key}: {bad}, got {table[key]!r}") from None
+    return out
+
+
+def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
+              default_name: str = "scenario") -> Scenario:
+    """Validate TOML data into a Scenario."""
+    for key in data:
+        if key not in TOP_LEVEL:
+            raise ScenarioError(
+                f"{where}: {key}: unknown key; valid top-level tables: " + ", ".join(TOP_LEVEL))
+    sec = {name: _check_table(data.get(name, {}), fields, where, name)
+           for name, fields in SECTIONS.items()}
+    s, c = sec["scenario"], sec["controller"]
+
+    if c["d"] >= c["D"]:
+        raise ScenarioError(
+            f"{where}: controller.d: the safety distance d = {c['d']} must be below the "
+            f"sensing distance D = {c['D']}")
+    if 2 * c["M1"] >= c["M2"]:
+        raise ScenarioError(
+            f"{where}: controller.M2: eq. (10) needs 2 M1 < M2, got M1 = {c['M1']}, "
+            f"M2 = {c['M2']}; use M2 > {2 * c['M1']:g}")
+    if s["dt"] > s["duration"]:
+        raise ScenarioError(
+            f"{where}: scenario.dt: dt = {s['dt']} must not exceed duration = {s['duration']}")
+
+    agents_raw = data.get("agents")
+    if agents_raw is None:
+        raise ScenarioError(f"{where}: agents: missing; add [[agents]] tables with id and "
+                            "position")
+    if not isinstance(agents_raw, list) or not agents_raw:
+        raise ScenarioError(f"{where}: agents: must be a non-empty array of [[agents]] tables")
+    agents = []
+    seen: set[int] = set()
+    for k, raw in enumerate(agents_raw):
+        a = _check_table(raw, AGENT_KEYS, where, f"agents[{k}]")
+        if a["id"] in seen:
+            raise ScenarioError(
+                f"{where}: agents[{k}].id: agent id {a['id']} is used twice; ids must be unique")
+        seen.add(a["id"])
+        agents.append(AgentSpec(a["id"], a["position"], _vec2(list(a["velocity"]))))
+    agents.sort(key=lambda a: a.id)
+
+    edges_raw = data.get("edges", [])
+    if not isinstance(edges_raw, list):
+        raise ScenarioError(f"{where}: edges: must be an array of [[edges]] tables")
+    edges = []
+    pairs: set[tuple[int, int]] = set()
+    for k, raw in enumerate(edges_raw):
+        e = _check_table(raw, EDGE_KEYS, where, f"edges[{k}]")
+        for end in ("from", "to"):
+            if e[end] not in seen:
+                raise ScenarioError(
+                    f"{where}: edges[{k}].{end}: no agent has id {e[end]}; ids are "
+                    + ", ".join(str(i) for i in sorted(seen)))
+        if e["from"] == e["to"]:
+            raise ScenarioError(f"{where}: edges[{k}]: an edge joins two different agents, "
+                                f"got from = to = {e['from']}")
+        if (e["from"], e["to"]) in pairs:
+            raise ScenarioError(f"{where}: edges[{k}]: edge from {e['from']} to {e['to']} is "
+                                "given twice")
+        pairs.add((e["from"], e["to"]))
+        edges.append(Edge(e["from"], e["to"], e["c"]))
+
+    latency = _check_latency(data.get("latency", {}), where, seen)
+
+    eps_setting = c["epsilon"]
+    if eps_setting == "auto":
+        epsilon = c["epsilon_margin"] * bounds.theorem2(c["D"], c["d"], c["M1"], c["M2"],
+                                                        c["alpha"])
+    else:
+        epsilon = eps_setting
+    params = ControlParams(
+        method=s["method"], D=c["D"], d=c["d"], M1=c["M1"], M2=c["M2"], eta=c["eta"],
+        epsilon=epsilon, alpha=c["alpha"], a_max=c["a_max"], a_max_enabled=c["a_max_enabled"],
+        rpa_gain=c["rpa_gain"], saturation=c["saturation"],
+        saturation_linear_fraction=c["saturation_linear_fraction"])
+
+    name = s["name"] or default_name
+    resolved = {
+        "scenario": {**s, "name": name},
+        "controller": dict(c),
+        "metrics": dict(sec["metrics"]),
+        "agents": [{"id": a.id, "position": list(a.position), "velocity": list(a.velocity)}
+                   for a in agents],
+        "edges": [{"from": e.src, "to": e.dst, "c": list(e.c)} for e in edges],
+        "latency": latency.to_dict(),
+    }
+    scenario = Scenario(
+        name=name, path=where, description=s["description"], dt=s["dt"],
+        duration=s["duration"], seed=s["seed"], agent_radius=s["agent_radius"],
+        control=params, epsilon_setting=eps_setting, epsilon_margin=c["epsilon_margin"],
+        convergence_tol=sec["metrics"]["convergence_tol"], agents=tuple(agents),
+        edges=tuple(edges), latency=latency, resolved=resolved)
+    return _with_warnings(scenario)
+
+
+def _check_latency(raw: Any, where: str, ids: set[int]) -> LatencyModel:
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{where}: latency: must be a table")
+    for key in raw:
+        if key not in LATENCY_KEYS:
+            raise ScenarioError(f"{where}: latency.{key}: unknown key; valid keys in latency: "
+                                + ", ".join(LATENCY_KEYS))
+    seed = raw.get("seed", 0)
+    try:
+        seed = _integer(seed)
+    except _Bad as bad:
+        raise ScenarioError(f"{where}: latency.seed: {bad}, got {seed!r}") from None
+    channels = {ch: LinkModel(**_check_table(raw.get(ch, {}), LINK_KEYS, where, f"latency.{ch}"))
+                for ch in CHANNELS}
+    links_raw = raw.get("links", [])
+    if not isinstance(links_raw, list):
+        raise ScenarioError(f"{where}: latency.links: must be an array of [[latency.links]] "
+                            "tables")
+    links: dict[tuple[int, int], LinkModel] = {}
+    for k, item in enumerate(links_raw):
+        name = f"latency.links[{k}]"
+        lk = _check_table(item, PEER_LINK_KEYS, where, name)
+        for end in ("from", "to"):
+            if lk[end] not in ids:
+                raise ScenarioError(f"{where}: {name}.{end}: no agent has id {lk[end]}; ids are "
+                                    + ", ".join(str(i) for i in sorted(ids)))
+        base = channels["peer"]
+        links[(lk["from"], lk["to"])] = LinkModel(
+            delay=base.delay if lk["delay"] is None else lk["delay"],
+            jitter=base.jitter if lk["jitter"] is None else lk["jitter"],
+            loss=base.loss if lk["loss"] is None else lk["loss"])
+    return LatencyModel(seed=seed, links=links, **channels)
+
+
+# --------------------------------------------------------------------------------------------
+# The paper's assumptions, checked as warnings.
+
+
+def laplacian(scenario: Scenario) -> np.ndarray:
+    """L = Delta - A_d (Definition 2), rows and columns in the order of ``scenario.ids``."""
+    index = {a: k for k, a in enumerate(scenario.ids)}
+    lap = np.zeros((scenario.n, scenario.n))
+    for e in scenario.edges:
+        i, j = index[e.dst], index[e.src]
+        lap[i, j] -= 1.0
+        lap[i, i] += 1.0
+    return lap
+
+
+def formation_offsets(scenario: Scenario) -> np.ndarray:
+    """The vector c of eq. (7), shape (n, 2): row i is sum_{j in N_i} c_ji."""
+    index = {a: k for k, a in enumerate(scenario.ids)}
+    c = np.zeros((scenario.n, 2))
+    for e in scenario.edges:
+        c[index[e.dst]] += e.c
+    return c
+
+
+def target_shape(scenario: Scenario) -> tuple[np.ndarray, float]:
+    """A formation that satisfies every c_ji (least squares), centred on its mean, and the
+    residual max |L z - c|: above zero when no formation satisfies the labels."""
+    lap, c = laplacian(scenario), formation_offsets(scenario)
+    z, *_ = np.linalg.lstsq(lap, c, rcond=None)
+    residual = float(np.max(np.abs(lap @ z - c))) if scenario.n else 0.0
+    return z - z.mean(axis=0), residual
+
+
+def has_spanning_tree(scenario: Scenario) -> bool:
+    """Assumption 1: some agent reaches every other one along the edges j -> i."""
+    out: dict[int, list[int]] = {a: [] for a in scenario.ids}
+    for e in scenario.edges:
+        out[e.src].append(e.dst)
+    for root in scenario.ids:
+        seen, stack = {root}, [root]
+        while stack:
+            for nxt in out[stack.pop()]:
+                if nxt not in seen:
+                    seen.add(nxt)
+                    stack.append(nxt)
+        if len(seen) == scenario.n:
+            return True
+    return False
+
+
+def _with_warnings(s: Scenario) -> Scenario:
+    p = s.control
+    w = []
+    if s.n > 1 and not has_spanning_tree(s):
+        w.append("Assumption 1: the formation graph has no spanning tree; the formation "
+                 "cannot converge")
+    _, residual = target_shape(s)
+    if residual > 1e-9:
+        w.append(f"formation vectors: no formation satisfies every c_ji (residual "
+                 f"{residual:.3g} m); the agents settle on a compromise")
+    for e in s.edges:
+        norm = math.hypot(*e.c)
+        if norm <= p.D:
+            w.append(f"Assumption 2: |c_{e.src},{e.dst}| = {norm:.3g} is not above D = {p.D:g}")
+    for k, a in enumerate(s.agents):
+        for b in s.agents[k + 1:]:
+            dist = math.dist(a.position, b.position)
+            if dist <= p.D:
+                w.append(f"Assumption 3: agents {a.id} and {b.id} start {dist:.3g} m apart, "
+                         f"within D = {p.D:g}")
+    if p.method == "rvf":
+        t2 = bounds.theorem2(p.D, p.d, p.M1, p.M2, p.alpha)
+        if p.epsilon <= t2:
+            w.append(f"Theorem 2: epsilon = {p.epsilon:g} is not above its bound {t2:.4g} "
+                     "(rho = 1); two agents meeting alone are not guaranteed to keep d")
+    return replace(s, warnings=tuple(w))

@@ -1,0 +1,52 @@
+"""The whole record of a run: states, inputs, and what the controllers did, step by step."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Trajectory:
+    """Arrays indexed by step k (time k dt) and by agent, in the order of ``ids``.
+
+    z, v: (K+1, n, 2), states at steps 0..K. u, gamma, beta: (K, n, 2), the command applied
+    over [k dt, (k+1) dt) and the terms of the command each agent last computed.
+    active: (K, n, n), active[k, i, j] is agent i's delta_ij at step k (its own view).
+    amax: (K, n), the a_max bound scaled agent i's command at step k.
+    """
+
+    ids: tuple[int, ...]
+    dt: float
+    z: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    gamma: np.ndarray
+    beta: np.ndarray
+    active: np.ndarray
+    amax: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+    @classmethod
+    def empty(cls, ids: tuple[int, ...], steps: int, dt: float) -> Trajectory:
+        n = len(ids)
+        return cls(
+            ids=ids, dt=dt,
+            z=np.zeros((steps + 1, n, 2)), v=np.zeros((steps + 1, n, 2)),
+            u=np.zeros((steps, n, 2)), gamma=np.zeros((steps, n, 2)),
+            beta=np.zeros((steps, n, 2)),
+            active=np.zeros((steps, n, n), dtype=bool), amax=np.zeros((steps, n), dtype=bool))
+
+    @property
+    def steps(self) -> int:
+        return self.u.shape[0]
+
+    @property
+    def t(self) -> np.ndarray:
+        return np.arange(self.steps + 1) * self.dt
+
+    def same_as(self, other: Trajectory) -> bool:
+        """Bit-identical states and inputs."""
+        return (self.ids == other.ids and np.array_equal(self.z, other.z)
+                and np.array_equal(self.v, other.v) and np.array_equal(self.u, other.u))
