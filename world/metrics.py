@@ -49,7 +49,7 @@ def convergence_time(err: np.ndarray, tol: float, dt: float) -> float | None:
     last = int(above[-1])
     if last == err.size - 1:
         return None
-    return (last + 1) * dt
+    return round((last + 1) * dt, 9)
 
 
 def switches(active: np.ndarray) -> int:
@@ -70,7 +70,7 @@ def shape_error(z_final: np.ndarray, scenario: Scenario) -> float:
 def summarize(traj: Trajectory, scenario: Scenario) -> dict[str, Any]:
     """The run's summary: the keys of ``formation simulate --json``."""
     ids, dt, p = traj.ids, traj.dt, scenario.control
-    t = traj.t
+    t = np.round(traj.t, 9)  # k dt, without the binary rounding noise in what users read
     out: dict[str, Any] = {
         "scenario": scenario.name,
         "method": p.method,
