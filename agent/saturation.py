@@ -39,7 +39,8 @@ def smooth(x: float, lin: float, m: float) -> float:
     if ax <= lin:
         return x
     w = m - lin
-    y = lin + w * math.tanh((ax - lin) / w)
+    # lin + w can round one ulp above m where tanh reaches 1.0: Definition 3 wants |y| <= m.
+    y = min(lin + w * math.tanh((ax - lin) / w), m)
     return y if x > 0 else -y
 
 

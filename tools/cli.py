@@ -17,6 +17,8 @@ from agent import bounds
 from agent.params import METHODS
 
 EXIT_USAGE = 2
+EXIT_FAILED = 1
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
 class UsageError(Exception):
@@ -50,6 +52,17 @@ def _non_negative_float(text: str) -> float:
     return x
 
 
+def _agent_id(text: str) -> int:
+    try:
+        x = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an agent id (integer >= 0), got {text!r}"
+                                         ) from None
+    if x < 0:
+        raise argparse.ArgumentTypeError(f"expected an agent id (integer >= 0), got {text!r}")
+    return x
+
+
 def _rho(text: str) -> int:
     try:
         x = int(text)
@@ -74,6 +87,53 @@ def build_parser() -> argparse.ArgumentParser:
                      "controller.epsilon=10 (repeatable)")
     sim.add_argument("--plots", metavar="DIR", help="write the paper-style figures (PNG) here")
     sim.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    sim.add_argument("--save", metavar="PATH.npz",
+                     help="write the whole trajectory (bit-exact arrays) to this file")
+
+    def add_scenario_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument("config", help="scenario file (TOML)")
+        p.add_argument("--method", choices=METHODS, help="override the scenario's method")
+        p.add_argument("--set", dest="overrides", action="append", default=[],
+                       metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+        p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                       help="lockstep (deterministic, default) or realtime (one step per dt "
+                       "of wall-clock time)")
+        p.add_argument("--save", metavar="PATH.npz",
+                       help="write the whole trajectory (bit-exact arrays) to this file")
+        p.add_argument("--start-timeout", type=_positive_float, default=60.0, metavar="S",
+                       help="how long to wait for every agent to be ready (default 60 s)")
+
+    def add_zenoh_args(p: argparse.ArgumentParser, *, listen_default: bool) -> None:
+        p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                       help="Zenoh endpoint to connect to, e.g. tcp/192.0.2.1:7447" + (
+                           "" if listen_default else f" (default {DEFAULT_ENDPOINT})"))
+        if listen_default:
+            p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                           help=f"Zenoh endpoint to listen on (default {DEFAULT_ENDPOINT})")
+        p.add_argument("--zenoh-config", metavar="FILE",
+                       help="Zenoh configuration file (JSON5); endpoints given as options "
+                       "override its own")
+
+    lau = sub.add_parser("launch", help="run a scenario as a world process and one process "
+                         "per agent over Zenoh")
+    add_scenario_args(lau)
+    lau.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+    wor = sub.add_parser("world", help="run the world process of a distributed run")
+    add_scenario_args(wor)
+    wor.add_argument("--run", default=None, help="run id (default: the scenario's name); "
+                     "agents join with the same --run")
+    add_zenoh_args(wor, listen_default=True)
+    wor.add_argument("--events", action="store_true",
+                     help="print progress and the summary as JSON lines (for the launcher)")
+    wor.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+    age = sub.add_parser("agent", help="run one agent process of a distributed run")
+    age.add_argument("--run", required=True, help="the run id the world was started with")
+    age.add_argument("--id", type=_agent_id, required=True, help="this agent's id")
+    add_zenoh_args(age, listen_default=False)
+    age.add_argument("--wait", type=_positive_float, default=30.0, metavar="S",
+                     help="how long to wait for the world to answer (default 30 s)")
 
     bnd = sub.add_parser("bound", help="the epsilon bounds of Theorems 2 and 3")
     bnd.add_argument("--D", type=_positive_float, required=True, help="sensing distance")
@@ -94,16 +154,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from world import metrics, scenario, simulator
+    from world import metrics, simulator
 
-    try:
-        sc = scenario.load(args.config, args.overrides, method=args.method)
-    except scenario.ScenarioError as exc:
-        raise UsageError(str(exc)) from None
-    for w in sc.warnings:
-        print(f"formation: warning: {sc.path}: {w}", file=sys.stderr)
+    sc = _load(args)
+    _warn(sc)
     traj = simulator.simulate(sc, progress=_progress_bar("simulating"))
     summary = metrics.summarize(traj, sc)
+    if args.save:
+        traj.save(args.save)
     if args.plots:
         from tools import plots
 
@@ -139,7 +197,8 @@ def format_summary(s: dict[str, Any]) -> str:
                  "describe")
     ux, uy = s["max_abs_u_xy"]
     lines.append(f"  max |u|           {s['max_abs_u']:.4f} (x {ux:.4f}, y {uy:.4f}); "
-                 f"max ||u|| {s['max_norm_u']:.4f}; a_max bound active {s['amax_active_time']:.2f} s")
+                 f"max ||u|| {s['max_norm_u']:.4f}; a_max bound active "
+                 f"{s['amax_active_time']:.2f} s")
     lines.append(f"  max speed         {s['max_speed']:.4f} m/s")
     lines.append(f"  on/off switches   {s['rvf_switches']} (delta_ij, each agent's view)")
     for key in ("messages_lost",):
@@ -195,7 +254,110 @@ def cmd_bound(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"simulate": cmd_simulate, "bound": cmd_bound}
+def _load(args: argparse.Namespace):
+    from world import scenario
+
+    try:
+        sc = scenario.load(args.config, args.overrides, method=args.method)
+    except scenario.ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+    return sc
+
+
+def _warn(sc) -> None:
+    for w in sc.warnings:
+        print(f"formation: warning: {sc.path}: {w}", file=sys.stderr)
+
+
+def _terminate_on_sigterm() -> None:
+    """SIGTERM unwinds like Ctrl-C, so every ``finally`` closes its Zenoh session."""
+    import signal
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
+
+
+def _zenoh_config(args: argparse.Namespace, mode: str, *, listen: Sequence[str] = ()):
+    from agent.bus import BusError, make_config
+
+    try:
+        return make_config(mode, listen=listen, connect=args.connect,
+                           config_file=args.zenoh_config)
+    except BusError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def cmd_launch(args: argparse.Namespace) -> int:
+    from tools.launch import LaunchFailed, launch
+
+    sc = _load(args)  # a bad scenario is reported before any process starts
+    _warn(sc)
+    try:
+        summary = launch(args.config, ids=sc.ids, name=sc.name, overrides=args.overrides,
+                         method=args.method, mode=args.mode, save=args.save,
+                         start_timeout=args.start_timeout)
+    except LaunchFailed as exc:
+        print(f"formation: error: the run failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    print(json.dumps(summary) if args.json else format_summary(summary))
+    return 0
+
+
+def cmd_world(args: argparse.Namespace) -> int:
+    from agent.bus import BusError
+    from agent.protocol import ProtocolError, check_run
+    from world.node import run_world
+
+    sc = _load(args)
+    _warn(sc)
+    run = args.run or sc.name
+    try:
+        check_run(run)
+    except ProtocolError as exc:
+        raise UsageError(f"--run: {exc}") from None
+    listen = args.listen or ([] if args.zenoh_config else [DEFAULT_ENDPOINT])
+    conf = _zenoh_config(args, "peer", listen=listen)
+    _terminate_on_sigterm()
+    if not args.events:
+        print(f"world: run '{run}', {sc.n} agents, mode {args.mode}, listening on "
+              f"{', '.join(listen) or 'the endpoints of ' + str(args.zenoh_config)}; start "
+              f"each agent with: formation agent --run {run} --id ID --connect ENDPOINT",
+              file=sys.stderr)
+    try:
+        rc, summary = run_world(sc, run, conf, mode=args.mode, events=args.events,
+                                start_timeout=args.start_timeout, save=args.save)
+    except BusError as exc:
+        print(f"world: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    if summary is not None and not args.events:
+        print(json.dumps(summary) if args.json else format_summary(summary))
+    return rc
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    from agent.bus import BusError
+    from agent.node import AgentError, run_agent
+    from agent.protocol import ProtocolError, check_run
+
+    try:
+        check_run(args.run)
+    except ProtocolError as exc:
+        raise UsageError(f"--run: {exc}") from None
+    if not args.connect and not args.zenoh_config:
+        args.connect = [DEFAULT_ENDPOINT]
+    conf = _zenoh_config(args, "client")
+    _terminate_on_sigterm()
+    try:
+        return run_agent(args.run, args.id, conf, wait=args.wait)
+    except (AgentError, BusError) as exc:
+        print(f"agent {args.id}: error: {exc}", file=sys.stderr, flush=True)
+        return EXIT_FAILED
+
+
+COMMANDS = {"simulate": cmd_simulate, "bound": cmd_bound, "launch": cmd_launch,
+            "world": cmd_world, "agent": cmd_agent}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

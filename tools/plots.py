@@ -3,7 +3,7 @@
 ``write_figures(traj, scenario, out_dir)`` writes, for any number of agents:
 
 - trajectories.png    Figures 1, 6 and 7: paths in the x-y plane, agents drawn as circles of
-                      ``agent_radius`` at a few instants (start, approach, closest approach, end).
+                      ``agent_radius`` at start, a quarter of the run, closest approach and end.
 - relative_plane.png  Figure 2: the p_ij - q_ij plane (p = x_j - x_i, q = y_j - y_i) of the pair
                       that came closest, with the sensing circle D (red) and safety circle d
                       (magenta).
@@ -84,9 +84,21 @@ def _title(scenario: Scenario, what: str) -> str:
     return f"{what} — {scenario.name} ({scenario.control.method})"
 
 
-def _agent_legend(ax, n: int, **kw) -> None:
-    if n <= MAX_LEGEND_AGENTS:
-        ax.legend(ncol=1 if n <= 4 else 2, fontsize="small", **kw)
+def _legend(fig, ax, n_agents: int) -> None:
+    """Agents' lines are labelled only up to MAX_LEGEND_AGENTS agents: then the legend goes
+    outside on the right; with more, only the reference lines (if any) get an inner legend."""
+    handles, labels = ax.get_legend_handles_labels()
+    if not handles:
+        return
+    if n_agents <= MAX_LEGEND_AGENTS:
+        fig.legend(handles, labels, loc="outside right center", fontsize="small",
+                   ncol=1 if len(handles) <= 14 else 2)
+    else:
+        ax.legend(fontsize="small", loc="upper right")
+
+
+def _agent_label(agent_id: int, n: int) -> str | None:
+    return f"agent {agent_id}" if n <= MAX_LEGEND_AGENTS else None
 
 
 def _new(rows: int = 1):
@@ -97,6 +109,7 @@ def _new(rows: int = 1):
 def _no_pair(ax, scenario: Scenario, what: str):
     ax.text(0.5, 0.5, "a single agent: no pair to show", ha="center", va="center",
             transform=ax.transAxes)
+    ax.set_axis_off()
     ax.set_title(_title(scenario, what))
     return ax.figure
 
@@ -114,16 +127,11 @@ def _trajectories(traj: Trajectory, scenario: Scenario, pair) -> plt.Figure:
     fig, ax = _new()
     n, steps = len(traj.ids), traj.steps
     colours = _colours(n)
-    k_min = pair[2] if pair else 0
-    if k_min > 0:
-        instants = [0, k_min // 2, k_min, steps]
-    else:
-        instants = [0, steps // 3, 2 * steps // 3, steps]
-    instants = sorted(set(instants))
+    instants = sorted({0, steps // 4, pair[2] if pair else steps // 2, steps})
     for a, agent_id in enumerate(traj.ids):
         c = colours[a]
         path = traj.z[:, a]
-        ax.plot(path[:, 0], path[:, 1], color=c, lw=1.2, label=f"agent {agent_id}")
+        ax.plot(path[:, 0], path[:, 1], color=c, lw=1.2, label=_agent_label(agent_id, n))
         ax.plot(*path[0], "o", color=c, ms=5)
         ax.plot(*path[-1], "s", color=c, ms=5)
         ax.annotate(str(agent_id), path[0], textcoords="offset points", xytext=(4, 4),
@@ -139,7 +147,7 @@ def _trajectories(traj: Trajectory, scenario: Scenario, pair) -> plt.Figure:
     ax.set_title(_title(scenario, "Trajectories") + f"\no start, \u25a1 end; circles at t = "
                  f"{times} s", fontsize="medium")
     ax.grid(True, alpha=0.3)
-    _agent_legend(ax, n, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    _legend(fig, ax, n)
     return fig
 
 
@@ -173,27 +181,39 @@ def _relative_plane(traj: Trajectory, scenario: Scenario, pair) -> plt.Figure:
 
 
 def _s_sdot(traj: Trajectory, scenario: Scenario, pair) -> plt.Figure:
-    fig, ax = _new()
+    """Left: the whole run. Right: zoom on the encounter, S in [min S, 3 (D^2 - d^2)]."""
     what = "S - dS/dt plane"
     if pair is None:
+        fig, ax = _new()
         return _no_pair(ax, scenario, what)
+    fig, axes = plt.subplots(1, 2, figsize=FIGSIZE, layout="constrained")
     i, j, _ = pair
     ni, nj = traj.ids[i], traj.ids[j]
     (pq, rs), p = _relative(traj, i, j), scenario.control
     s = pq[:, 0] ** 2 + pq[:, 1] ** 2 - p.d ** 2
     s_dot = 2.0 * (pq[:, 0] * rs[:, 0] + pq[:, 1] * rs[:, 1])
-    ax.plot(s, s_dot, color="tab:blue", lw=1.2, label=f"agents {ni}-{nj}")
-    ax.plot(s[0], s_dot[0], "o", color="tab:blue", ms=5, label="start")
-    ax.plot(s[-1], s_dot[-1], "s", color="tab:blue", ms=5, label="end")
-    ax.axvline(p.D ** 2 - p.d ** 2, color="red", ls="--", lw=1.2,
-               label=f"$S = D^2 - d^2 = {p.D ** 2 - p.d ** 2:g}$")
-    ax.axvline(0.0, color="magenta", ls="--", lw=1.2, label="$S = 0$ (distance d)")
-    ax.axhline(0.0, color="k", lw=0.6)
-    ax.set_xlabel("$S = p^2 + q^2 - d^2$ [m$^2$]")
-    ax.set_ylabel(r"$\dot S = 2(p r + q s)$ [m$^2$/s]")
-    ax.set_title(_title(scenario, f"{what}, agents {ni}-{nj}"))
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small", loc="lower right")
+    on = p.D ** 2 - p.d ** 2
+    for ax in axes:
+        ax.plot(s, s_dot, color="tab:blue", lw=1.0, label=f"agents {ni}-{nj}")
+        ax.plot(s[0], s_dot[0], "o", color="tab:blue", ms=5, label="start")
+        ax.plot(s[-1], s_dot[-1], "s", color="tab:blue", ms=5, label="end")
+        ax.axvline(on, color="red", ls="--", lw=1.2, label=f"$S = D^2 - d^2 = {on:g}$")
+        ax.axvline(0.0, color="magenta", ls="--", lw=1.2, label="$S = 0$ (distance d)")
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_xlabel("$S = p^2 + q^2 - d^2$ [m$^2$]")
+        ax.grid(True, alpha=0.3)
+    lo, hi = min(float(s.min()), 0.0) - 0.1 * on, 3.0 * on
+    near = s_dot[(s >= lo) & (s <= hi)]
+    axes[1].set_xlim(lo, hi)
+    if near.size:
+        pad = 0.1 * max(float(np.ptp(near)), 1e-3)
+        axes[1].set_ylim(float(near.min()) - pad, float(near.max()) + pad)
+    axes[1].set_title("near the encounter", fontsize="medium")
+    axes[0].set_title("whole run", fontsize="medium")
+    axes[0].set_ylabel(r"$\dot S = 2(p r + q s)$ [m$^2$/s]")
+    fig.suptitle(_title(scenario, f"{what}, agents {ni}-{nj}"))
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncol=3,
+               fontsize="small")
     return fig
 
 
@@ -202,7 +222,8 @@ def _per_agent(axes, t: np.ndarray, values: np.ndarray, ids, ylabels) -> None:
     colours = _colours(len(ids))
     for c, ax in enumerate(axes):
         for a, agent_id in enumerate(ids):
-            ax.plot(t, values[:, a, c], color=colours[a], lw=0.9, label=f"agent {agent_id}")
+            ax.plot(t, values[:, a, c], color=colours[a], lw=0.9,
+                    label=_agent_label(agent_id, len(ids)))
         ax.set_ylabel(ylabels[c])
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("t [s]")
@@ -222,7 +243,7 @@ def _position_errors(traj: Trajectory, scenario: Scenario) -> plt.Figure:
             ax.axvline(conv, color="green", ls="--", lw=1.0, label=f"converged, t = {conv:g} s")
     status = "converged" if conv is not None else "not converged"
     axes[0].set_title(_title(scenario, f"Position error ({status})"))
-    _agent_legend(axes[0], len(traj.ids), loc="upper right")
+    _legend(fig, axes[0], len(traj.ids))
     return fig
 
 
@@ -237,7 +258,7 @@ def _control_inputs(traj: Trajectory, scenario: Scenario) -> plt.Figure:
                    + note)
         ax.axhline(-p.a_max, color="k", ls="--", lw=1.0)
     axes[0].set_title(_title(scenario, "Control inputs"))
-    _agent_legend(axes[0], len(traj.ids), loc="upper right")
+    _legend(fig, axes[0], len(traj.ids))
     return fig
 
 

@@ -80,6 +80,26 @@ class LatencyModel:
         }
 
 
+def lost_counts(model: LatencyModel, ids: tuple[int, ...], steps: int, dt: float
+                ) -> dict[str, int]:
+    """How many messages of each channel a run of ``steps`` steps loses: the model is a pure
+    function, so anyone can count them after the fact."""
+    out = {ch: 0 for ch in CHANNELS}
+    if model.is_zero:
+        return out
+    links = {
+        "sense": [(WORLD, a) for a in ids],
+        "peer": [(a, b) for a in ids for b in ids if a != b],
+        "actuate": [(a, WORLD) for a in ids],
+    }
+    for ch, pairs in links.items():
+        for src, dst in pairs:
+            if model.link(ch, src, dst).loss == 0.0:
+                continue
+            out[ch] += sum(model.delivery(ch, src, dst, k, dt) is None for k in range(steps))
+    return out
+
+
 def vars_(m: LinkModel) -> dict:
     return {"delay": m.delay, "jitter": m.jitter, "loss": m.loss}
 

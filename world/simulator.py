@@ -23,7 +23,7 @@ import numpy as np
 
 from agent.brain import AgentBrain, Beacon
 from world import dynamics
-from world.latency import WORLD
+from world.latency import WORLD, lost_counts
 from world.scenario import Scenario
 from world.trajectory import Trajectory
 
@@ -56,16 +56,13 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Trajectory
     sense_q: dict[int, list[tuple[int, int, tuple, tuple]]] = defaultdict(list)
     peer_q: dict[int, list[tuple[int, Beacon]]] = defaultdict(list)
     act_q: dict[int, list[tuple[int, int, tuple]]] = defaultdict(list)
-    lost = {"sense": 0, "peer": 0, "actuate": 0}
 
     for k in range(steps):
         # 1. sense (Python floats: the agent process gets them off the wire as such)
         zl, vl = z.tolist(), v.tolist()
         for i, a in enumerate(ids):
             due = lat.delivery("sense", WORLD, a, k, dt)
-            if due is None:
-                lost["sense"] += 1
-            else:
+            if due is not None:
                 sense_q[due].append((i, k, tuple(zl[i]), tuple(vl[i])))
         for i, stamp, zi, vi in sense_q.pop(k, ()):
             brains[i].sense(stamp, zi, vi)
@@ -74,9 +71,7 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Trajectory
             beacon = b.beacon(k)
             for j in peer_index[i]:
                 due = lat.delivery("peer", b.id, ids[j], k, dt)
-                if due is None:
-                    lost["peer"] += 1
-                else:
+                if due is not None:
                     peer_q[due].append((j, beacon))
         for j, beacon in peer_q.pop(k, ()):
             brains[j].hear(beacon)
@@ -88,9 +83,7 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Trajectory
             traj.amax[k, i] = cmd.amax_active
             traj.active[k, i, peer_index[i]] = cmd.active
             due = lat.delivery("actuate", b.id, WORLD, k, dt)
-            if due is None:
-                lost["actuate"] += 1
-            else:
+            if due is not None:
                 act_q[due].append((i, k, cmd.u))
         # 4. the world
         for i, stamp, u in act_q.pop(k, ()):
@@ -103,5 +96,5 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Trajectory
         if progress is not None:
             progress(k + 1, steps)
 
-    traj.stats = {"lost": lost}
+    traj.stats = {"lost": lost_counts(lat, ids, steps, dt)}
     return traj

@@ -46,6 +46,19 @@ class Trajectory:
     def t(self) -> np.ndarray:
         return np.arange(self.steps + 1) * self.dt
 
+    ARRAYS = ("z", "v", "u", "gamma", "beta", "active", "amax")
+
+    def save(self, path: str) -> None:
+        """Write the arrays to an .npz file (bit-exact)."""
+        np.savez(path, ids=np.array(self.ids), dt=np.array(self.dt),
+                 **{name: getattr(self, name) for name in self.ARRAYS})
+
+    @classmethod
+    def load(cls, path: str) -> Trajectory:
+        with np.load(path) as f:
+            return cls(ids=tuple(int(a) for a in f["ids"]), dt=float(f["dt"]),
+                       **{name: f[name] for name in cls.ARRAYS})
+
     def same_as(self, other: Trajectory) -> bool:
         """Bit-identical states and inputs."""
         return (self.ids == other.ids and np.array_equal(self.z, other.z)

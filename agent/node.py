@@ -1,0 +1,353 @@
+"""The agent process: a thin loop around ``AgentBrain`` that speaks Zenoh.
+
+It needs only the run id, its own id and where to connect. It fetches the scenario from the
+world (a Zenoh query), discovers its peers from their liveliness tokens, confirms that its
+links work (a hello from every peer), and then, for every step the world announces by
+sending it its own state, sends its beacon and its command.
+
+Latency is emulated here, on reception: every message carries its send step, and
+``world.latency`` tells at which step it is delivered, or that it is lost. In lockstep the
+agent waits until every beacon that can be due at the current step has physically arrived,
+so what it computes does not depend on scheduling.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import queue
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import zenoh
+from zenoh import CongestionControl
+
+from agent import protocol
+from agent.brain import AgentBrain, Beacon, Known
+from agent.protocol import BeaconMsg, CommandMsg, Hello, Keys, ProtocolError, Sense, Status
+from world.latency import WORLD, LatencyModel
+
+HELLO_PERIOD = 0.05  # [s] between hellos while waiting for the run to start
+
+
+class AgentError(RuntimeError):
+    """The agent cannot go on; str() is one line for its stderr."""
+
+
+@dataclass
+class Contiguous:
+    """The highest step s such that every message with steps 0..s has arrived."""
+
+    upto: int = -1
+    early: set[int] = field(default_factory=set)
+
+    def add(self, step: int) -> None:
+        if step <= self.upto:
+            return
+        self.early.add(step)
+        while self.upto + 1 in self.early:
+            self.upto += 1
+            self.early.discard(self.upto)
+
+
+class Inbox:
+    """Messages waiting for their delivery step (a heap ordered by that step)."""
+
+    def __init__(self) -> None:
+        self._heap: list = []
+        self._seq = itertools.count()
+
+    def put(self, due: int, item) -> None:
+        heapq.heappush(self._heap, (due, next(self._seq), item))
+
+    def pop_due(self, step: int):
+        while self._heap and self._heap[0][0] <= step:
+            yield heapq.heappop(self._heap)[2]
+
+
+def fetch_params(session: zenoh.Session, keys: Keys, wait: float) -> tuple[dict, dict]:
+    """Ask the world for the run's scenario, retrying until it answers or ``wait`` ends."""
+    deadline = time.monotonic() + wait
+    last_error = "no world answered"
+    while time.monotonic() < deadline:
+        for reply in session.get(keys.params, timeout=1.0):
+            if reply.ok is None:
+                last_error = f"the world answered with an error: {reply.err}"
+                continue
+            try:
+                return protocol.decode_params(reply.ok.payload.to_bytes())
+            except ProtocolError as exc:
+                last_error = str(exc)
+        time.sleep(0.1)
+    raise AgentError(f"{last_error} on {keys.params} within {wait:g} s; is the world of run "
+                     f"'{keys.run}' running and reachable?")
+
+
+class AgentNode:
+    def __init__(self, session: zenoh.Session, keys: Keys, agent_id: int, scenario_data: dict,
+                 run_info: dict, log: Callable[[str], None]) -> None:
+        from world import scenario as scenario_mod
+        from world.simulator import make_brain
+
+        try:
+            sc = scenario_mod.from_dict(scenario_data, where="scenario from the world")
+        except scenario_mod.ScenarioError as exc:
+            raise AgentError(str(exc)) from None
+        if agent_id not in sc.ids:
+            raise AgentError(f"--id {agent_id}: the scenario of run '{keys.run}' has no agent "
+                             f"{agent_id}; its ids are {', '.join(map(str, sc.ids))}")
+        self.session, self.keys, self.id, self.log = session, keys, agent_id, log
+        self.sc = sc
+        self.mode: str = run_info.get("mode", "lockstep")
+        self.dt = sc.dt
+        self.lat: LatencyModel = sc.latency
+        self.brain: AgentBrain = make_brain(sc, agent_id)
+        self.peers = self.brain.peers
+        self.min_peer_delay = {j: self.lat.min_delay_steps("peer", j, agent_id, sc.dt)
+                               for j in self.peers}
+        self.events: queue.Queue = queue.Queue()
+        self.heard_from = {j: Contiguous() for j in self.peers}
+        self.hello_from: set[int] = set()
+        self.alive: set[int] = set()
+        self.senses = Inbox()
+        self.beacons = Inbox()
+        self.step = -1
+        self.waiting: int | None = None  # the step whose command is still to be sent
+        self.malformed = 0
+        self.world_alive = False
+        self.declared: list = []
+
+    # --- Zenoh callbacks: they only queue events; the loop does the work ----------------------
+
+    def _on_sample(self, tag: str):
+        def handler(sample: zenoh.Sample) -> None:
+            self.events.put((tag, str(sample.key_expr), sample.payload.to_bytes()))
+        return handler
+
+    def _on_live(self, tag: str):
+        def handler(sample: zenoh.Sample) -> None:
+            self.events.put((tag, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+        return handler
+
+    def declare(self) -> None:
+        k, s = self.keys, self.session
+        d = self.declared
+        d.append(s.declare_subscriber(k.sense(self.id), self._on_sample("sense")))
+        d.append(s.declare_subscriber(k.beacon("*"), self._on_sample("beacon")))
+        d.append(s.declare_subscriber(k.status, self._on_sample("status")))
+        d.append(s.liveliness().declare_subscriber(k.world_alive, self._on_live("world"),
+                                                   history=True))
+        d.append(s.liveliness().declare_subscriber(k.agent_alive("*"), self._on_live("peer"),
+                                                   history=True))
+        self.beacon_pub = s.declare_publisher(k.beacon(self.id), express=True,
+                                               congestion_control=CongestionControl.BLOCK)
+        self.cmd_pub = s.declare_publisher(k.cmd(self.id), express=True,
+                                               congestion_control=CongestionControl.BLOCK)
+        d += [self.beacon_pub, self.cmd_pub]
+        # Presence: declared only now that every subscription is in place.
+        d.append(s.liveliness().declare_token(k.agent_alive(self.id)))
+
+    def undeclare(self) -> None:
+        for entity in reversed(self.declared):
+            try:
+                entity.undeclare()
+            except Exception:  # the session may already be gone; closing it is what matters
+                pass
+        self.declared.clear()
+
+    # --- the loop -----------------------------------------------------------------------------
+
+    def run(self, start_wait: float) -> int:
+        self.declare()
+        ready_token = None
+        next_hello = 0.0
+        deadline = time.monotonic() + start_wait
+        while True:
+            now = time.monotonic()
+            if self.step < 0:
+                if now >= next_hello:
+                    self.beacon_pub.put(Hello(self.id).encode())
+                    next_hello = now + HELLO_PERIOD
+                if ready_token is None and self.hello_from >= set(self.peers):
+                    ready_token = self.session.liveliness().declare_token(
+                        self.keys.agent_ready(self.id))
+                    self.declared.append(ready_token)
+                if now > deadline:
+                    missing = sorted(set(self.peers) - self.hello_from)
+                    raise AgentError(
+                        f"the run did not start within {start_wait:g} s"
+                        + (f"; never heard agents {', '.join(map(str, missing))}"
+                           if missing else "; the world never sent step 0"))
+            try:
+                timeout = HELLO_PERIOD if self.step < 0 else 5.0
+                event = self.events.get(timeout=timeout)
+            except queue.Empty:
+                if self.step >= 0 and not self.world_alive:
+                    raise AgentError("the world left the run") from None
+                continue
+            result = self.handle(event)
+            if result is not None:
+                return result
+
+    def handle(self, event: tuple) -> int | None:
+        tag, key, data = event
+        if tag == "sense":
+            return self.on_sense(data)
+        if tag == "beacon":
+            self.on_beacon(key, data)
+            return None
+        if tag == "peer":
+            try:
+                j = protocol.agent_of(key)
+            except ProtocolError:
+                return None
+            (self.alive.add if data else self.alive.discard)(j)
+            return None
+        if tag == "world":
+            self.world_alive = data
+            if not data and self.step >= 0:
+                raise AgentError(f"the world left the run at step {self.step}")
+            return None
+        if tag == "status":
+            try:
+                st = Status.decode(data)
+            except ProtocolError:
+                self._malformed(key, "status")
+                return None
+            if st.state == "done":
+                return 0
+            if st.state == "error":
+                self.log(f"agent {self.id}: the world ended the run: "
+                         f"{st.info.get('error', '')}")
+                return 1
+        return None
+
+    def _malformed(self, key: str, what: str) -> None:
+        self.malformed += 1
+        if self.malformed <= 5:
+            self.log(f"agent {self.id}: ignored a malformed {what} on {key}")
+
+    def on_beacon(self, key: str, data: bytes) -> None:
+        try:
+            sender = protocol.agent_of(key)
+            kind = protocol.kind_of(data)
+            if kind == protocol.HELLO:
+                if Hello.decode(data).agent != sender:
+                    raise ProtocolError("hello from another agent's key")
+                if sender in self.heard_from:
+                    self.hello_from.add(sender)
+                return
+            msg = BeaconMsg.decode(data)
+            if msg.agent != sender or msg.step < 0:
+                raise ProtocolError("beacon does not match its key")
+        except ProtocolError:
+            self._malformed(key, "beacon")
+            return
+        if sender == self.id or sender not in self.heard_from:
+            return  # our own beacon, or an agent the scenario does not name
+        self.heard_from[sender].add(msg.step)
+        due = self.lat.delivery("peer", sender, self.id, msg.step, self.dt)
+        if due is not None:
+            beacon = Beacon(sender, msg.step, Known(msg.sensed_step, msg.z, msg.v))
+            if due <= self.step and self.mode == "realtime":
+                self.brain.hear(beacon)
+            else:
+                self.beacons.put(due, beacon)
+        if self.waiting is not None:
+            self._try_finish()
+
+    def on_sense(self, data: bytes) -> int | None:
+        try:
+            msg = Sense.decode(data)
+            if msg.agent != self.id:
+                raise ProtocolError("sense for another agent")
+        except ProtocolError:
+            self._malformed(self.keys.sense(self.id), "sense")
+            return None
+        if msg.step <= self.step:
+            return None  # a duplicate or an old step
+        if self.mode == "realtime":
+            # Act on the newest step only; older ones queued behind it are stale.
+            newer = self._newest_queued_sense()
+            if newer is not None and newer.step > msg.step:
+                msg = newer
+        k = msg.step
+        due = self.lat.delivery("sense", WORLD, self.id, k, self.dt)
+        if due is not None:
+            self.senses.put(due, (k, msg.z, msg.v))
+        self.step = k
+        for stamp, z, v in self.senses.pop_due(k):
+            self.brain.sense(stamp, z, v)
+        b = self.brain.beacon(k)
+        self.beacon_pub.put(BeaconMsg(self.id, k, b.sensed.stamp, b.sensed.z,
+                                      b.sensed.v).encode())
+        self.waiting = k
+        self._try_finish()
+        return None
+
+    def _newest_queued_sense(self) -> Sense | None:
+        """Drain queued events, handling all but sense messages, and return the newest sense."""
+        newest = None
+        while True:
+            try:
+                ev = self.events.get_nowait()
+            except queue.Empty:
+                return newest
+            if ev[0] == "sense":
+                try:
+                    s = Sense.decode(ev[2])
+                except ProtocolError:
+                    continue
+                if newest is None or s.step > newest.step:
+                    newest = s
+            else:
+                self.handle(ev)
+
+    def _try_finish(self) -> None:
+        k = self.waiting
+        if k is None:
+            return
+        if self.mode == "lockstep":
+            for j in self.peers:
+                need = k - self.min_peer_delay[j]
+                if need >= 0 and self.heard_from[j].upto < need:
+                    return  # a beacon that may be due now has not arrived yet
+        for beacon in self.beacons.pop_due(k):
+            self.brain.hear(beacon)
+        cmd = self.brain.command()
+        active = tuple(j for j, on in zip(self.peers, cmd.active, strict=True) if on)
+        self.cmd_pub.put(CommandMsg(self.id, k, cmd.u, cmd.gamma, cmd.beta, cmd.amax_active,
+                                    active).encode())
+        self.waiting = None
+
+
+def run_agent(run: str, agent_id: int, conf: zenoh.Config, *, wait: float = 30.0,
+              log: Callable[[str], None] | None = None) -> int:
+    """Open a session, join run ``run`` as agent ``agent_id`` and take part until it ends."""
+    from agent.bus import open_session
+
+    log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+    from agent.bus import BusError
+
+    keys = Keys(run)
+    # Started by hand, an agent may come up before the world listens: retry for a while.
+    deadline = time.monotonic() + wait
+    while True:
+        try:
+            session = open_session(conf)
+            break
+        except BusError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+    node = None
+    try:
+        scenario_data, run_info = fetch_params(session, keys, wait)
+        node = AgentNode(session, keys, agent_id, scenario_data, run_info, log)
+        return node.run(start_wait=max(wait, 60.0))
+    finally:
+        if node is not None:
+            node.undeclare()
+        session.close()

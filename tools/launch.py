@@ -1,0 +1,240 @@
+"""``formation launch``: the world and one process per agent, supervised.
+
+The launcher owns its children: each is started in a session of its own (so a Ctrl-C on the
+terminal reaches the launcher, which then stops them in order) and is stopped by its pid when
+the run ends, when the user interrupts, or when one of them dies. Nothing outlives it.
+
+It needs no Zenoh session itself: the world reports progress and its summary as JSON lines
+on its stdout.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import secrets
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from agent.bus import free_port, loopback
+
+STOP_GRACE = 3.0  # [s] between SIGTERM and SIGKILL
+
+
+class LaunchFailed(RuntimeError):
+    """The run did not complete; str() says which process and why."""
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    stderr_path: Path
+    agent: int | None = None
+
+    def tail(self, lines: int = 8) -> str:
+        try:
+            text = self.stderr_path.read_text(errors="replace")
+        except OSError:
+            return ""
+        return "\n".join(text.strip().splitlines()[-lines:])
+
+    def describe_exit(self) -> str:
+        rc = self.proc.returncode
+        if rc is not None and rc < 0:
+            try:
+                how = f"was killed by {signal.Signals(-rc).name}"
+            except ValueError:
+                how = f"was killed by signal {-rc}"
+        else:
+            how = f"exited with status {rc}"
+        tail = self.tail()
+        return f"{self.name} (pid {self.proc.pid}) {how}" + (
+            f"; its stderr ends with:\n{_indent(tail)}" if tail else "")
+
+
+def _indent(text: str) -> str:
+    return "\n".join("    " + line for line in text.splitlines())
+
+
+@dataclass
+class Launch:
+    config: str
+    overrides: Sequence[str] = ()
+    method: str | None = None
+    mode: str = "lockstep"
+    save: str | None = None
+    progress: bool = True
+    start_timeout: float = 60.0
+    run: str = ""
+    children: list[Child] = field(default_factory=list)
+    tmpdir: tempfile.TemporaryDirectory | None = None
+
+    def _spawn(self, name: str, args: list[str], stdout=None, agent: int | None = None) -> Child:
+        assert self.tmpdir is not None
+        err_path = Path(self.tmpdir.name) / f"{name.replace(' ', '-')}.stderr"
+        err = open(err_path, "wb")  # noqa: SIM115 - the child owns it; closed below
+        try:
+            proc = subprocess.Popen(
+                [sys.executable, *args], stdout=stdout, stderr=err, stdin=subprocess.DEVNULL,
+                start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        finally:
+            err.close()
+        child = Child(name, proc, err_path, agent)
+        self.children.append(child)
+        return child
+
+    def start_world(self, name: str) -> tuple[Child, str]:
+        self.tmpdir = tempfile.TemporaryDirectory(prefix="formation-launch-")
+        self.run = f"{name}-{secrets.token_hex(4)}"
+        endpoint = loopback(free_port())
+        world_args = ["-m", "world", self.config, "--run", self.run, "--listen", endpoint,
+                      "--mode", self.mode, "--events",
+                      "--start-timeout", str(self.start_timeout)]
+        for o in self.overrides:
+            world_args += ["--set", o]
+        if self.method:
+            world_args += ["--method", self.method]
+        if self.save:
+            world_args += ["--save", self.save]
+        return self._spawn("world", world_args, stdout=subprocess.PIPE), endpoint
+
+    def start_agents(self, ids: Sequence[int], endpoint: str) -> None:
+        for a in ids:
+            self._spawn(f"agent {a}", ["-m", "agent", "--run", self.run, "--id", str(a),
+                                       "--connect", endpoint,
+                                       "--wait", str(self.start_timeout)], agent=a)
+
+    def stop_all(self) -> None:
+        """SIGTERM every child still running, by pid; SIGKILL those that do not exit."""
+        for c in self.children:
+            if c.proc.poll() is None:
+                _signal(c.proc, signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE
+        for c in self.children:
+            try:
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                _signal(c.proc, signal.SIGKILL)
+                c.proc.wait()
+        for c in self.children:
+            if c.proc.stdout is not None:
+                c.proc.stdout.close()
+
+    def close(self) -> None:
+        self.stop_all()
+        if self.tmpdir is not None:
+            self.tmpdir.cleanup()
+
+
+def _signal(proc: subprocess.Popen, sig: int) -> None:
+    try:
+        os.kill(proc.pid, sig)
+    except ProcessLookupError:
+        pass
+
+
+def _reader(stream, out: queue.Queue) -> None:
+    for line in stream:
+        out.put(line)
+    out.put(None)
+
+
+def launch(config: str, *, ids: Sequence[int], name: str, overrides: Sequence[str] = (),
+           method: str | None = None, mode: str = "lockstep", save: str | None = None,
+           show_progress: bool = True, start_timeout: float = 60.0) -> dict:
+    """Run a scenario as N + 1 processes and return the world's summary."""
+    job = Launch(config, overrides, method, mode, save, show_progress, start_timeout)
+    progress = _Progress(enabled=show_progress)
+    try:
+        world, endpoint = job.start_world(name)
+        lines: queue.Queue = queue.Queue()
+        threading.Thread(target=_reader, args=(world.proc.stdout, lines), daemon=True).start()
+        summary = None
+        reported_dead: set[int] = set()
+        while True:
+            try:
+                line = lines.get(timeout=0.1)
+            except queue.Empty:
+                line = ""
+            if line is None:  # the world closed its stdout: it is exiting
+                world.proc.wait()
+                break
+            if line:
+                try:
+                    ev = json.loads(line)
+                except ValueError:
+                    continue
+                if ev.get("event") == "progress":
+                    progress.show(ev)
+                elif ev.get("event") == "listening":
+                    job.start_agents(ids, endpoint)  # only now: they connect to the world
+                elif ev.get("event") == "done":
+                    summary = ev["summary"]
+                elif ev.get("event") == "error":
+                    progress.clear()
+            for c in job.children:
+                if c.agent is None or c.proc.poll() is None or c.proc.returncode == 0:
+                    continue
+                if mode == "lockstep":
+                    progress.clear()
+                    raise LaunchFailed(c.describe_exit())
+                if c.agent not in reported_dead:
+                    reported_dead.add(c.agent)
+                    progress.clear()
+                    print(f"formation: warning: {c.describe_exit()}; the world integrates it "
+                          "with zero input from now on", file=sys.stderr)
+        progress.clear()
+        if world.proc.returncode != 0 or summary is None:
+            # an agent's death is the usual cause: name it rather than the world
+            for c in job.children:
+                if c.agent is not None and c.proc.poll() is not None and c.proc.returncode != 0:
+                    raise LaunchFailed(c.describe_exit())
+            raise LaunchFailed(world.describe_exit())
+        # The agents exit on the world's "done"; give them a moment before stopping them.
+        deadline = time.monotonic() + 5.0
+        for c in job.children:
+            try:
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        summary["processes"] = {"world": world.proc.pid,
+                                "agents": {str(c.agent): c.proc.pid for c in job.children
+                                           if c.agent is not None}}
+        return summary
+    finally:
+        progress.clear()
+        job.close()
+
+
+class _Progress:
+    """One status line on stderr, redrawn in place, when stderr is a terminal."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled and sys.stderr.isatty()
+        self.drawn = False
+
+    def show(self, ev: dict) -> None:
+        if not self.enabled:
+            return
+        dmin = ev.get("min_distance")
+        text = (f"t = {ev['t']:7.2f} s  step {ev['step']}/{ev['steps']}  "
+                f"{ev['rtf']:5.1f}x real time  min distance "
+                + ("-" if dmin is None else f"{dmin:.3f} m"))
+        if "missed_deadline" in ev:
+            text += f"  missed deadlines {ev['missed_deadline']}"
+        print("\r" + text + "\x1b[K", end="", file=sys.stderr, flush=True)
+        self.drawn = True
+
+    def clear(self) -> None:
+        if self.drawn:
+            print("\r\x1b[K", end="", file=sys.stderr, flush=True)
+            self.drawn = False
