@@ -208,6 +208,8 @@ class AgentNode:
         if tag == "world":
             self.world_alive = data
             if not data and self.step >= 0:
+                if self.step == self.sc.steps - 1 and self.waiting is None:
+                    return 0  # the world finished; its "done" may have been overtaken
                 raise AgentError(f"the world left the run at step {self.step}")
             return None
         if tag == "status":

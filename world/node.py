@@ -149,6 +149,12 @@ class WorldNode:
 
     # --- the run --------------------------------------------------------------------------
 
+    def wait_for_agents_to_leave(self, timeout: float) -> None:
+        """After "done": let the agents close their sessions before ours goes away."""
+        deadline = time.monotonic() + timeout
+        while self.alive and time.monotonic() < deadline:
+            self.poll(0.05, lambda msg: None)
+
     def wait_for_agents(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
         expected = set(self.ids)
@@ -312,6 +318,7 @@ def run_world(sc: Scenario, run: str, conf: zenoh.Config, *, mode: str = "lockst
         if save:
             traj.save(save)
         node.publish_status("done", sc.steps, {"min_distance": summary["min_distance"]})
+        node.wait_for_agents_to_leave(timeout=3.0)
         report({"event": "done", "summary": summary})
         return 0, summary
     finally:
