@@ -1,0 +1,235 @@
+"""The distributed runtime with real processes and real Zenoh sessions on loopback (issue 3).
+
+Each test starts ``formation launch`` (or the world and agents by hand), waits for readiness
+through /proc and through the world's status on Zenoh, and stops every process it started by
+its pid.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from world import scenario, simulator
+from world.trajectory import Trajectory
+
+from . import procs
+from .conftest import TEN, TWO, run_formation
+
+LATENCY = [
+    "latency.seed=7",
+    "latency.sense.delay=0.02", "latency.sense.jitter=0.01", "latency.sense.loss=0.05",
+    "latency.peer.delay=0.05", "latency.peer.jitter=0.03", "latency.peer.loss=0.1",
+    "latency.actuate.delay=0.01", "latency.actuate.jitter=0.02", "latency.actuate.loss=0.05",
+]
+
+
+def sets(overrides):
+    out = []
+    for o in overrides:
+        out += ["--set", o]
+    return out
+
+
+def launch_and_compare(config, overrides, tmp_path, name="run"):
+    saved = tmp_path / f"{name}.npz"
+    r = run_formation("launch", config, *sets(overrides), "--save", saved, "--json",
+                      timeout=600)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    sc = scenario.load(config, overrides)
+    reference = simulator.simulate(sc)
+    distributed = Trajectory.load(saved)
+    assert distributed.same_as(reference), "distributed run differs from the reference"
+    assert np.array_equal(distributed.active, reference.active)
+    assert np.array_equal(distributed.amax, reference.amax)
+    assert np.array_equal(distributed.beta, reference.beta)
+    return summary, reference
+
+
+@pytest.mark.parametrize("config", [TWO, TEN], ids=["two", "ten"])
+def test_lockstep_is_bit_identical_to_the_reference(config, tmp_path):
+    summary, _ = launch_and_compare(config, [], tmp_path)
+    assert summary["mode"] == "lockstep" and summary["collisions"] == []
+    assert summary["converged"]
+
+
+@pytest.mark.parametrize("config", [TWO, TEN], ids=["two", "ten"])
+def test_lockstep_with_latency_is_bit_identical(config, tmp_path):
+    summary, reference = launch_and_compare(config, LATENCY, tmp_path)
+    lost = summary["messages_lost"]
+    assert lost["sense"] > 0 and lost["peer"] > 0 and lost["actuate"] > 0
+    # the latency really changed the run, so the comparison above could have failed
+    plain = simulator.simulate(scenario.load(config))
+    assert not plain.same_as(reference)
+
+
+def test_each_agent_is_its_own_process_fed_only_by_zenoh(tmp_path):
+    launcher = procs.start("launch", TEN, "--set", "scenario.duration=20", "--json")
+    try:
+        found = procs.run_processes(launcher, 10)
+        pids = {found["world"], *found["agents"].values()}
+        assert len(pids) == 11  # N + 1 distinct processes
+        for a, pid in found["agents"].items():
+            args = procs.cmdline(pid)
+            # an agent gets nothing but the run id, its id and where to connect: it learns the
+            # scenario from the world over Zenoh, and its peers from liveliness
+            assert args[args.index("-m") + 1:] == [
+                "agent", "--run", found["run"], "--id", str(a), "--connect", found["endpoint"],
+                "--wait", "60.0"]
+            assert not any(arg.endswith(".toml") for arg in args)
+        assert found["endpoint"].startswith("tcp/127.0.0.1:")
+        out, err = launcher.communicate(timeout=300)
+        assert launcher.returncode == 0, err
+        summary = json.loads(out)
+        assert summary["processes"]["world"] == found["world"]
+        assert {int(k): v for k, v in summary["processes"]["agents"].items()} == found["agents"]
+        assert not any(procs.alive(p) for p in pids)
+    finally:
+        procs.stop(launcher)
+
+
+def test_two_launches_at_once_are_independent(tmp_path):
+    a = procs.start("launch", TWO, "--save", tmp_path / "a.npz", "--json")
+    b = procs.start("launch", TWO, "--method", "rpa", "--save", tmp_path / "b.npz", "--json")
+    try:
+        out_a, err_a = a.communicate(timeout=300)
+        out_b, err_b = b.communicate(timeout=300)
+    finally:
+        procs.stop(a)
+        procs.stop(b)
+    assert a.returncode == 0, err_a
+    assert b.returncode == 0, err_b
+    assert json.loads(out_a)["run"] != json.loads(out_b)["run"]
+    ref_a = simulator.simulate(scenario.load(TWO))
+    ref_b = simulator.simulate(scenario.load(TWO, method="rpa"))
+    assert Trajectory.load(tmp_path / "a.npz").same_as(ref_a)
+    assert Trajectory.load(tmp_path / "b.npz").same_as(ref_b)
+    assert json.loads(out_a)["converged"] and not json.loads(out_b)["converged"]
+
+
+def test_sigkill_of_an_agent_ends_a_lockstep_run():
+    launcher = procs.start("launch", TEN, "--json")
+    try:
+        found = procs.run_processes(launcher, 10)
+        procs.wait_running(found["endpoint"], found["run"], min_step=50)
+        os.kill(found["agents"][3], signal.SIGKILL)
+        killed = time.monotonic()
+        out, err = launcher.communicate(timeout=30)
+        elapsed = time.monotonic() - killed
+    finally:
+        procs.stop(launcher)
+    assert launcher.returncode == 1
+    assert elapsed < 10, elapsed
+    assert "agent 3" in err and "SIGKILL" in err, err
+    assert "Traceback" not in err
+    assert out == ""
+    every = [found["world"], *found["agents"].values()]
+    assert not any(procs.alive(p) for p in every)
+
+
+def test_ctrl_c_of_the_launcher_stops_everything():
+    launcher = procs.start("launch", TEN, "--json")
+    try:
+        found = procs.run_processes(launcher, 10)
+        procs.wait_running(found["endpoint"], found["run"], min_step=20)
+        os.kill(launcher.pid, signal.SIGINT)
+        sent = time.monotonic()
+        launcher.communicate(timeout=30)
+        every = [found["world"], *found["agents"].values()]
+        procs.wait_for(lambda: not any(procs.alive(p) for p in every), 5.0,
+                       "every child to exit")
+        elapsed = time.monotonic() - sent
+    finally:
+        procs.stop(launcher)
+    assert launcher.returncode == 130
+    assert elapsed < 5, elapsed
+
+
+def test_agents_exit_by_themselves_when_the_world_dies(tmp_path):
+    from agent.bus import free_port, loopback
+
+    endpoint = loopback(free_port())
+    run = "orphans"
+    world = procs.start_module("world", TWO, "--run", run, "--listen", endpoint)
+    agents = [procs.start_module("agent", "--run", run, "--id", str(a), "--connect", endpoint)
+              for a in (1, 2)]
+    try:
+        procs.wait_running(endpoint, run, min_step=10)
+        os.kill(world.pid, signal.SIGKILL)
+        world.communicate(timeout=10)
+        for ag in agents:
+            _, err = ag.communicate(timeout=10)
+            assert ag.returncode == 1
+            assert "the world left the run" in err, err
+    finally:
+        for p in [world, *agents]:
+            procs.stop(p)
+
+
+def test_realtime_ten_agents_at_100_hz_reports_deadlines():
+    r = run_formation("launch", TEN, "--mode", "realtime", "--set", "scenario.duration=5",
+                      "--json", timeout=120)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["mode"] == "realtime" and s["steps"] == 500 and s["dt"] == 0.01
+    rt = s["realtime"]
+    assert set(rt) == {"missed_deadline", "late_commands", "overruns", "dead_agents"}
+    assert 0 <= rt["missed_deadline"] <= 500 * 10
+    assert rt["dead_agents"] == {}
+    # it ran on the wall clock: 5 s of sim time cannot take much less than 5 s
+    assert s["wall_time"] >= 4.9
+
+
+def test_realtime_run_goes_on_without_a_dead_agent():
+    launcher = procs.start("launch", TWO, "--mode", "realtime", "--set", "scenario.duration=6",
+                           "--json")
+    try:
+        found = procs.run_processes(launcher, 2)
+        procs.wait_running(found["endpoint"], found["run"], min_step=100)
+        os.kill(found["agents"][2], signal.SIGKILL)
+        out, err = launcher.communicate(timeout=60)
+    finally:
+        procs.stop(launcher)
+    assert launcher.returncode == 0, err
+    assert "agent 2" in err and "zero input" in err
+    s = json.loads(out)
+    assert s["steps"] == 600
+    assert list(s["realtime"]["dead_agents"]) == ["2"]
+    assert s["realtime"]["dead_agents"]["2"] >= 100
+
+
+def test_garbage_on_the_run_keys_changes_nothing(tmp_path):
+    import zenoh
+
+    from agent.protocol import Keys
+
+    saved = tmp_path / "g.npz"
+    launcher = procs.start("launch", TWO, "--save", saved, "--json")
+    try:
+        found = procs.run_processes(launcher, 2)
+        keys = Keys(found["run"])
+        garbage = [b"", b"\x00", b"FL\x01\x03" + b"\xff" * 7, b"FL\x09\x01" + b"\x00" * 48,
+                   b"not a message at all", b"FL\x01\x04" + b"\x00" * 80,
+                   json.dumps({"state": "done"}).encode()]
+        targets = [keys.beacon(1), keys.beacon(2), keys.beacon(99), keys.beacon("x"),
+                   keys.cmd(1), keys.cmd(2), keys.sense(1), keys.sense(2), keys.status]
+        with zenoh.open(procs.client_config(found["endpoint"])) as session:
+            procs.wait_running(found["endpoint"], found["run"], min_step=1)
+            for _ in range(3):
+                for key in targets:
+                    for payload in garbage:
+                        session.put(key, payload)
+                time.sleep(0.05)
+        out, err = launcher.communicate(timeout=120)
+    finally:
+        procs.stop(launcher)
+    assert launcher.returncode == 0, err
+    summary = json.loads(out)
+    assert summary["malformed_messages"] > 0  # the world saw the garbage and counted it
+    assert Trajectory.load(saved).same_as(simulator.simulate(scenario.load(TWO)))
