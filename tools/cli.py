@@ -201,9 +201,23 @@ def format_summary(s: dict[str, Any]) -> str:
                  f"{s['amax_active_time']:.2f} s")
     lines.append(f"  max speed         {s['max_speed']:.4f} m/s")
     lines.append(f"  on/off switches   {s['rvf_switches']} (delta_ij, each agent's view)")
-    for key in ("messages_lost",):
-        if s.get(key) and any(s[key].values()):
-            lines.append("  messages lost     " + ", ".join(f"{k} {v}" for k, v in s[key].items()))
+    if s.get("messages_lost") and any(s["messages_lost"].values()):
+        lines.append("  messages lost     " + ", ".join(
+            f"{k} {v}" for k, v in s["messages_lost"].items()) + " (emulated loss)")
+    if "mode" in s:
+        lines.append(f"  run               {s['run']}, {s['mode']}, {s['wall_time']:.1f} s of "
+                     f"wall-clock time ({s['duration'] / max(s['wall_time'], 1e-9):.2f}x real "
+                     "time)")
+    rt = s.get("realtime")
+    if rt:
+        lines.append(f"  deadlines         {rt['missed_deadline']} agent-steps missed their "
+                     f"deadline, {rt['late_commands']} late commands, {rt['overruns']} "
+                     "overruns of the world's own clock")
+        for a, k in rt["dead_agents"].items():
+            lines.append(f"  dead agent        agent {a} left at step {k}; integrated with zero "
+                         "input from then on")
+    if s.get("malformed_messages"):
+        lines.append(f"  malformed         {s['malformed_messages']} messages ignored")
     if s.get("plots"):
         lines.append(f"  figures           {len(s['plots'])} written to "
                      f"{_common_dir(s['plots'])}")

@@ -215,7 +215,10 @@ class WorldNode:
                 for a in self.gone:
                     rt.dead_agents.setdefault(a, k)
                 for i, a in enumerate(self.ids):
-                    if arrived[i].upto < k and a not in rt.dead_agents:
+                    # agents skip stale steps in realtime, so look at the newest, not at
+                    # contiguity
+                    newest = latest_cmd[i].step if latest_cmd[i] is not None else -1
+                    if newest < k and a not in rt.dead_agents:
                         rt.missed_deadline += 1
                     if latest_cmd[i] is not None and latest_cmd[i].step < k:
                         self._record_terms(traj, i, k, latest_cmd[i])
