@@ -1,0 +1,111 @@
+"""The wire protocol: every message round-trips exactly, and garbage is refused cleanly."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from agent import protocol
+from agent.protocol import (
+    BeaconMsg,
+    CommandMsg,
+    Hello,
+    Keys,
+    ProtocolError,
+    Sense,
+    Status,
+)
+
+TRICKY = (0.1, -0.0, 5e-324, 1.7976931348623157e308, -1 / 3, math.pi)
+
+MESSAGES = [
+    (Sense(3, 17, 0.17, (0.1, -0.0), (5e-324, 1.7976931348623157e308)), 4 + 52),
+    (Hello(9), 4 + 4),
+    (BeaconMsg(2, 5, 4, (-1 / 3, math.pi), (0.0, 2.5)), 4 + 52),
+    (BeaconMsg(2, 5, -1, (3.0, 0.0), (0.0, 0.0)), 4 + 52),
+    (CommandMsg(1, 99, (2.0, -1.5), (0.3, 0.4), (1.7, -1.9), True, (2, 7, 10)), 4 + 63 + 12),
+    (CommandMsg(4, 0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), False, ()), 4 + 63),
+    (Status("running", 12, {"t": 0.12, "min_distance": 0.8557799216932837}), None),
+    (Status("error", 3, {"error": "agent 3 left"}), None),
+]
+
+
+@pytest.mark.parametrize("msg, size", MESSAGES, ids=lambda m: type(m).__name__)
+def test_round_trip_is_exact(msg, size):
+    data = msg.encode()
+    assert data[:4] == b"FL" + bytes([protocol.VERSION, protocol.kind_of(data)])
+    if size is not None:
+        assert len(data) == size  # the sizes docs/protocol.md states
+    back = type(msg).decode(data)
+    assert back == msg
+    # bit-exact floats, including -0.0 and subnormals
+    for a, b in zip(_floats(msg), _floats(back), strict=True):
+        assert struct.pack("<d", a) == struct.pack("<d", b)
+
+
+def _floats(msg):
+    out = []
+    for v in vars(msg).values():
+        if isinstance(v, float):
+            out.append(v)
+        elif isinstance(v, tuple):
+            out.extend(x for x in v if isinstance(x, float))
+    return out
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@given(st.integers(0, 2**32 - 1), st.integers(-1, 2**62), finite, finite, finite, finite)
+def test_beacon_round_trip_property(agent, step, x, y, vx, vy):
+    msg = BeaconMsg(agent, max(step, 0), step, (x, y), (vx, vy))
+    assert BeaconMsg.decode(msg.encode()) == msg
+
+
+@pytest.mark.parametrize("payload", [
+    b"", b"F", b"FL\x01", b"XX\x01\x01" + b"\x00" * 52, b"FL\x02\x01" + b"\x00" * 52,
+    b"FL\x01\x01" + b"\x00" * 51, b"FL\x01\x01" + b"\x00" * 53, b"FL\x01\x03" + b"\x00" * 52,
+])
+def test_bad_sense_payloads_raise_protocol_error(payload):
+    with pytest.raises(ProtocolError):
+        Sense.decode(payload)
+
+
+def test_bad_command_and_status_payloads():
+    good = CommandMsg(1, 2, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), False, (3,)).encode()
+    for bad in (good[:-1], good + b"\x00", good[:-6] + b"\x05" + good[-5:]):
+        with pytest.raises(ProtocolError):
+            CommandMsg.decode(bad)
+    for bad in (b"FL\x01\x05{", b"FL\x01\x05" + b'{"state": "weird", "step": 1, "info": {}}',
+                b"FL\x01\x05" + b"\xff\xfe"):
+        with pytest.raises(ProtocolError):
+            Status.decode(bad)
+
+
+def test_keys_are_under_the_run():
+    k = Keys("demo-1")
+    assert k.sense(3) == "formation/demo-1/sense/3"
+    assert k.beacon("*") == "formation/demo-1/beacon/*"
+    assert k.cmd(10) == "formation/demo-1/cmd/10"
+    assert k.agent_alive(2) == "formation/demo-1/alive/agent/2"
+    assert k.agent_ready(2) == "formation/demo-1/ready/agent/2"
+    assert k.world_alive == "formation/demo-1/alive/world"
+    assert protocol.agent_of(k.beacon(12)) == 12
+    with pytest.raises(ProtocolError):
+        protocol.agent_of(k.status)
+    for bad in ("a/b", "", "x*", "sp ace"):
+        with pytest.raises(ProtocolError):
+            Keys(bad)
+
+
+def test_params_round_trip_and_version_check():
+    data = protocol.encode_params({"scenario": {"dt": 0.1}}, {"mode": "lockstep"})
+    assert protocol.decode_params(data) == ({"scenario": {"dt": 0.1}}, {"mode": "lockstep"})
+    with pytest.raises(ProtocolError):
+        protocol.decode_params(b'{"version": 99, "scenario": {}, "run": {}}')
+    with pytest.raises(ProtocolError):
+        protocol.decode_params(b"garbage")
