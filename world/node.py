@@ -197,7 +197,8 @@ class WorldNode:
 
         t_wall0 = time.monotonic()
         next_report = t_wall0
-        dmin = [float("inf")]
+        dmin: float | None = None  # min distance so far, for progress reports
+        reported = 0  # states up to this index are in dmin
         for k in range(steps):
             self.current_step = k
             zl, vl = z.tolist(), v.tolist()
@@ -233,12 +234,13 @@ class WorldNode:
             traj.z[k + 1], traj.v[k + 1] = z, v
             now = time.monotonic()
             if now >= next_report or k + 1 == steps:
-                dist = metrics.pairwise_distances(traj.z[: k + 2])
+                dist = metrics.pairwise_distances(traj.z[reported: k + 2])
+                reported = k + 2
                 if dist.size:
-                    dmin[0] = min(dmin[0], float(dist.min()))
+                    dmin = float(dist.min()) if dmin is None else min(dmin, float(dist.min()))
                 info = {"step": k + 1, "steps": steps, "t": (k + 1) * dt,
                         "rtf": (k + 1) * dt / max(now - t_wall0, 1e-9),
-                        "min_distance": dmin[0] if dist.size else None}
+                        "min_distance": dmin}
                 if self.mode == "realtime":
                     info["missed_deadline"] = rt.missed_deadline
                 self.report({"event": "progress", **info})

@@ -1,0 +1,639 @@
+"""Lockstep distributed speed for 2 to 50 agent processes, with Zenoh and simulator baselines.
+
+Run from the repository root (it takes about 5 minutes; --quick about 1):
+
+    python bench/bench_distributed.py [--quick] [--env KEY=VALUE ...]
+
+For each scenario it runs ``formation launch CONFIG --json`` (the world and one process per
+agent, lockstep, over Zenoh on 127.0.0.1) and reports:
+
+- steps, the stepping loop's wall time (the summary's "wall_time", start-up excluded),
+  steps/s, the real-time factor (sim seconds / loop seconds) and ms per step;
+- start-up: the launch's whole wall time minus the loop (so it includes shutting down);
+- CPU per step over the loop, world and agents apart (from /proc/<pid>/stat, read when the
+  launcher's progress line reports a step; the launcher's stderr is a pseudo-terminal so that
+  it draws that line), and the CPU per delivered message;
+- memory per agent process: peak resident set (VmRSS sampled every 0.1 s from
+  /proc/<pid>/status of the launcher's children while the run goes), mean and max in MB.
+
+In the same run, for comparison:
+
+- the raw Zenoh round trip between two Python processes on loopback: an echo process (a
+  peer listening on tcp/127.0.0.1) and a ping process (a client), express publishers, 64-byte
+  payload, p50/p99 over 2000 round trips after a warm-up, and the CPU each side spends per
+  round trip (a round trip is one send and one receive in each process);
+- the reference simulator (``world.simulator.simulate``, one process) on the same scenarios.
+
+Scenarios: the paper's two- and ten-agent configs with a shortened duration, and generated
+"chain" scenarios of N = 2, 10, 25, 50 agents (a line formation: edges i <-> i+1 with
+|c| = 2 m > D, agents on a grid 2.5 m apart, the paper's controller with epsilon = 29),
+written as TOML to a temporary directory. The chain rows compare like with like across N.
+
+Every Zenoh session here disables multicast scouting and uses tcp/127.0.0.1 endpoints only
+(agent.bus.make_config). Every process started is stopped by its pid.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import pty
+import queue
+import re
+import resource
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+TICK = os.sysconf("SC_CLK_TCK")
+PAGE_MB = 1.0 / 1024  # VmRSS is in kB
+PAYLOAD = 64
+LEFTOVERS: list[str] = []  # processes a launcher left running (killed by pid, reported)
+
+# --------------------------------------------------------------------------------------------
+# The Zenoh round trip: two roles of this same script, each in a process of its own.
+
+
+def role_echo(endpoint: str) -> int:
+    """A listening peer that sends every ping back; "S" makes it report its CPU and exit."""
+    import zenoh
+
+    from agent.bus import make_config
+
+    session = zenoh.open(make_config("peer", listen=[endpoint]))
+    pub = session.declare_publisher("bench/rtt/pong", express=True)
+    state = {"t0": time.process_time(), "n": 0}
+    done = threading.Event()
+
+    def on_ping(sample) -> None:
+        data = sample.payload.to_bytes()
+        tag = data[:1]
+        if tag == b"M":  # start of the timed part: reset the counters
+            state["t0"], state["n"] = time.process_time(), 0
+        elif tag == b"S":
+            info = {"cpu": time.process_time() - state["t0"], "n": state["n"]}
+            pub.put(json.dumps(info).encode())
+            done.set()
+            return
+        state["n"] += 1
+        pub.put(data)
+
+    sub = session.declare_subscriber("bench/rtt/ping", on_ping)
+    print("ready", flush=True)
+    try:
+        done.wait(timeout=300)
+        time.sleep(0.2)  # let the last reply leave before the session closes
+    finally:
+        sub.undeclare()
+        pub.undeclare()
+        session.close()
+    return 0
+
+
+def role_ping(endpoint: str, count: int, warmup: int) -> int:
+    """A client that pings the echo ``count`` times and prints the statistics as JSON."""
+    import zenoh
+
+    from agent.bus import make_config
+
+    session = zenoh.open(make_config("client", connect=[endpoint]))
+    replies: queue.SimpleQueue = queue.SimpleQueue()
+    sub = session.declare_subscriber("bench/rtt/pong",
+                                     lambda s: replies.put(s.payload.to_bytes()))
+    pub = session.declare_publisher("bench/rtt/ping", express=True)
+    payload = b"P" * PAYLOAD
+    try:
+        deadline = time.monotonic() + 30
+        while True:  # until the echo's subscription has reached us and back
+            pub.put(payload)
+            try:
+                replies.get(timeout=0.2)
+                break
+            except queue.Empty:
+                if time.monotonic() > deadline:
+                    raise RuntimeError("no echo within 30 s") from None
+        time.sleep(0.3)
+        while not replies.empty():
+            replies.get()
+        for _ in range(warmup):
+            pub.put(payload)
+            replies.get(timeout=5)
+        pub.put(b"M" + payload[1:])
+        replies.get(timeout=5)
+        rtts = []
+        cpu0 = time.process_time()
+        for _ in range(count):
+            t0 = time.perf_counter_ns()
+            pub.put(payload)
+            replies.get(timeout=5)
+            rtts.append(time.perf_counter_ns() - t0)
+        cpu = time.process_time() - cpu0
+        pub.put(b"S")
+        echo = json.loads(replies.get(timeout=5))
+    finally:
+        sub.undeclare()
+        pub.undeclare()
+        session.close()
+    rtts.sort()
+    us = [r / 1000 for r in rtts]
+    print(json.dumps({
+        "count": count, "p50_us": us[len(us) // 2], "p99_us": us[int(len(us) * 0.99)],
+        "mean_us": statistics.fmean(us), "min_us": us[0],
+        "client_cpu_us_per_rt": 1e6 * cpu / count,
+        "echo_cpu_us_per_rt": 1e6 * echo["cpu"] / max(echo["n"], 1)}))
+    return 0
+
+
+def measure_rtt(count: int, warmup: int, env: dict) -> dict:
+    from agent.bus import free_port, loopback
+
+    endpoint = loopback(free_port())
+    me = [sys.executable, str(Path(__file__).resolve())]
+    echo = subprocess.Popen([*me, "--role", "echo", "--endpoint", endpoint],
+                            stdout=subprocess.PIPE, text=True, start_new_session=True, env=env)
+    ping = None
+    try:
+        line = echo.stdout.readline()
+        if line.strip() != "ready":
+            raise RuntimeError(f"echo process did not start (it printed {line!r})")
+        ping = subprocess.Popen([*me, "--role", "ping", "--endpoint", endpoint,
+                                 "--count", str(count), "--warmup", str(warmup)],
+                                stdout=subprocess.PIPE, text=True, start_new_session=True,
+                                env=env)
+        out, _ = ping.communicate(timeout=120)
+        if ping.returncode != 0:
+            raise RuntimeError(f"ping process exited with status {ping.returncode}")
+        echo.wait(timeout=10)
+        return json.loads(out.strip().splitlines()[-1])
+    finally:
+        for p in (ping, echo):
+            if p is not None:
+                stop_pid(p)
+
+
+def stop_pid(p: subprocess.Popen, sig: int = signal.SIGTERM, grace: float = 5.0) -> None:
+    if p.poll() is not None:
+        return
+    try:
+        os.kill(p.pid, sig)
+        p.wait(timeout=grace)
+    except ProcessLookupError:
+        return
+    except subprocess.TimeoutExpired:
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait()
+
+
+# --------------------------------------------------------------------------------------------
+# Generated scenarios.
+
+
+def chain_toml(n: int, duration: float) -> str:
+    """n agents on a grid 2.5 m apart; the formation is a line, edges i <-> i+1, |c| = 2 m."""
+    cols = math.ceil(math.sqrt(n))
+    lines = [
+        "# Generated by bench/bench_distributed.py: a chain (line) formation.",
+        "[scenario]", f'name = "chain{n}"', 'method = "rvf"', "dt = 0.01",
+        f"duration = {duration}", "seed = 0", "",
+        "[controller]", "D = 1.0", "d = 0.5", "M1 = 0.9", "M2 = 2.0", "eta = 1.0",
+        "epsilon = 29.0", "a_max = 2.0", "a_max_enabled = true", "",
+    ]
+    for k in range(n):
+        row, col = divmod(k, cols)
+        lines += ["[[agents]]", f"id = {k + 1}", f"position = [{2.5 * col}, {2.5 * row}]", ""]
+    for k in range(1, n):
+        lines += ["[[edges]]", f"from = {k}", f"to = {k + 1}", "c = [2.0, 0.0]", ""]
+        lines += ["[[edges]]", f"from = {k + 1}", f"to = {k}", "c = [-2.0, 0.0]", ""]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+# Watching a launch: its children's memory and CPU from /proc.
+
+
+def children_of(pid: int) -> list[int]:
+    out: list[int] = []
+    try:
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            try:
+                out += [int(x) for x in (task / "children").read_text().split()]
+            except OSError:
+                pass
+    except OSError:
+        pass
+    return out
+
+
+def read_status(pid: int) -> dict[str, int]:
+    got = {}
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            key, _, val = line.partition(":")
+            if key in ("VmRSS", "VmHWM", "Threads"):
+                got[key] = int(val.split()[0])
+    except OSError:
+        pass
+    return got
+
+
+def read_ticks(pid: int) -> int | None:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return int(fields[11]) + int(fields[12])  # utime + stime
+
+
+def cmdline(pid: int) -> list[str]:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+    except OSError:
+        return []
+
+
+@dataclass
+class Proc:
+    pid: int
+    kind: str  # "world" or "agent"
+    args: list[str] = field(default_factory=list)
+    peak_rss_kb: int = 0
+    hwm_kb: int = 0
+    threads: int = 0
+
+
+@dataclass
+class Watch:
+    """Samples the launcher's children; snapshots their CPU when the launcher reports a step."""
+
+    launcher: int
+    procs: dict[int, Proc] = field(default_factory=dict)
+    marks: list[tuple[int, dict[str, int]]] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    stop: threading.Event = field(default_factory=threading.Event)
+
+    def discover(self) -> None:
+        for c in children_of(self.launcher):
+            if c in self.procs:
+                continue
+            args = cmdline(c)
+            if args[1:3] in (["-m", "world"], ["-m", "agent"]):
+                self.procs[c] = Proc(c, args[2], args)
+
+    def sample(self) -> None:
+        with self.lock:
+            self.discover()
+            for p in self.procs.values():
+                st = read_status(p.pid)
+                if st:
+                    p.peak_rss_kb = max(p.peak_rss_kb, st.get("VmRSS", 0))
+                    p.hwm_kb = max(p.hwm_kb, st.get("VmHWM", 0))
+                    p.threads = max(p.threads, st.get("Threads", 0))
+
+    def mark(self, step: int) -> None:
+        """CPU ticks of the launcher, the world and all agents, now, with the step the
+        launcher just reported (kept only if every process is still there)."""
+        with self.lock:
+            self.discover()
+            ticks = {"world": 0, "agent": 0, "launcher": read_ticks(self.launcher) or 0}
+            for p in self.procs.values():
+                t = read_ticks(p.pid)
+                if t is None:
+                    return  # shutting down
+                ticks[p.kind] += t
+            self.marks.append((step, ticks))
+
+    def run(self) -> None:
+        while not self.stop.wait(0.1):
+            self.sample()
+
+
+PROGRESS_RE = re.compile(r"step (\d+)/(\d+)")
+
+
+def read_pty(fd: int, watch: Watch, lines: list[str]) -> None:
+    """The launcher's stderr: progress lines (redrawn with \\r) and anything else it says."""
+    buf = b""
+    while True:
+        try:
+            data = os.read(fd, 4096)
+        except OSError:
+            break
+        if not data:
+            break
+        buf += data
+        parts = re.split(rb"[\r\n]", buf)
+        buf = parts.pop()
+        for raw in parts:
+            text = raw.decode(errors="replace").replace("\x1b[K", "").strip()
+            if not text:
+                continue
+            m = PROGRESS_RE.search(text)
+            if m:
+                watch.mark(int(m.group(1)))
+            else:
+                lines.append(text)
+
+
+def formation_cmd() -> list[str]:
+    exe = Path(sys.executable).parent / "formation"
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("formation")
+    return [found] if found else [sys.executable, "-m", "tools"]
+
+
+@dataclass
+class RunResult:
+    label: str
+    n: int
+    steps: int
+    duration: float
+    loop_s: float
+    launch_s: float
+    cpu_world_ms: float | None  # per step, over the loop
+    cpu_agents_ms: float | None
+    cpu_launcher_ms: float | None
+    marks: int  # progress reports the CPU figures are fitted over
+    rss_mean_mb: float
+    rss_max_mb: float
+    hwm_max_mb: float
+    world_rss_mb: float
+    threads: int
+    cpu_total_s: float  # every process of the launch, start-up included
+
+
+def launch_once(label: str, config: Path, overrides: list[str], env: dict,
+                timeout: float) -> RunResult:
+    cmd = [*formation_cmd(), "launch", str(config), "--json", "--start-timeout", "180"]
+    for o in overrides:
+        cmd += ["--set", o]
+    master, slave = pty.openpty()
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=slave, stdin=subprocess.DEVNULL,
+                            start_new_session=True, env=env, cwd=ROOT)
+    os.close(slave)
+    watch = Watch(proc.pid)
+    other: list[str] = []
+    reader = threading.Thread(target=read_pty, args=(master, watch, other), daemon=True)
+    sampler = threading.Thread(target=watch.run, daemon=True)
+    reader.start()
+    sampler.start()
+    try:
+        try:
+            out, _ = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise RuntimeError(f"{label}: no result within {timeout:g} s: {' '.join(cmd)}"
+                               ) from None
+        launch_s = time.perf_counter() - t0
+    finally:
+        watch.stop.set()
+        if proc.poll() is None:  # the launcher stops its children on SIGINT, not SIGTERM
+            stop_pid(proc, signal.SIGINT, grace=10.0)
+        for p in watch.procs.values():  # anything the launcher left behind, by pid
+            if cmdline(p.pid) == p.args:  # still that process (its run id is unique)
+                LEFTOVERS.append(f"{label}: {p.kind} pid {p.pid} outlived the launcher")
+                os.kill(p.pid, signal.SIGKILL)
+        sampler.join(timeout=2)
+        reader.join(timeout=2)
+        os.close(master)
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{label}: exit status {proc.returncode}: {' '.join(cmd)}\n"
+                           + "\n".join(other[-10:]))
+    summary = json.loads(out.strip().splitlines()[-1])
+    steps, loop_s = summary["steps"], summary["wall_time"]
+    # CPU per step: the slope of CPU ticks against the step the launcher reported, fitted
+    # over the loop's progress reports. The launcher may draw a report late when the CPUs
+    # are saturated; a fit over every report averages that out.
+    cpu = {}
+    marks = [m for m in watch.marks if m[0] < steps]
+    if len(marks) >= 2 and marks[-1][0] > marks[0][0]:
+        xs = [m[0] for m in marks]
+        for kind in ("world", "agent", "launcher"):
+            cpu[kind] = 1000.0 / TICK * _slope(xs, [m[1][kind] for m in marks])
+    agents = [p for p in watch.procs.values() if p.kind == "agent"]
+    world = [p for p in watch.procs.values() if p.kind == "world"]
+    if len(agents) != summary["agents"]:
+        raise RuntimeError(f"{label}: saw {len(agents)} agent processes, expected "
+                           f"{summary['agents']}")
+    rss = [p.peak_rss_kb * PAGE_MB for p in agents]
+    return RunResult(
+        label=label, n=summary["agents"], steps=steps, duration=summary["duration"],
+        loop_s=loop_s, launch_s=launch_s, cpu_world_ms=cpu.get("world"),
+        cpu_agents_ms=cpu.get("agent"), cpu_launcher_ms=cpu.get("launcher"), marks=len(marks),
+        rss_mean_mb=statistics.fmean(rss), rss_max_mb=max(rss),
+        hwm_max_mb=max(p.hwm_kb for p in agents) * PAGE_MB,
+        world_rss_mb=world[0].peak_rss_kb * PAGE_MB if world else float("nan"),
+        threads=max(p.threads for p in agents),
+        cpu_total_s=(ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime))
+
+
+def _slope(xs: list[float], ys: list[float]) -> float:
+    mx, my = statistics.fmean(xs), statistics.fmean(ys)
+    sxx = sum((x - mx) ** 2 for x in xs)
+    return sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True)) / sxx
+
+
+def simulate_once(config: Path, overrides: list[str], repeat: int) -> float:
+    from world import scenario, simulator
+
+    sc = scenario.load(config, overrides)
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        simulator.simulate(sc)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def busy_fraction(seconds: float = 1.0) -> float:
+    """Share of all CPUs busy over ``seconds`` (anyone's work, ours included)."""
+    def read() -> tuple[int, int]:
+        vals = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+        idle = vals[3] + vals[4]
+        return sum(vals), idle
+
+    t0, i0 = read()
+    time.sleep(seconds)
+    t1, i1 = read()
+    return 1.0 - (i1 - i0) / max(t1 - t0, 1)
+
+
+def parse_durations(text: str) -> dict[int, float]:
+    out = {}
+    for part in text.split(","):
+        n, _, s = part.partition("=")
+        out[int(n)] = float(s)
+    return out
+
+
+def _fmt(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true",
+                    help="only N = 2 and 10 (the paper configs), short durations")
+    ap.add_argument("--durations", default="2=10,10=10,25=4,50=2", metavar="N=S,...",
+                    help="simulated seconds per N (default %(default)s)")
+    ap.add_argument("--no-chain", action="store_true",
+                    help="skip the generated chain scenarios for N = 2 and 10")
+    ap.add_argument("--only", default=None, metavar="N,...", help="run only these N")
+    ap.add_argument("--rtt-count", type=int, default=2000)
+    ap.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
+                    help="extra environment for the launch (the launcher passes it on to the "
+                    "world and agents), e.g. ZENOH_RUNTIME=...")
+    ap.add_argument("--timeout", type=float, default=600.0, help="per launch [s]")
+    # internal: the two ends of the round-trip measurement
+    ap.add_argument("--role", choices=("echo", "ping"), help=argparse.SUPPRESS)
+    ap.add_argument("--endpoint", help=argparse.SUPPRESS)
+    ap.add_argument("--count", type=int, default=2000, help=argparse.SUPPRESS)
+    ap.add_argument("--warmup", type=int, default=200, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+
+    if args.role == "echo":
+        return role_echo(args.endpoint)
+    if args.role == "ping":
+        return role_ping(args.endpoint, args.count, args.warmup)
+
+    import numpy as np
+
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    for kv in args.env:
+        k, sep, v = kv.partition("=")
+        if not sep:
+            ap.error(f"--env {kv}: expected KEY=VALUE")
+        env[k] = v
+
+    durations = parse_durations(args.durations)
+    if args.quick:
+        durations = {2: 3.0, 10: 3.0}
+        args.no_chain = True
+        args.rtt_count = min(args.rtt_count, 1000)
+    only = {int(x) for x in args.only.split(",")} if args.only else None
+
+    print(f"Python {platform.python_version()}, numpy {np.__version__}, eclipse-zenoh "
+          f"{metadata.version('eclipse-zenoh')}")
+    print(f"CPU: {cpu_model()}, {os.cpu_count()} logical cores; "
+          f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}")
+    print(f"machine busy before start: {100 * busy_fraction():.0f}% of all CPUs; "
+          f"load average {os.getloadavg()[0]:.2f}")
+    if args.env:
+        print("extra environment: " + " ".join(args.env))
+    print()
+
+    rtt = measure_rtt(args.rtt_count, 200, env)
+    print(f"Zenoh round trip, 2 Python processes on loopback (echo = listening peer, ping = "
+          f"client), express, {PAYLOAD} B, {rtt['count']} round trips:")
+    print(f"  p50 {rtt['p50_us']:.0f} us, p99 {rtt['p99_us']:.0f} us, mean "
+          f"{rtt['mean_us']:.0f} us, min {rtt['min_us']:.0f} us; CPU per round trip: client "
+          f"{rtt['client_cpu_us_per_rt']:.0f} us, echo {rtt['echo_cpu_us_per_rt']:.0f} us")
+    print(flush=True)
+
+    tmp = tempfile.TemporaryDirectory(prefix="bench-distributed-")
+    plan: list[tuple[str, Path, list[str]]] = []
+    paper = {2: ROOT / "configs/paper_two_agents.toml", 10: ROOT / "configs/paper_ten_agents.toml"}
+    for n, dur in sorted(durations.items()):
+        if only and n not in only:
+            continue
+        over = [f"scenario.duration={dur:g}"]
+        if n in paper:
+            plan.append((f"paper_{n}", paper[n], over))
+        if n not in paper or not args.no_chain:
+            path = Path(tmp.name) / f"chain{n}.toml"
+            path.write_text(chain_toml(n, dur))
+            plan.append((f"chain{n}", path, []))
+
+    results: list[tuple[RunResult, float]] = []
+    problems: list[str] = []
+    try:
+        for label, path, over in plan:
+            print(f"running {label} ...", file=sys.stderr, flush=True)
+            try:
+                r = launch_once(label, path, over, env, args.timeout)
+            except RuntimeError as exc:
+                problems.append(str(exc))
+                print(f"  FAILED: {exc}", file=sys.stderr, flush=True)
+                continue
+            sim = simulate_once(path, over, repeat=3 if r.n <= 25 else 1)
+            results.append((r, sim))
+    finally:
+        tmp.cleanup()
+
+    header = (f"{'scenario':<9} {'N':>3} {'steps':>5} {'loop s':>7} {'steps/s':>7} "
+              f"{'RTF':>6} {'ms/step':>8} {'start s':>7} {'CPU ms/step':>12} "
+              f"{'us/msg':>6} {'RSS MB':>11} {'sim st/s':>8} {'sim RTF':>7} {'x':>5}")
+    print(header)
+    print(f"{'':<50} {'world+agents':>12} {'':>6} {'mean/max':>11} {'':>8} {'':>7} "
+          f"{'slower':>5}")
+    print("-" * len(header))
+    for r, sim in results:
+        sps = r.steps / r.loop_s
+        rtf = r.duration / r.loop_s
+        msgs = r.n * (r.n - 1) + 2 * r.n  # beacon deliveries + senses + commands, per step
+        if r.cpu_world_ms is not None:
+            cpu = f"{r.cpu_world_ms:.1f}+{r.cpu_agents_ms:.1f}"
+            per_msg = f"{1000 * (r.cpu_world_ms + r.cpu_agents_ms) / msgs:.0f}"
+        else:
+            cpu, per_msg = "-", "-"
+        print(f"{r.label:<9} {r.n:>3} {r.steps:>5} {r.loop_s:>7.2f} {sps:>7.0f} "
+              f"{rtf:>6.2f} {1000 * r.loop_s / r.steps:>8.2f} "
+              f"{r.launch_s - r.loop_s:>7.1f} {cpu:>12} {per_msg:>6} "
+              f"{r.rss_mean_mb:>5.1f}/{r.rss_max_mb:<5.1f} {r.steps / sim:>8.0f} "
+              f"{r.duration / sim:>7.1f} {r.loop_s / sim:>5.0f}")
+    print()
+    print("RTF: real-time factor, simulated seconds per wall-clock second of the stepping loop.")
+    print("start s: launch wall time minus loop wall time (start-up and shutdown).")
+    print("CPU ms/step: CPU time of the world and of all agents together per step, over the "
+          "loop.")
+    print("us/msg: that CPU divided by the messages delivered per step, N(N-1) beacons + N "
+          "senses + N commands.")
+    print("RSS: peak VmRSS per agent process (sampled every 0.1 s), mean/max.")
+    print("sim: the reference simulator on the same scenario (one process, no messages); "
+          "x slower: loop time / simulator time.")
+    print()
+    for r, _ in results:
+        print(f"{r.label}: world peak RSS {r.world_rss_mb:.1f} MB; agent VmHWM max "
+              f"{r.hwm_max_mb:.1f} MB; {r.threads} threads per agent process; launcher CPU "
+              f"{_fmt(r.cpu_launcher_ms)} ms/step; CPU fitted over {r.marks} progress "
+              f"reports; CPU of every process of the launch {r.cpu_total_s:.1f} s (start-up "
+              f"included) in {r.launch_s:.1f} s")
+    problems += LEFTOVERS
+    if problems:
+        print()
+        print("PROBLEMS:")
+        for p in problems:
+            print("  " + p)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
