@@ -136,6 +136,7 @@ class AgentNode:
         d = self.declared
         d.append(s.declare_subscriber(k.sense(self.id), self._on_sample("sense")))
         d.append(s.declare_subscriber(k.beacon("*"), self._on_sample("beacon")))
+        d.append(s.declare_subscriber(k.hello("*"), self._on_sample("hello")))
         d.append(s.declare_subscriber(k.status, self._on_sample("status")))
         d.append(s.liveliness().declare_subscriber(k.world_alive, self._on_live("world"),
                                                    history=True))
@@ -148,7 +149,8 @@ class AgentNode:
                                                congestion_control=CongestionControl.BLOCK)
         self.cmd_pub = s.declare_publisher(k.cmd(self.id), express=True,
                                                congestion_control=CongestionControl.BLOCK)
-        d += [self.beacon_pub, self.cmd_pub]
+        self.hello_pub = s.declare_publisher(k.hello(self.id))
+        d += [self.beacon_pub, self.cmd_pub, self.hello_pub]
         # Presence: declared only now that every subscription is in place.
         d.append(s.liveliness().declare_token(k.agent_alive(self.id)))
 
@@ -171,7 +173,7 @@ class AgentNode:
             now = time.monotonic()
             if self.step < 0:
                 if now >= next_hello:
-                    self.beacon_pub.put(Hello(self.id).encode())
+                    self.hello_pub.put(Hello(self.id).encode())
                     next_hello = now + HELLO_PERIOD
                 if ready_token is None and self.hello_from >= set(self.peers):
                     ready_token = self.session.liveliness().declare_token(
@@ -200,6 +202,9 @@ class AgentNode:
             return self.on_sense(data)
         if tag == "beacon":
             self.on_beacon(key, data)
+            return None
+        if tag == "hello":
+            self.on_hello(key, data)
             return None
         if tag == "peer":
             try:
@@ -234,16 +239,20 @@ class AgentNode:
         if self.malformed <= 5:
             self.log(f"agent {self.id}: ignored a malformed {what} on {key}")
 
+    def on_hello(self, key: str, data: bytes) -> None:
+        try:
+            sender = protocol.agent_of(key)
+            if Hello.decode(data).agent != sender:
+                raise ProtocolError("hello from another agent's key")
+        except ProtocolError:
+            self._malformed(key, "hello")
+            return
+        if sender in self.heard_from:
+            self.hello_from.add(sender)
+
     def on_beacon(self, key: str, data: bytes) -> None:
         try:
             sender = protocol.agent_of(key)
-            kind = protocol.kind_of(data)
-            if kind == protocol.HELLO:
-                if Hello.decode(data).agent != sender:
-                    raise ProtocolError("hello from another agent's key")
-                if sender in self.heard_from:
-                    self.hello_from.add(sender)
-                return
             msg = BeaconMsg.decode(data)
             if msg.agent != sender or msg.step < 0:
                 raise ProtocolError("beacon does not match its key")

@@ -65,11 +65,18 @@ class Keys:
     def sense(self, agent: int | str) -> str:
         return f"{self.prefix}/sense/{agent}"
 
+    def hello(self, agent: int | str) -> str:
+        return f"{self.prefix}/hello/{agent}"
+
     def beacon(self, agent: int | str) -> str:
         return f"{self.prefix}/beacon/{agent}"
 
     def cmd(self, agent: int | str) -> str:
         return f"{self.prefix}/cmd/{agent}"
+
+    @property
+    def state(self) -> str:
+        return f"{self.prefix}/state"
 
     @property
     def status(self) -> str:
@@ -91,7 +98,7 @@ def agent_of(key: str) -> int:
 # --------------------------------------------------------------------------------------------
 # Messages.
 
-SENSE, HELLO, BEACON, COMMAND, STATUS = 1, 2, 3, 4, 5
+SENSE, HELLO, BEACON, COMMAND, STATUS, STATE = 1, 2, 3, 4, 5, 6
 _HEADER = struct.Struct("<2sBB")
 
 
@@ -235,6 +242,52 @@ class Status:
             return cls(d["state"], d["step"], dict(d["info"]))
         except (ValueError, KeyError, TypeError) as exc:
             raise ProtocolError(f"status: {exc}") from None
+
+
+@dataclass(frozen=True)
+class AgentState:
+    id: int
+    z: tuple[float, float]
+    v: tuple[float, float]
+    u: tuple[float, float]  # the input the world applies over [t, t + dt)
+
+
+@dataclass(frozen=True)
+class WorldState:
+    """World -> listeners, once per step: the true state of every agent at ``step`` and the
+    input applied from there. The last one (step = steps) has u = 0: nothing follows it."""
+
+    step: int
+    t: float
+    agents: tuple[AgentState, ...]
+
+    _S = struct.Struct("<qdH")
+    _A = struct.Struct("<I6d")
+
+    def encode(self) -> bytes:
+        parts = [self._S.pack(self.step, self.t, len(self.agents))]
+        parts += [self._A.pack(a.id, *a.z, *a.v, *a.u) for a in self.agents]
+        return _pack(STATE, b"".join(parts))
+
+    @classmethod
+    def decode(cls, payload: bytes) -> WorldState:
+        body = _unpack(payload, STATE)
+        if len(body) < cls._S.size:
+            raise ProtocolError(f"state of {len(body)} bytes is too short")
+        step, t, n = cls._S.unpack_from(body)
+        if len(body) != cls._S.size + n * cls._A.size:
+            raise ProtocolError(f"state: {len(body)} bytes do not hold {n} agents")
+        agents = []
+        for k in range(n):
+            a, zx, zy, vx, vy, ux, uy = cls._A.unpack_from(body, cls._S.size + k * cls._A.size)
+            agents.append(AgentState(a, (zx, zy), (vx, vy), (ux, uy)))
+        return cls(step, t, tuple(agents))
+
+
+def world_state(step: int, t: float, ids, z, v, u) -> WorldState:
+    """A WorldState from per-agent lists of [x, y] (as ``ndarray.tolist()`` gives them)."""
+    return WorldState(step, t, tuple(AgentState(a, tuple(z[i]), tuple(v[i]), tuple(u[i]))
+                                     for i, a in enumerate(ids)))
 
 
 def _exact(s: struct.Struct, body: bytes) -> tuple:

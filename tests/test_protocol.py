@@ -18,6 +18,8 @@ from agent.protocol import (
     ProtocolError,
     Sense,
     Status,
+    WorldState,
+    world_state,
 )
 
 TRICKY = (0.1, -0.0, 5e-324, 1.7976931348623157e308, -1 / 3, math.pi)
@@ -29,6 +31,9 @@ MESSAGES = [
     (BeaconMsg(2, 5, -1, (3.0, 0.0), (0.0, 0.0)), 4 + 52),
     (CommandMsg(1, 99, (2.0, -1.5), (0.3, 0.4), (1.7, -1.9), True, (2, 7, 10)), 4 + 63 + 12),
     (CommandMsg(4, 0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), False, ()), 4 + 63),
+    (world_state(7, 0.07, (1, 5), [[0.1, -0.0], [3.0, 2.0]], [[0.0, 1e-300], [-1.0, 0.5]],
+                 [[2.0, -2.0], [0.0, 0.0]]), 4 + 18 + 2 * 52),
+    (WorldState(0, 0.0, ()), 4 + 18),
     (Status("running", 12, {"t": 0.12, "min_distance": 0.8557799216932837}), None),
     (Status("error", 3, {"error": "agent 3 left"}), None),
 ]
@@ -53,7 +58,11 @@ def _floats(msg):
         if isinstance(v, float):
             out.append(v)
         elif isinstance(v, tuple):
-            out.extend(x for x in v if isinstance(x, float))
+            for x in v:
+                if isinstance(x, float):
+                    out.append(x)
+                elif hasattr(x, "__dataclass_fields__"):
+                    out.extend(_floats(x))
     return out
 
 
@@ -94,6 +103,8 @@ def test_keys_are_under_the_run():
     assert k.agent_alive(2) == "formation/demo-1/alive/agent/2"
     assert k.agent_ready(2) == "formation/demo-1/ready/agent/2"
     assert k.world_alive == "formation/demo-1/alive/world"
+    assert k.hello(4) == "formation/demo-1/hello/4"
+    assert k.state == "formation/demo-1/state"
     assert protocol.agent_of(k.beacon(12)) == 12
     with pytest.raises(ProtocolError):
         protocol.agent_of(k.status)

@@ -30,7 +30,7 @@ from zenoh import CongestionControl
 
 from agent import protocol
 from agent.node import Contiguous, Inbox
-from agent.protocol import CommandMsg, Keys, ProtocolError, Sense, Status
+from agent.protocol import CommandMsg, Keys, ProtocolError, Sense, Status, world_state
 from world import dynamics, metrics
 from world.latency import WORLD, lost_counts
 from world.scenario import Scenario
@@ -94,7 +94,9 @@ class WorldNode:
                                    congestion_control=CongestionControl.BLOCK)
             for a in self.ids}
         self.status_pub = s.declare_publisher(k.status)
-        d += [*self.sense_pub.values(), self.status_pub]
+        # for listeners (recorder, viewers): nobody in the run itself subscribes to it
+        self.state_pub = s.declare_publisher(k.state, congestion_control=CongestionControl.BLOCK)
+        d += [*self.sense_pub.values(), self.status_pub, self.state_pub]
         d.append(s.liveliness().declare_token(k.world_alive))
 
     def undeclare(self) -> None:
@@ -230,6 +232,7 @@ class WorldNode:
             for a in rt.dead_agents:
                 held[self.index[a]] = 0.0  # realtime: a dead agent drifts with zero input
             traj.u[k] = held
+            self.state_pub.put(world_state(k, t, self.ids, zl, vl, held.tolist()).encode())
             z, v = dynamics.step(z, v, held, dt)
             traj.z[k + 1], traj.v[k + 1] = z, v
             now = time.monotonic()
@@ -246,6 +249,9 @@ class WorldNode:
                 self.report({"event": "progress", **info})
                 self.publish_status("running", k + 1, info)
                 next_report = now + PROGRESS_PERIOD
+        zero = [[0.0, 0.0]] * n
+        self.state_pub.put(world_state(steps, steps * dt, self.ids, z.tolist(), v.tolist(),
+                                       zero).encode())
         traj.stats = {"lost": lost_counts(lat, self.ids, steps, dt),
                       "wall_time": time.monotonic() - t_wall0,
                       "malformed_messages": self.malformed}

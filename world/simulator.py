@@ -22,12 +22,14 @@ from collections.abc import Callable
 import numpy as np
 
 from agent.brain import AgentBrain, Beacon
+from agent.protocol import BeaconMsg, CommandMsg, Keys, Sense, world_state
 from world import dynamics
 from world.latency import WORLD, lost_counts
 from world.scenario import Scenario
 from world.trajectory import Trajectory
 
 Progress = Callable[[int, int], None]
+Tap = Callable[[str, bytes], None]  # (key, payload): the messages a distributed run would send
 
 
 def make_brain(scenario: Scenario, agent_id: int) -> AgentBrain:
@@ -38,7 +40,11 @@ def make_brain(scenario: Scenario, agent_id: int) -> AgentBrain:
                       initial)
 
 
-def simulate(scenario: Scenario, progress: Progress | None = None) -> Trajectory:
+def simulate(scenario: Scenario, progress: Progress | None = None, tap: Tap | None = None,
+             run: str = "sim") -> Trajectory:
+    """Run ``scenario``. With ``tap``, also hand it every message a distributed run of the same
+    scenario would put on the wire (under run id ``run``), byte for byte, in step order."""
+    wire = _Wire(tap, Keys(run), scenario) if tap is not None else None
     ids = scenario.ids
     n, steps, dt = scenario.n, scenario.steps, scenario.dt
     lat = scenario.latency
@@ -64,11 +70,15 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Trajectory
             due = lat.delivery("sense", WORLD, a, k, dt)
             if due is not None:
                 sense_q[due].append((i, k, tuple(zl[i]), tuple(vl[i])))
+        if wire:
+            wire.sense(k, zl, vl)
         for i, stamp, zi, vi in sense_q.pop(k, ()):
             brains[i].sense(stamp, zi, vi)
         # 2. beacons
         for i, b in enumerate(brains):
             beacon = b.beacon(k)
+            if wire:
+                wire.beacon(beacon)
             for j in peer_index[i]:
                 due = lat.delivery("peer", b.id, ids[j], k, dt)
                 if due is not None:
@@ -82,6 +92,8 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Trajectory
             traj.beta[k, i] = cmd.beta
             traj.amax[k, i] = cmd.amax_active
             traj.active[k, i, peer_index[i]] = cmd.active
+            if wire:
+                wire.command(b, k, cmd)
             due = lat.delivery("actuate", b.id, WORLD, k, dt)
             if due is not None:
                 act_q[due].append((i, k, cmd.u))
@@ -91,10 +103,39 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Trajectory
                 held_stamp[i] = stamp
                 held[i] = u
         traj.u[k] = held
+        if wire:
+            wire.state(k, zl, vl, held.tolist())
         z, v = dynamics.step(z, v, held, dt)
         traj.z[k + 1], traj.v[k + 1] = z, v
         if progress is not None:
             progress(k + 1, steps)
 
+    if wire:
+        wire.state(steps, z.tolist(), v.tolist(), [[0.0, 0.0]] * n)
     traj.stats = {"lost": lost_counts(lat, ids, steps, dt)}
     return traj
+
+
+class _Wire:
+    """Encodes what the world and the agents of a distributed run would publish."""
+
+    def __init__(self, tap: Tap, keys: Keys, scenario: Scenario) -> None:
+        self.tap, self.keys, self.sc = tap, keys, scenario
+
+    def sense(self, k: int, zl: list, vl: list) -> None:
+        for i, a in enumerate(self.sc.ids):
+            self.tap(self.keys.sense(a),
+                     Sense(a, k, k * self.sc.dt, tuple(zl[i]), tuple(vl[i])).encode())
+
+    def beacon(self, b: Beacon) -> None:
+        self.tap(self.keys.beacon(b.sender),
+                 BeaconMsg(b.sender, b.step, b.sensed.stamp, b.sensed.z, b.sensed.v).encode())
+
+    def command(self, brain: AgentBrain, k: int, cmd) -> None:
+        active = tuple(j for j, on in zip(brain.peers, cmd.active, strict=True) if on)
+        self.tap(self.keys.cmd(brain.id), CommandMsg(brain.id, k, cmd.u, cmd.gamma, cmd.beta,
+                                                     cmd.amax_active, active).encode())
+
+    def state(self, k: int, zl: list, vl: list, ul: list) -> None:
+        self.tap(self.keys.state, world_state(k, k * self.sc.dt, self.sc.ids, zl, vl,
+                                              ul).encode())
