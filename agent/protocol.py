@@ -56,6 +56,12 @@ class Keys:
         """Declared once the agent has heard every peer's hello (its links work)."""
         return f"{self.prefix}/ready/agent/{agent}"
 
+    @property
+    def recorder_ready(self) -> str:
+        """Declared by a recorder once it records everything; a world started with
+        --expect-recorder waits for it."""
+        return f"{self.prefix}/ready/recorder"
+
     # queryable
     @property
     def params(self) -> str:

@@ -372,6 +372,7 @@ class RunResult:
     world_rss_mb: float
     threads: int
     cpu_total_s: float  # every process of the launch, start-up included
+    foreign_share: float  # CPU used by processes not ours during the launch, in cores
 
 
 def launch_once(label: str, config: Path, overrides: list[str], env: dict,
@@ -381,6 +382,7 @@ def launch_once(label: str, config: Path, overrides: list[str], env: dict,
         cmd += ["--set", o]
     master, slave = pty.openpty()
     ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    busy0, own0 = busy_seconds(), own_seconds()
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=slave, stdin=subprocess.DEVNULL,
                             start_new_session=True, env=env, cwd=ROOT)
@@ -410,6 +412,7 @@ def launch_once(label: str, config: Path, overrides: list[str], env: dict,
         reader.join(timeout=2)
         os.close(master)
     ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    foreign = (busy_seconds() - busy0) - (own_seconds() - own0)
     if proc.returncode != 0:
         raise RuntimeError(f"{label}: exit status {proc.returncode}: {' '.join(cmd)}\n"
                            + "\n".join(other[-10:]))
@@ -438,7 +441,8 @@ def launch_once(label: str, config: Path, overrides: list[str], env: dict,
         hwm_max_mb=max(p.hwm_kb for p in agents) * PAGE_MB,
         world_rss_mb=world[0].peak_rss_kb * PAGE_MB if world else float("nan"),
         threads=max(p.threads for p in agents),
-        cpu_total_s=(ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime))
+        cpu_total_s=(ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime),
+        foreign_share=max(foreign, 0.0) / launch_s)
 
 
 def _slope(xs: list[float], ys: list[float]) -> float:
@@ -472,17 +476,43 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
-def busy_fraction(seconds: float = 1.0) -> float:
-    """Share of all CPUs busy over ``seconds`` (anyone's work, ours included)."""
-    def read() -> tuple[int, int]:
-        vals = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
-        idle = vals[3] + vals[4]
-        return sum(vals), idle
+def busy_seconds() -> float:
+    """CPU seconds the whole machine has been busy (every process's), from /proc/stat."""
+    vals = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:8]]
+    return (sum(vals) - vals[3] - vals[4]) / TICK  # all but idle and iowait
 
-    t0, i0 = read()
-    time.sleep(seconds)
-    t1, i1 = read()
-    return 1.0 - (i1 - i0) / max(t1 - t0, 1)
+
+def own_seconds() -> float:
+    """CPU seconds of this process and of every child it has waited for."""
+    s = resource.getrusage(resource.RUSAGE_SELF)
+    c = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+
+
+def wait_quiet(max_wait: float, threshold: float = 0.10) -> tuple[float, float]:
+    """Wait (up to ``max_wait`` s) until other processes use under ``threshold`` of the CPUs
+    over 2 s. Returns (seconds waited, the last busy share seen)."""
+    t0 = time.monotonic()
+    while True:
+        b0, o0 = busy_seconds(), own_seconds()
+        time.sleep(2.0)
+        share = (busy_seconds() - b0 - (own_seconds() - o0)) / (2.0 * (os.cpu_count() or 1))
+        waited = time.monotonic() - t0
+        if share < threshold or waited >= max_wait:
+            return waited, share
+
+
+def speed_probe() -> float:
+    """Milliseconds for a fixed pure-Python loop (best of 3): this VM's speed drifts, so the
+    reader can compare runs made at different times."""
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        s = 0
+        for i in range(1_000_000):
+            s += i * i
+        best = min(best, time.perf_counter() - t0)
+    return 1000 * best
 
 
 def parse_durations(text: str) -> dict[int, float]:
@@ -511,6 +541,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="extra environment for the launch (the launcher passes it on to the "
                     "world and agents), e.g. ZENOH_RUNTIME=...")
     ap.add_argument("--timeout", type=float, default=600.0, help="per launch [s]")
+    ap.add_argument("--wait-quiet", type=float, default=300.0, metavar="S",
+                    help="wait up to S seconds for other processes to leave the CPUs idle "
+                    "before starting (default %(default)s)")
     # internal: the two ends of the round-trip measurement
     ap.add_argument("--role", choices=("echo", "ping"), help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
@@ -543,8 +576,11 @@ def main(argv: list[str] | None = None) -> int:
           f"{metadata.version('eclipse-zenoh')}")
     print(f"CPU: {cpu_model()}, {os.cpu_count()} logical cores; "
           f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}")
-    print(f"machine busy before start: {100 * busy_fraction():.0f}% of all CPUs; "
-          f"load average {os.getloadavg()[0]:.2f}")
+    waited, share = wait_quiet(args.wait_quiet)
+    print(f"other processes used {100 * share:.0f}% of the CPUs before the start (waited "
+          f"{waited:.0f} s for a quiet machine); load average {os.getloadavg()[0]:.2f}")
+    probe0 = speed_probe()
+    print(f"speed probe (fixed pure-Python loop, lower is faster): {probe0:.0f} ms")
     if args.env:
         print("extra environment: " + " ".join(args.env))
     print()
@@ -575,7 +611,9 @@ def main(argv: list[str] | None = None) -> int:
     problems: list[str] = []
     try:
         for label, path, over in plan:
-            print(f"running {label} ...", file=sys.stderr, flush=True)
+            waited, share = wait_quiet(min(60.0, args.wait_quiet))
+            print(f"running {label} (waited {waited:.0f} s for quiet CPUs, other load "
+                  f"{100 * share:.0f}%) ...", file=sys.stderr, flush=True)
             try:
                 r = launch_once(label, path, over, env, args.timeout)
             except RuntimeError as exc:
@@ -603,7 +641,8 @@ def main(argv: list[str] | None = None) -> int:
             per_msg = f"{1000 * (r.cpu_world_ms + r.cpu_agents_ms) / msgs:.0f}"
         else:
             cpu, per_msg = "-", "-"
-        print(f"{r.label:<9} {r.n:>3} {r.steps:>5} {r.loop_s:>7.2f} {sps:>7.0f} "
+        flag = "*" if r.foreign_share > 0.1 else " "
+        print(f"{r.label + flag:<9} {r.n:>3} {r.steps:>5} {r.loop_s:>7.2f} {sps:>7.0f} "
               f"{rtf:>6.2f} {1000 * r.loop_s / r.steps:>8.2f} "
               f"{r.launch_s - r.loop_s:>7.1f} {cpu:>12} {per_msg:>6} "
               f"{r.rss_mean_mb:>5.1f}/{r.rss_max_mb:<5.1f} {r.steps / sim:>8.0f} "
@@ -618,13 +657,17 @@ def main(argv: list[str] | None = None) -> int:
     print("RSS: peak VmRSS per agent process (sampled every 0.1 s), mean/max.")
     print("sim: the reference simulator on the same scenario (one process, no messages); "
           "x slower: loop time / simulator time.")
+    print("*: other processes used more than 0.1 cores during that launch; the row is "
+          "disturbed.")
     print()
     for r, _ in results:
         print(f"{r.label}: world peak RSS {r.world_rss_mb:.1f} MB; agent VmHWM max "
               f"{r.hwm_max_mb:.1f} MB; {r.threads} threads per agent process; launcher CPU "
               f"{_fmt(r.cpu_launcher_ms)} ms/step; CPU fitted over {r.marks} progress "
               f"reports; CPU of every process of the launch {r.cpu_total_s:.1f} s (start-up "
-              f"included) in {r.launch_s:.1f} s")
+              f"included) in {r.launch_s:.1f} s; other processes used "
+              f"{r.foreign_share:.2f} cores meanwhile")
+    print(f"speed probe at the start {probe0:.0f} ms, at the end {speed_probe():.0f} ms")
     problems += LEFTOVERS
     if problems:
         print()

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import statistics
 import sys
 import time
 from collections.abc import Callable
@@ -49,12 +50,50 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+TICK = os.sysconf("SC_CLK_TCK")
+FOREIGN: list[float] = []  # other processes' CPU during each timed repetition [cores]
+
+
+def busy_seconds() -> float:
+    """CPU seconds the whole machine has been busy (every process's), from /proc/stat."""
+    vals = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:8]]
+    return (sum(vals) - vals[3] - vals[4]) / TICK
+
+
+def wait_quiet(max_wait: float, threshold: float = 0.10) -> tuple[float, float]:
+    """Wait up to ``max_wait`` s until other processes use under ``threshold`` of the CPUs."""
+    t0 = time.monotonic()
+    while True:
+        b0, o0 = busy_seconds(), time.process_time()
+        time.sleep(2.0)
+        share = (busy_seconds() - b0 - (time.process_time() - o0)) / (2.0 * (os.cpu_count() or 1))
+        waited = time.monotonic() - t0
+        if share < threshold or waited >= max_wait:
+            return waited, share
+
+
+def speed_probe() -> float:
+    """Milliseconds for a fixed pure-Python loop (best of 3): this VM's speed drifts, so the
+    reader can compare runs made at different times."""
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        s = 0
+        for i in range(1_000_000):
+            s += i * i
+        best = min(best, time.perf_counter() - t0)
+    return 1000 * best
+
+
 def best_of(repeat: int, fn: Callable[[], object]) -> float:
     best = float("inf")
     for _ in range(repeat):
+        b0, o0 = busy_seconds(), time.process_time()
         t0 = time.perf_counter()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        wall = time.perf_counter() - t0
+        FOREIGN.append(max(0.0, busy_seconds() - b0 - (time.process_time() - o0)) / wall)
+        best = min(best, wall)
     return best
 
 
@@ -96,12 +135,20 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("configs", nargs="*", default=list(DEFAULT_CONFIGS))
     ap.add_argument("--repeat", type=int, default=3, help="repetitions; the best is kept")
+    ap.add_argument("--wait-quiet", type=float, default=300.0, metavar="S",
+                    help="wait up to S seconds for other processes to leave the CPUs idle "
+                    "(default %(default)s)")
     args = ap.parse_args(argv)
 
     print(f"Python {platform.python_version()} ({platform.python_implementation()}), "
           f"numpy {np.__version__}")
     print(f"CPU: {cpu_model()}, {os.cpu_count()} logical cores")
     print(f"best of {args.repeat} repetitions; {time.strftime('%Y-%m-%d %H:%M:%S %Z')}")
+    waited, share = wait_quiet(args.wait_quiet)
+    print(f"other processes used {100 * share:.0f}% of the CPUs before the start (waited "
+          f"{waited:.0f} s for a quiet machine)")
+    probe0 = speed_probe()
+    print(f"speed probe (fixed pure-Python loop, lower is faster): {probe0:.0f} ms")
     print()
     header = (f"{'scenario':<18} {'what':<15} {'agents':>6} {'steps':>6} {'wall s':>8} "
               f"{'steps/s':>9} {'us/agent-step':>14}")
@@ -123,6 +170,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{sc.name:<18} {'overhead':<15} {n:>6} {steps:>6} {over:>8.3f} {'':>9} "
               f"{1e6 * over / (n * steps):>14.2f}   ({100 * over / sim:.0f}% of simulate)")
         print()
+    print(f"speed probe at the start {probe0:.0f} ms, at the end {speed_probe():.0f} ms")
+    print(f"other processes' CPU during the timed repetitions: mean {statistics.fmean(FOREIGN):.2f}"
+          f", max {max(FOREIGN):.2f} cores (the best repetition is the least disturbed)")
     return 0
 
 

@@ -25,3 +25,17 @@ def run_formation(*args: str, timeout: float = 300, **kw) -> subprocess.Complete
 @pytest.fixture
 def formation():
     return run_formation
+
+
+@pytest.fixture(scope="session")
+def ten_launch(tmp_path_factory):
+    """One recorded lockstep launch of the ten-agent scenario, shared by the tests that check
+    its trajectory and its log (a full run takes about a minute on two cores)."""
+    import json
+
+    d = tmp_path_factory.mktemp("ten-launch")
+    r = run_formation("launch", TEN, "--save", d / "traj.npz", "--record", d / "run.mcap",
+                      "--json", timeout=900)
+    assert r.returncode == 0, r.stderr
+    return {"summary": json.loads(r.stdout), "npz": d / "traj.npz", "mcap": d / "run.mcap",
+            "dir": d}

@@ -39,9 +39,13 @@ def sets(overrides):
 def launch_and_compare(config, overrides, tmp_path, name="run"):
     saved = tmp_path / f"{name}.npz"
     r = run_formation("launch", config, *sets(overrides), "--save", saved, "--json",
-                      timeout=600)
+                      "--no-record", timeout=600)
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
+    return summary, compare(config, overrides, saved)
+
+
+def compare(config, overrides, saved):
     sc = scenario.load(config, overrides)
     reference = simulator.simulate(sc)
     distributed = Trajectory.load(saved)
@@ -49,12 +53,19 @@ def launch_and_compare(config, overrides, tmp_path, name="run"):
     assert np.array_equal(distributed.active, reference.active)
     assert np.array_equal(distributed.amax, reference.amax)
     assert np.array_equal(distributed.beta, reference.beta)
-    return summary, reference
+    return reference
 
 
-@pytest.mark.parametrize("config", [TWO, TEN], ids=["two", "ten"])
-def test_lockstep_is_bit_identical_to_the_reference(config, tmp_path):
-    summary, _ = launch_and_compare(config, [], tmp_path)
+def test_lockstep_two_agents_is_bit_identical_to_the_reference(tmp_path):
+    summary, _ = launch_and_compare(TWO, [], tmp_path)
+    assert summary["mode"] == "lockstep" and summary["collisions"] == []
+    assert summary["converged"]
+
+
+def test_lockstep_ten_agents_is_bit_identical_to_the_reference(ten_launch):
+    # the shared launch records too: the recorder must not change the run
+    compare(TEN, [], ten_launch["npz"])
+    summary = ten_launch["summary"]
     assert summary["mode"] == "lockstep" and summary["collisions"] == []
     assert summary["converged"]
 
@@ -70,7 +81,8 @@ def test_lockstep_with_latency_is_bit_identical(config, tmp_path):
 
 
 def test_each_agent_is_its_own_process_fed_only_by_zenoh(tmp_path):
-    launcher = procs.start("launch", TEN, "--set", "scenario.duration=20", "--json")
+    launcher = procs.start("launch", TEN, "--set", "scenario.duration=20", "--json",
+                           "--no-record")
     try:
         found = procs.run_processes(launcher, 10)
         pids = {found["world"], *found["agents"].values()}
@@ -95,8 +107,9 @@ def test_each_agent_is_its_own_process_fed_only_by_zenoh(tmp_path):
 
 
 def test_two_launches_at_once_are_independent(tmp_path):
-    a = procs.start("launch", TWO, "--save", tmp_path / "a.npz", "--json")
-    b = procs.start("launch", TWO, "--method", "rpa", "--save", tmp_path / "b.npz", "--json")
+    a = procs.start("launch", TWO, "--save", tmp_path / "a.npz", "--json", "--no-record")
+    b = procs.start("launch", TWO, "--method", "rpa", "--save", tmp_path / "b.npz", "--json",
+                    "--no-record")
     try:
         out_a, err_a = a.communicate(timeout=300)
         out_b, err_b = b.communicate(timeout=300)
@@ -114,7 +127,7 @@ def test_two_launches_at_once_are_independent(tmp_path):
 
 
 def test_sigkill_of_an_agent_ends_a_lockstep_run():
-    launcher = procs.start("launch", TEN, "--json")
+    launcher = procs.start("launch", TEN, "--json", "--no-record")
     try:
         found = procs.run_processes(launcher, 10)
         procs.wait_running(found["endpoint"], found["run"], min_step=50)
@@ -134,7 +147,7 @@ def test_sigkill_of_an_agent_ends_a_lockstep_run():
 
 
 def test_ctrl_c_of_the_launcher_stops_everything():
-    launcher = procs.start("launch", TEN, "--json")
+    launcher = procs.start("launch", TEN, "--json", "--no-record")
     try:
         found = procs.run_processes(launcher, 10)
         procs.wait_running(found["endpoint"], found["run"], min_step=20)
@@ -174,7 +187,7 @@ def test_agents_exit_by_themselves_when_the_world_dies(tmp_path):
 
 def test_realtime_ten_agents_at_100_hz_reports_deadlines():
     r = run_formation("launch", TEN, "--mode", "realtime", "--set", "scenario.duration=5",
-                      "--json", timeout=120)
+                      "--json", "--no-record", timeout=120)
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     assert s["mode"] == "realtime" and s["steps"] == 500 and s["dt"] == 0.01
@@ -188,7 +201,7 @@ def test_realtime_ten_agents_at_100_hz_reports_deadlines():
 
 def test_realtime_run_goes_on_without_a_dead_agent():
     launcher = procs.start("launch", TWO, "--mode", "realtime", "--set", "scenario.duration=6",
-                           "--json")
+                           "--json", "--no-record")
     try:
         found = procs.run_processes(launcher, 2)
         procs.wait_running(found["endpoint"], found["run"], min_step=100)
@@ -210,7 +223,7 @@ def test_garbage_on_the_run_keys_changes_nothing(tmp_path):
     from agent.protocol import Keys
 
     saved = tmp_path / "g.npz"
-    launcher = procs.start("launch", TWO, "--save", saved, "--json")
+    launcher = procs.start("launch", TWO, "--save", saved, "--json", "--no-record")
     try:
         found = procs.run_processes(launcher, 2)
         keys = Keys(found["run"])

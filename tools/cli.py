@@ -89,6 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     sim.add_argument("--save", metavar="PATH.npz",
                      help="write the whole trajectory (bit-exact arrays) to this file")
+    sim.add_argument("--record", metavar="PATH.mcap",
+                     help="write an MCAP log with the channels of a distributed run")
+    sim.add_argument("--overwrite", action="store_true",
+                     help="replace an existing log at the --record path")
 
     def add_scenario_args(p: argparse.ArgumentParser) -> None:
         p.add_argument("config", help="scenario file (TOML)")
@@ -118,6 +122,12 @@ def build_parser() -> argparse.ArgumentParser:
                          "per agent over Zenoh")
     add_scenario_args(lau)
     lau.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    rec = lau.add_mutually_exclusive_group()
+    rec.add_argument("--record", metavar="PATH.mcap",
+                     help="where to write the MCAP log (default runs/<scenario>-<time>.mcap)")
+    rec.add_argument("--no-record", action="store_true", help="do not record the run")
+    lau.add_argument("--overwrite", action="store_true",
+                     help="replace an existing log at the --record path")
 
     wor = sub.add_parser("world", help="run the world process of a distributed run")
     add_scenario_args(wor)
@@ -127,6 +137,24 @@ def build_parser() -> argparse.ArgumentParser:
     wor.add_argument("--events", action="store_true",
                      help="print progress and the summary as JSON lines (for the launcher)")
     wor.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    wor.add_argument("--expect-recorder", action="store_true",
+                     help="also wait for a recorder (formation record) before starting")
+
+    rcd = sub.add_parser("record", help="record a run to an MCAP file (formation launch "
+                         "starts one for you)")
+    rcd.add_argument("--run", required=True, help="the run id to record")
+    rcd.add_argument("--out", required=True, metavar="PATH.mcap", help="the log to write")
+    rcd.add_argument("--overwrite", action="store_true", help="replace an existing log")
+    rcd.add_argument("--scenario-file", metavar="FILE",
+                     help="scenario file to attach to the log")
+    add_zenoh_args(rcd, listen_default=False)
+    rcd.add_argument("--wait", type=_positive_float, default=30.0, metavar="S",
+                     help="how long to wait for the world to answer (default 30 s)")
+
+    rep = sub.add_parser("report", help="metrics and figures of a run from its MCAP log alone")
+    rep.add_argument("log", help="an MCAP log written by formation launch or simulate --record")
+    rep.add_argument("--out", metavar="DIR", help="write the paper-style figures here")
+    rep.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
     age = sub.add_parser("agent", help="run one agent process of a distributed run")
     age.add_argument("--run", required=True, help="the run id the world was started with")
@@ -158,8 +186,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     sc = _load(args)
     _warn(sc)
-    traj = simulator.simulate(sc, progress=_progress_bar("simulating"))
+    writer = _log_writer(args.record, sc, run=sc.name, mode="simulate",
+                         scenario_file=args.config, overwrite=args.overwrite) \
+        if args.record else None
+    try:
+        traj = simulator.simulate(sc, progress=_progress_bar("simulating"),
+                                  tap=writer.wire if writer else None, run=sc.name)
+    finally:
+        if writer is not None:
+            log_stats = writer.close()
     summary = metrics.summarize(traj, sc)
+    if writer is not None:
+        summary["log"] = log_stats
     if args.save:
         traj.save(args.save)
     if args.plots:
@@ -218,6 +256,10 @@ def format_summary(s: dict[str, Any]) -> str:
                          "input from then on")
     if s.get("malformed_messages"):
         lines.append(f"  malformed         {s['malformed_messages']} messages ignored")
+    if s.get("log") and s["log"].get("path"):
+        extra = (f" ({s['log']['messages']} messages, {s['log']['bytes']} bytes)"
+                 if "messages" in s["log"] else "")
+        lines.append(f"  log               {s['log']['path']}{extra}")
     if s.get("plots"):
         lines.append(f"  figures           {len(s['plots'])} written to "
                      f"{_common_dir(s['plots'])}")
@@ -303,15 +345,36 @@ def _zenoh_config(args: argparse.Namespace, mode: str, *, listen: Sequence[str] 
         raise UsageError(str(exc)) from None
 
 
+def _log_writer(path, sc, **kw):
+    from tools.recorder import LogExists, LogWriter
+
+    try:
+        return LogWriter(path, sc, **kw)
+    except LogExists as exc:
+        raise UsageError(f"--record {exc}; add --overwrite to replace it") from None
+    except OSError as exc:
+        raise UsageError(f"--record {path}: cannot write: {exc.strerror}") from None
+
+
 def cmd_launch(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from tools.launch import LaunchFailed, launch
+    from tools.recorder import default_log_path
 
     sc = _load(args)  # a bad scenario is reported before any process starts
     _warn(sc)
+    record = None
+    if not args.no_record:
+        record = Path(args.record) if args.record else default_log_path(sc.name)
+        if record.exists() and not args.overwrite:
+            raise UsageError(f"--record {record}: a log is already there; choose another path "
+                             "or add --overwrite")
     try:
         summary = launch(args.config, ids=sc.ids, name=sc.name, overrides=args.overrides,
                          method=args.method, mode=args.mode, save=args.save,
-                         start_timeout=args.start_timeout)
+                         start_timeout=args.start_timeout,
+                         record=str(record) if record else None, overwrite=args.overwrite)
     except LaunchFailed as exc:
         print(f"formation: error: the run failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
@@ -341,7 +404,8 @@ def cmd_world(args: argparse.Namespace) -> int:
               file=sys.stderr)
     try:
         rc, summary = run_world(sc, run, conf, mode=args.mode, events=args.events,
-                                start_timeout=args.start_timeout, save=args.save)
+                                start_timeout=args.start_timeout, save=args.save,
+                                expect_recorder=args.expect_recorder)
     except BusError as exc:
         print(f"world: error: {exc}", file=sys.stderr)
         return EXIT_FAILED
@@ -370,8 +434,59 @@ def cmd_agent(args: argparse.Namespace) -> int:
         return EXIT_FAILED
 
 
+def cmd_record(args: argparse.Namespace) -> int:
+    from agent.bus import BusError
+    from agent.protocol import ProtocolError, check_run
+    from tools.record_node import RecorderError, main_line, run_recorder
+    from tools.recorder import LogExists
+
+    try:
+        check_run(args.run)
+    except ProtocolError as exc:
+        raise UsageError(f"--run: {exc}") from None
+    if not args.connect and not args.zenoh_config:
+        args.connect = [DEFAULT_ENDPOINT]
+    conf = _zenoh_config(args, "client")
+    _terminate_on_sigterm()
+    try:
+        stats = run_recorder(args.run, conf, args.out, scenario_file=args.scenario_file,
+                             overwrite=args.overwrite, wait=args.wait)
+    except LogExists as exc:
+        raise UsageError(f"--out {exc}; add --overwrite to replace it") from None
+    except (RecorderError, BusError) as exc:
+        print(f"recorder: error: {exc}", file=sys.stderr, flush=True)
+        return EXIT_FAILED
+    main_line(stats)
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from tools import logread
+    from world import metrics
+
+    try:
+        log = logread.open_log(args.log)
+        traj = logread.trajectory(log)
+    except logread.LogError as exc:
+        raise UsageError(str(exc)) from None
+    summary = metrics.summarize(traj, log.scenario)
+    summary["log"] = {"path": str(log.path), "mode": log.meta.get("mode"),
+                      "run": log.meta.get("run"), "software_version":
+                      log.meta.get("software_version")}
+    if args.out:
+        from tools import plots
+
+        try:
+            summary["plots"] = [str(p) for p in plots.write_figures(traj, log.scenario,
+                                                                    args.out)]
+        except OSError as exc:
+            raise UsageError(f"--out {args.out}: cannot write figures: {exc}") from None
+    print(json.dumps(summary) if args.json else format_summary(summary))
+    return 0
+
+
 COMMANDS = {"simulate": cmd_simulate, "bound": cmd_bound, "launch": cmd_launch,
-            "world": cmd_world, "agent": cmd_agent}
+            "world": cmd_world, "agent": cmd_agent, "record": cmd_record, "report": cmd_report}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

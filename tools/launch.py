@@ -74,6 +74,8 @@ class Launch:
     save: str | None = None
     progress: bool = True
     start_timeout: float = 60.0
+    record: str | None = None
+    overwrite: bool = False
     run: str = ""
     children: list[Child] = field(default_factory=list)
     tmpdir: tempfile.TemporaryDirectory | None = None
@@ -105,7 +107,18 @@ class Launch:
             world_args += ["--method", self.method]
         if self.save:
             world_args += ["--save", self.save]
+        if self.record:
+            world_args += ["--expect-recorder"]
         return self._spawn("world", world_args, stdout=subprocess.PIPE), endpoint
+
+    def start_recorder(self, endpoint: str) -> Child | None:
+        if not self.record:
+            return None
+        args = ["-m", "tools", "record", "--run", self.run, "--connect", endpoint, "--out",
+                self.record, "--scenario-file", self.config, "--wait", str(self.start_timeout)]
+        if self.overwrite:
+            args.append("--overwrite")
+        return self._spawn("recorder", args, stdout=subprocess.PIPE)
 
     def start_agents(self, ids: Sequence[int], endpoint: str) -> None:
         for a in ids:
@@ -114,17 +127,23 @@ class Launch:
                                        "--wait", str(self.start_timeout)], agent=a)
 
     def stop_all(self) -> None:
-        """SIGTERM every child still running, by pid; SIGKILL those that do not exit."""
-        for c in self.children:
-            if c.proc.poll() is None:
-                _signal(c.proc, signal.SIGTERM)
-        deadline = time.monotonic() + STOP_GRACE
-        for c in self.children:
-            try:
-                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                _signal(c.proc, signal.SIGKILL)
-                c.proc.wait()
+        """SIGTERM every child still running, by pid; SIGKILL those that do not exit.
+
+        The recorder goes last, so that it can write down what the others sent until the end.
+        """
+        last = [c for c in self.children if c.name == "recorder"]
+        first = [c for c in self.children if c.name != "recorder"]
+        for group in (first, last):
+            for c in group:
+                if c.proc.poll() is None:
+                    _signal(c.proc, signal.SIGTERM)
+            deadline = time.monotonic() + STOP_GRACE
+            for c in group:
+                try:
+                    c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    _signal(c.proc, signal.SIGKILL)
+                    c.proc.wait()
         for c in self.children:
             if c.proc.stdout is not None:
                 c.proc.stdout.close()
@@ -150,9 +169,12 @@ def _reader(stream, out: queue.Queue) -> None:
 
 def launch(config: str, *, ids: Sequence[int], name: str, overrides: Sequence[str] = (),
            method: str | None = None, mode: str = "lockstep", save: str | None = None,
-           show_progress: bool = True, start_timeout: float = 60.0) -> dict:
-    """Run a scenario as N + 1 processes and return the world's summary."""
-    job = Launch(config, overrides, method, mode, save, show_progress, start_timeout)
+           show_progress: bool = True, start_timeout: float = 60.0, record: str | None = None,
+           overwrite: bool = False) -> dict:
+    """Run a scenario as N + 1 processes (N + 2 with the recorder); return the summary."""
+    job = Launch(config, overrides, method, mode, save, show_progress, start_timeout,
+                 record, overwrite)
+    recorder = None
     progress = _Progress(enabled=show_progress)
     try:
         world, endpoint = job.start_world(name)
@@ -176,11 +198,20 @@ def launch(config: str, *, ids: Sequence[int], name: str, overrides: Sequence[st
                 if ev.get("event") == "progress":
                     progress.show(ev)
                 elif ev.get("event") == "listening":
-                    job.start_agents(ids, endpoint)  # only now: they connect to the world
+                    # only now: they connect to the world; agents after the recorder is
+                    # ready, so that the log holds everything, their hellos included
+                    recorder = job.start_recorder(endpoint)
+                    if recorder is None:
+                        job.start_agents(ids, endpoint)
+                elif ev.get("event") == "recorder_ready" and recorder is not None:
+                    job.start_agents(ids, endpoint)
                 elif ev.get("event") == "done":
                     summary = ev["summary"]
                 elif ev.get("event") == "error":
                     progress.clear()
+            if recorder is not None and recorder.proc.poll() not in (None, 0):
+                progress.clear()
+                raise LaunchFailed(recorder.describe_exit())
             for c in job.children:
                 if c.agent is None or c.proc.poll() is None or c.proc.returncode == 0:
                     continue
@@ -206,6 +237,8 @@ def launch(config: str, *, ids: Sequence[int], name: str, overrides: Sequence[st
                 c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 pass
+        if recorder is not None:
+            summary["log"] = _recorder_result(recorder)
         summary["processes"] = {"world": world.proc.pid,
                                 "agents": {str(c.agent): c.proc.pid for c in job.children
                                            if c.agent is not None}}
@@ -213,6 +246,23 @@ def launch(config: str, *, ids: Sequence[int], name: str, overrides: Sequence[st
     finally:
         progress.clear()
         job.close()
+
+
+def _recorder_result(recorder: Child) -> dict:
+    """The recorder's closing line (it prints one JSON object when its file is complete)."""
+    try:
+        out, _ = recorder.proc.communicate(timeout=15.0)
+    except subprocess.TimeoutExpired:
+        raise LaunchFailed("the recorder did not finish its log within 15 s") from None
+    for line in reversed((out or b"").decode(errors="replace").splitlines()):
+        try:
+            ev = json.loads(line)
+        except ValueError:
+            continue
+        if ev.get("event") == "recorded":
+            ev.pop("event")
+            return ev
+    raise LaunchFailed(recorder.describe_exit())
 
 
 class _Progress:

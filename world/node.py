@@ -53,13 +53,15 @@ class RealtimeStats:
 
 class WorldNode:
     def __init__(self, session: zenoh.Session, keys: Keys, sc: Scenario, mode: str,
-                 report: Callable[[dict], None]) -> None:
+                 report: Callable[[dict], None], expect_recorder: bool = False) -> None:
         self.session, self.keys, self.sc, self.mode = session, keys, sc, mode
         self.report = report
         self.ids = sc.ids
         self.index = {a: k for k, a in enumerate(self.ids)}
         self.events: queue.Queue = queue.Queue()
         self.ready: set[int] = set()
+        self.expect_recorder = expect_recorder
+        self.recorder_ready = False
         self.alive: set[int] = set()
         self.malformed = 0
         self.declared: list = []
@@ -89,6 +91,10 @@ class WorldNode:
             lambda smp: self.events.put(("alive", str(smp.key_expr),
                                          smp.kind == zenoh.SampleKind.PUT)), history=True))
         # BLOCK, not zenoh's default DROP: a lockstep run waits for every message it sends.
+        d.append(s.liveliness().declare_subscriber(
+            k.recorder_ready,
+            lambda smp: self.events.put(("recorder", str(smp.key_expr),
+                                         smp.kind == zenoh.SampleKind.PUT)), history=True))
         self.sense_pub = {
             a: s.declare_publisher(k.sense(a), express=True,
                                    congestion_control=CongestionControl.BLOCK)
@@ -125,6 +131,11 @@ class WorldNode:
             tag, key, data = self.events.get(timeout=max(timeout, 0.0))
         except queue.Empty:
             return
+        if tag == "recorder":
+            if data and not self.recorder_ready:
+                self.report({"event": "recorder_ready"})
+            self.recorder_ready = data
+            return
         a = self._agent(key)
         if tag == "cmd":
             try:
@@ -154,18 +165,21 @@ class WorldNode:
     def wait_for_agents_to_leave(self, timeout: float) -> None:
         """After "done": let the agents close their sessions before ours goes away."""
         deadline = time.monotonic() + timeout
-        while self.alive and time.monotonic() < deadline:
+        while (self.alive or self.recorder_ready) and time.monotonic() < deadline:
             self.poll(0.05, lambda msg: None)
 
     def wait_for_agents(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
         expected = set(self.ids)
-        while not expected <= self.ready:
+        while not (expected <= self.ready and (self.recorder_ready or not self.expect_recorder)):
             left = deadline - time.monotonic()
             if left <= 0:
                 missing = sorted(expected - self.ready)
-                raise RunFailed(f"agents {', '.join(map(str, missing))} of run "
-                                f"'{self.keys.run}' did not become ready within {timeout:g} s")
+                who = [f"agents {', '.join(map(str, missing))}"] if missing else []
+                if self.expect_recorder and not self.recorder_ready:
+                    who.append("the recorder")
+                raise RunFailed(f"{' and '.join(who)} of run '{self.keys.run}' did not become "
+                                f"ready within {timeout:g} s")
             self.poll(min(left, 0.1), lambda msg: None)
         self.gone.clear()
 
@@ -300,7 +314,7 @@ class WorldNode:
 
 def run_world(sc: Scenario, run: str, conf: zenoh.Config, *, mode: str = "lockstep",
               events: bool = False, start_timeout: float = 60.0, save: str | None = None,
-              ) -> tuple[int, dict | None]:
+              expect_recorder: bool = False) -> tuple[int, dict | None]:
     """Run the world of ``sc`` as run ``run``. Returns (exit status, summary)."""
     from agent.bus import open_session
 
@@ -311,7 +325,7 @@ def run_world(sc: Scenario, run: str, conf: zenoh.Config, *, mode: str = "lockst
             print(json.dumps(ev), flush=True)
 
     session = open_session(conf)
-    node = WorldNode(session, keys, sc, mode, report)
+    node = WorldNode(session, keys, sc, mode, report, expect_recorder)
     try:
         try:
             traj = node.run(start_timeout=start_timeout)
@@ -329,7 +343,7 @@ def run_world(sc: Scenario, run: str, conf: zenoh.Config, *, mode: str = "lockst
         if save:
             traj.save(save)
         node.publish_status("done", sc.steps, {"min_distance": summary["min_distance"]})
-        node.wait_for_agents_to_leave(timeout=3.0)
+        node.wait_for_agents_to_leave(timeout=5.0)
         report({"event": "done", "summary": summary})
         return 0, summary
     finally:
