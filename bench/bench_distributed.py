@@ -373,6 +373,8 @@ class RunResult:
     threads: int
     cpu_total_s: float  # every process of the launch, start-up included
     foreign_share: float  # CPU used by processes not ours during the launch, in cores
+    probe_ms: float = float("nan")  # the speed probe just before the launch
+    tries: int = 1  # launches this is the fastest of
 
 
 def launch_once(label: str, config: Path, overrides: list[str], env: dict,
@@ -537,6 +539,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="skip the generated chain scenarios for N = 2 and 10")
     ap.add_argument("--only", default=None, metavar="N,...", help="run only these N")
     ap.add_argument("--rtt-count", type=int, default=2000)
+    ap.add_argument("--repeat", type=int, default=2,
+                    help="launches per scenario; the fastest loop is reported (default 2)")
     ap.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
                     help="extra environment for the launch (the launcher passes it on to the "
                     "world and agents), e.g. ZENOH_RUNTIME=...")
@@ -585,9 +589,12 @@ def main(argv: list[str] | None = None) -> int:
         print("extra environment: " + " ".join(args.env))
     print()
 
-    rtt = measure_rtt(args.rtt_count, 200, env)
+    rtts = [measure_rtt(args.rtt_count, 200, env) for _ in range(max(args.repeat, 1))]
+    rtt = min(rtts, key=lambda x: x["p50_us"])
     print(f"Zenoh round trip, 2 Python processes on loopback (echo = listening peer, ping = "
-          f"client), express, {PAYLOAD} B, {rtt['count']} round trips:")
+          f"client), express, {PAYLOAD} B, {rtt['count']} round trips (best p50 of "
+          f"{len(rtts)} measurements: " + ", ".join(f"{x['p50_us']:.0f}" for x in rtts)
+          + " us):")
     print(f"  p50 {rtt['p50_us']:.0f} us, p99 {rtt['p99_us']:.0f} us, mean "
           f"{rtt['mean_us']:.0f} us, min {rtt['min_us']:.0f} us; CPU per round trip: client "
           f"{rtt['client_cpu_us_per_rt']:.0f} us, echo {rtt['echo_cpu_us_per_rt']:.0f} us")
@@ -611,17 +618,30 @@ def main(argv: list[str] | None = None) -> int:
     problems: list[str] = []
     try:
         for label, path, over in plan:
-            waited, share = wait_quiet(min(60.0, args.wait_quiet))
-            print(f"running {label} (waited {waited:.0f} s for quiet CPUs, other load "
-                  f"{100 * share:.0f}%) ...", file=sys.stderr, flush=True)
-            try:
-                r = launch_once(label, path, over, env, args.timeout)
-            except RuntimeError as exc:
-                problems.append(str(exc))
-                print(f"  FAILED: {exc}", file=sys.stderr, flush=True)
+            best = None
+            for rep in range(args.repeat):
+                waited, share = wait_quiet(min(20.0, args.wait_quiet))
+                probe = speed_probe()
+                print(f"running {label} #{rep + 1} (waited {waited:.0f} s for quiet CPUs, "
+                      f"other load {100 * share:.0f}%, probe {probe:.0f} ms) ...",
+                      file=sys.stderr, flush=True)
+                try:
+                    r = launch_once(label, path, over, env, args.timeout)
+                except RuntimeError as exc:
+                    problems.append(str(exc))
+                    print(f"  FAILED: {exc}", file=sys.stderr, flush=True)
+                    continue
+                r.probe_ms = probe
+                r.tries = rep + 1
+                print(f"  {1000 * r.loop_s / r.steps:.2f} ms/step, other processes "
+                      f"{r.foreign_share:.2f} cores", file=sys.stderr, flush=True)
+                if best is None or r.loop_s < best.loop_s:
+                    best = r
+            if best is None:
                 continue
-            sim = simulate_once(path, over, repeat=3 if r.n <= 25 else 1)
-            results.append((r, sim))
+            best.tries = args.repeat
+            sim = simulate_once(path, over, repeat=3)
+            results.append((best, sim))
     finally:
         tmp.cleanup()
 
@@ -659,9 +679,11 @@ def main(argv: list[str] | None = None) -> int:
           "x slower: loop time / simulator time.")
     print("*: other processes used more than 0.1 cores during that launch; the row is "
           "disturbed.")
+    print(f"Each row is the fastest of {args.repeat} launches; the simulator is the best of 3.")
     print()
     for r, _ in results:
-        print(f"{r.label}: world peak RSS {r.world_rss_mb:.1f} MB; agent VmHWM max "
+        print(f"{r.label}: best of {r.tries} launches (probe {r.probe_ms:.0f} ms); world "
+              f"peak RSS {r.world_rss_mb:.1f} MB; agent VmHWM max "
               f"{r.hwm_max_mb:.1f} MB; {r.threads} threads per agent process; launcher CPU "
               f"{_fmt(r.cpu_launcher_ms)} ms/step; CPU fitted over {r.marks} progress "
               f"reports; CPU of every process of the launch {r.cpu_total_s:.1f} s (start-up "

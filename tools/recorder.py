@@ -1,9 +1,9 @@
 """Recording a run to MCAP: what crossed Zenoh, plus a 3D scene and per-step diagnostics.
 
-``LogWriter`` turns wire messages into a Foxglove-ready MCAP file; it does not care where
-they come from. The recorder process (``run_recorder``) feeds it from a Zenoh subscription to
-every key of a run; ``formation simulate --record`` feeds it from the reference simulator's
-tap, so both kinds of run give the same channels.
+``Transcriber`` turns wire messages into channels; ``LogWriter`` sends them to an MCAP file.
+Neither cares where the messages come from: the recorder process (tools/record_node.py) feeds
+them from a Zenoh subscription to every key of a run, ``formation simulate --record`` from the
+reference simulator's tap, so both kinds of run give the same channels.
 
 Channels:
 - one per wire key (``formation/<run>/sense/3`` ...), JSON with a JSON Schema
@@ -51,22 +51,18 @@ def ns(t: float) -> int:
     return int(round(t * 1e9))
 
 
-class LogWriter:
-    def __init__(self, path: str | Path, scenario: Scenario, *, run: str, mode: str,
-                 scenario_file: str | Path | None = None, overwrite: bool = False,
-                 scene_period: float = 0.1, extra_meta: dict[str, str] | None = None) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            self.stream = open(self.path, "wb" if overwrite else "xb")  # noqa: SIM115
-        except FileExistsError:
-            raise LogExists(f"{self.path}: a log is already there") from None
+class Transcriber:
+    """Turns wire messages into the log's channels and hands them to a sink.
+
+    A sink has ``write(topic, schema, encoding, data, log_time_ns, publish_time_ns)`` (schema
+    is a name from tools/log_schema.py, "foxglove.SceneUpdate" or None for raw bytes) and
+    ``flush()``. The MCAP file is one sink; Foxglove's live WebSocket (``formation view``) is
+    another.
+    """
+
+    def __init__(self, scenario: Scenario, sink, *, scene_period: float = 0.1) -> None:
         self.sc = scenario
-        self.writer = Writer(self.stream, chunk_size=4 * 1024 * 1024,
-                             compression=CompressionType.ZSTD)
-        self.writer.start(profile="", library="formation-lab")
-        self.schema_ids: dict[str, int] = {}
-        self.channels: dict[str, int] = {}
+        self.sink = sink
         self.counts: dict[str, int] = {}
         self.undecoded = 0
         self.now = 0.0  # sim time of the newest message with one
@@ -76,67 +72,11 @@ class LogWriter:
         self.lap, self.c = laplacian(scenario), formation_offsets(scenario)
         self.cmds: dict[int, dict[int, CommandMsg]] = {}  # step -> agent -> command
         self.pending: WorldState | None = None  # waits for the next one: its commands are in
-        self.closed = False
-        from importlib.metadata import PackageNotFoundError, version
-
-        try:
-            software = version("formation-lab")
-        except PackageNotFoundError:
-            software = "unknown"
-        meta = {
-            "scenario": json.dumps(dict(scenario.resolved)),
-            "scenario_name": scenario.name,
-            "software_version": software,
-            "mode": mode,
-            "run": run,
-            "seed": str(scenario.seed),
-            "latency": json.dumps(scenario.latency.to_dict()),
-            "host": os.uname().nodename,
-            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            **(extra_meta or {}),
-        }
-        self.writer.add_metadata(META_NAME, meta)
-        if scenario_file is not None:
-            try:
-                data = Path(scenario_file).read_bytes()
-                self.writer.add_attachment(create_time=time.time_ns(), log_time=0,
-                                           name=Path(scenario_file).name,
-                                           media_type="application/toml", data=data)
-            except OSError:
-                pass
-
-    # --- channels -------------------------------------------------------------------------
-
-    def _schema(self, name: str) -> int:
-        if name not in self.schema_ids:
-            if name == "foxglove.SceneUpdate":
-                from foxglove.messages import SceneUpdate
-
-                s = SceneUpdate.get_schema()
-                sid = self.writer.register_schema(name=s.name, encoding=s.encoding, data=s.data)
-            else:
-                sid = self.writer.register_schema(
-                    name=name, encoding="jsonschema",
-                    data=json.dumps(log_schema.SCHEMAS[name]).encode())
-            self.schema_ids[name] = sid
-        return self.schema_ids[name]
-
-    def _channel(self, topic: str, schema: str | None, encoding: str) -> int:
-        key = f"{topic}\0{schema}"
-        if key not in self.channels:
-            sid = self._schema(schema) if schema else 0
-            self.channels[key] = self.writer.register_channel(
-                topic=topic, message_encoding=encoding, schema_id=sid)
-        return self.channels[key]
 
     def _write(self, topic: str, schema: str | None, encoding: str, data: bytes, t: float,
                recv_ns: int) -> None:
-        cid = self._channel(topic, schema, encoding)
-        self.writer.add_message(channel_id=cid, log_time=ns(t), data=data,
-                                publish_time=recv_ns, sequence=self.counts.get(topic, 0))
+        self.sink.write(topic, schema, encoding, data, ns(t), recv_ns)
         self.counts[topic] = self.counts.get(topic, 0) + 1
-
-    # --- messages -------------------------------------------------------------------------
 
     def wire(self, key: str, payload: bytes, recv_ns: int | None = None) -> None:
         """One message as it came off Zenoh on ``key``."""
@@ -161,7 +101,14 @@ class LogWriter:
                 self._derived(self.pending, recv_ns)
             self.pending = msg
         if self.now - self.last_flush >= CHUNK_SIM_SECONDS:
-            self.flush()
+            self.sink.flush()
+            self.last_flush = self.now
+
+    def finish(self) -> None:
+        """Emit what waits for a next world state that will not come."""
+        if self.pending is not None:
+            self._derived(self.pending, time.time_ns())
+            self.pending = None
 
     def _sim_time(self, msg) -> float | None:
         if hasattr(msg, "t"):
@@ -195,6 +142,85 @@ class LogWriter:
             scene = self.scene.update(st.t, z.tolist(), pairs).encode()
             self._write(SCENE_TOPIC, "foxglove.SceneUpdate", "protobuf", scene, st.t, recv_ns)
 
+
+def scene_schema():
+    from foxglove.messages import SceneUpdate
+
+    return SceneUpdate.get_schema()
+
+
+class McapSink:
+    """Channels into one MCAP file, with the run's metadata and the scenario attached."""
+
+    def __init__(self, path: str | Path, scenario: Scenario, *, run: str, mode: str,
+                 scenario_file: str | Path | None = None, overwrite: bool = False,
+                 extra_meta: dict[str, str] | None = None) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.stream = open(self.path, "wb" if overwrite else "xb")  # noqa: SIM115
+        except FileExistsError:
+            raise LogExists(f"{self.path}: a log is already there") from None
+        self.writer = Writer(self.stream, chunk_size=4 * 1024 * 1024,
+                             compression=CompressionType.ZSTD)
+        self.writer.start(profile="", library="formation-lab")
+        self.schema_ids: dict[str, int] = {}
+        self.channels: dict[str, int] = {}
+        self.sequence: dict[int, int] = {}
+        self.closed = False
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            software = version("formation-lab")
+        except PackageNotFoundError:
+            software = "unknown"
+        self.writer.add_metadata(META_NAME, {
+            "scenario": json.dumps(dict(scenario.resolved)),
+            "scenario_name": scenario.name,
+            "software_version": software,
+            "mode": mode,
+            "run": run,
+            "seed": str(scenario.seed),
+            "latency": json.dumps(scenario.latency.to_dict()),
+            "host": os.uname().nodename,
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            **(extra_meta or {}),
+        })
+        if scenario_file is not None:
+            try:
+                data = Path(scenario_file).read_bytes()
+            except OSError:
+                data = None
+            if data is not None:
+                self.writer.add_attachment(create_time=time.time_ns(), log_time=0,
+                                           name=Path(scenario_file).name,
+                                           media_type="application/toml", data=data)
+
+    def _schema(self, name: str) -> int:
+        if name not in self.schema_ids:
+            if name == "foxglove.SceneUpdate":
+                s = scene_schema()
+                sid = self.writer.register_schema(name=s.name, encoding=s.encoding, data=s.data)
+            else:
+                sid = self.writer.register_schema(
+                    name=name, encoding="jsonschema",
+                    data=json.dumps(log_schema.SCHEMAS[name]).encode())
+            self.schema_ids[name] = sid
+        return self.schema_ids[name]
+
+    def write(self, topic: str, schema: str | None, encoding: str, data: bytes, log_time: int,
+              publish_time: int) -> None:
+        key = f"{topic}\0{schema}"
+        cid = self.channels.get(key)
+        if cid is None:
+            sid = self._schema(schema) if schema else 0
+            cid = self.channels[key] = self.writer.register_channel(
+                topic=topic, message_encoding=encoding, schema_id=sid)
+        seq = self.sequence.get(cid, 0)
+        self.sequence[cid] = seq + 1
+        self.writer.add_message(channel_id=cid, log_time=log_time, data=data,
+                                publish_time=publish_time, sequence=seq)
+
     def flush(self) -> None:
         """Close the chunk in progress and push it to disk."""
         self.writer.flush()
@@ -202,29 +228,45 @@ class LogWriter:
             os.fsync(self.stream.fileno())
         except OSError:
             pass
-        self.last_flush = self.now
 
-    def close(self) -> dict[str, Any]:
-        """Write what is pending, the summary and the index; returns the counts."""
-        if self.closed:
-            return self.stats()
-        if self.pending is not None:
-            self._derived(self.pending, time.time_ns())
-            self.pending = None
-        self.writer.finish()
-        self.stream.close()
-        self.closed = True
-        return self.stats()
+    def close(self) -> None:
+        if not self.closed:
+            self.writer.finish()
+            self.stream.close()
+            self.closed = True
 
-    def stats(self) -> dict[str, Any]:
-        return {"path": str(self.path), "messages": sum(self.counts.values()),
-                "undecoded": self.undecoded, "bytes": self._size()}
-
-    def _size(self) -> int:
+    def size(self) -> int:
         try:
             return self.path.stat().st_size
         except OSError:
             return 0
+
+
+class LogWriter(Transcriber):
+    """A run's MCAP log: wire messages in, a finished Foxglove-ready file out."""
+
+    def __init__(self, path: str | Path, scenario: Scenario, *, run: str, mode: str,
+                 scenario_file: str | Path | None = None, overwrite: bool = False,
+                 scene_period: float = 0.1, extra_meta: dict[str, str] | None = None) -> None:
+        self.mcap = McapSink(path, scenario, run=run, mode=mode, scenario_file=scenario_file,
+                             overwrite=overwrite, extra_meta=extra_meta)
+        super().__init__(scenario, self.mcap, scene_period=scene_period)
+        self.path = self.mcap.path
+
+    @property
+    def closed(self) -> bool:
+        return self.mcap.closed
+
+    def close(self) -> dict[str, Any]:
+        """Write what is pending, the summary and the index; returns the counts."""
+        if not self.closed:
+            self.finish()
+            self.mcap.close()
+        return self.stats()
+
+    def stats(self) -> dict[str, Any]:
+        return {"path": str(self.path), "messages": sum(self.counts.values()),
+                "undecoded": self.undecoded, "bytes": self.mcap.size()}
 
 
 def default_log_path(scenario_name: str, directory: str | Path = "runs") -> Path:
