@@ -16,12 +16,25 @@ def delta(dist: float, D: float) -> bool:
     return dist <= D
 
 
-def rvf(z: Vec, others: Sequence[Vec], D: float, epsilon: float) -> tuple[Vec, tuple[bool, ...]]:
+def smooth_delta(dist: float, D: float, band: float) -> float:
+    """A continuous delta_ij (the paper's future work): 1 up to D - band, 0 from D on, and
+    smoothstep s^2 (3 - 2 s), s = (D - d_ij) / band, in between (C1, monotone, in [0, 1])."""
+    if dist >= D:
+        return 0.0
+    if dist <= D - band:
+        return 1.0
+    s = (D - dist) / band
+    return s * s * (3.0 - 2.0 * s)
+
+
+def rvf(z: Vec, others: Sequence[Vec], D: float, epsilon: float,
+        band: float = 0.0) -> tuple[Vec, tuple[bool, ...]]:
     """beta_i = -eps * sum_{j in M_i} delta_ij [p_ij - q_ij, p_ij + q_ij]   (eqs. 12-14).
 
     p_ij = x_j - x_i, q_ij = y_j - y_i. The field is a counter-clockwise unstable focus
     around z_j, not a gradient; the sign and rotation sense are the paper's.
-    Returns beta_i and, for each entry of ``others``, whether delta_ij was on.
+    band = 0 is eq. (13)'s switch; band > 0 the smooth switch of ``smooth_delta``.
+    Returns beta_i and, for each entry of ``others``, whether delta_ij was non-zero.
     """
     bx = 0.0
     by = 0.0
@@ -29,11 +42,17 @@ def rvf(z: Vec, others: Sequence[Vec], D: float, epsilon: float) -> tuple[Vec, t
     for zj in others:
         p = zj[0] - z[0]
         q = zj[1] - z[1]
-        on = delta(math.hypot(p, q), D)
+        dist = math.hypot(p, q)
+        if band > 0.0:
+            w = smooth_delta(dist, D, band)
+            on = w > 0.0
+        else:
+            on = delta(dist, D)
+            w = 1.0
         active.append(on)
         if on:
-            bx += p - q
-            by += p + q
+            bx += w * (p - q)
+            by += w * (p + q)
     return (-epsilon * bx, -epsilon * by), tuple(active)
 
 

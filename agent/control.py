@@ -32,7 +32,8 @@ class Command:
 def repulsion(z: Vec, others: Sequence[Vec], p: ControlParams) -> tuple[Vec, tuple[bool, ...]]:
     """beta_i for the scenario's method: RVF (12)-(13), RPA, or none."""
     if p.method == "rvf":
-        return avoidance.rvf(z, others, p.D, p.epsilon)
+        band = p.switch_band if p.switch == "smooth" else 0.0
+        return avoidance.rvf(z, others, p.D, p.epsilon, band)
     if p.method == "rpa":
         return avoidance.rpa(z, others, p.D, p.rpa_gain)
     return (0.0, 0.0), tuple(False for _ in others)

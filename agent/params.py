@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 METHODS = ("rvf", "rpa", "none")
+SWITCHES = ("step", "smooth")
 
 
 @dataclass(frozen=True)
@@ -28,6 +29,8 @@ class ControlParams:
     rpa_gain: float = 1.0  # k of the repulsive potential comparison
     saturation: str = "hard"  # "hard" (L = M) or "smooth" (L < M), Definition 3
     saturation_linear_fraction: float = 0.8  # L / M for the smooth saturation
+    switch: str = "step"  # delta_ij: "step" (eq. 13) or "smooth" over a band inside D
+    switch_band: float = 0.2  # [m], width of the smooth switch's band: [D - band, D]
 
     @property
     def M1bar(self) -> float:

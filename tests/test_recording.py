@@ -23,7 +23,8 @@ from .conftest import TEN, TWO, run_formation
 METRIC_KEYS = ["min_distance", "min_distance_time", "min_distance_pair", "collisions",
                "converged", "convergence_time", "final_formation_error", "shape_error",
                "max_abs_u", "max_abs_u_xy", "max_norm_u", "max_speed", "rvf_switches",
-               "amax_active_time", "amax_active_agent_time", "steps", "agents", "messages_lost"]
+               "amax_active_time", "amax_active_agent_time", "steps", "agents", "messages_lost",
+               "rvf_jumps", "u_total_variation", "audit", "warnings"]
 
 
 def read_all(path):

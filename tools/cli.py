@@ -163,6 +163,24 @@ def build_parser() -> argparse.ArgumentParser:
     age.add_argument("--wait", type=_positive_float, default=30.0, metavar="S",
                      help="how long to wait for the world to answer (default 30 s)")
 
+    swp = sub.add_parser("sweep", help="run a grid of scenarios (over keys, methods and "
+                         "seeds) into one CSV, with plots")
+    swp.add_argument("config", help="scenario file (TOML)")
+    swp.add_argument("--vary", action="append", default=[], metavar="KEY=START:STOP:STEP",
+                     help="a scenario key and its values, START to STOP inclusive, e.g. "
+                     "latency.peer.delay=0:0.3:0.02 (repeatable: every combination is run)")
+    swp.add_argument("--methods", default="rvf,rpa", help="comma-separated methods "
+                     "(default rvf,rpa)")
+    swp.add_argument("--seeds", type=_rho, default=1, metavar="N",
+                     help="latency seeds 0..N-1 for each point (default 1)")
+    swp.add_argument("--jobs", type=_rho, default=1, metavar="J", help="runs in parallel")
+    swp.add_argument("--distributed", action="store_true",
+                     help="run every point as a real lockstep launch instead of simulating it")
+    swp.add_argument("--set", dest="overrides", action="append", default=[],
+                     metavar="KEY=VALUE", help="override a scenario key for every point")
+    swp.add_argument("--out", required=True, metavar="DIR", help="where results.csv and the "
+                     "plots go")
+
     bnd = sub.add_parser("bound", help="the epsilon bounds of Theorems 2 and 3")
     bnd.add_argument("--D", type=_positive_float, required=True, help="sensing distance")
     bnd.add_argument("--d", type=_positive_float, required=True, help="safety distance")
@@ -238,7 +256,9 @@ def format_summary(s: dict[str, Any]) -> str:
                  f"max ||u|| {s['max_norm_u']:.4f}; a_max bound active "
                  f"{s['amax_active_time']:.2f} s")
     lines.append(f"  max speed         {s['max_speed']:.4f} m/s")
-    lines.append(f"  on/off switches   {s['rvf_switches']} (delta_ij, each agent's view)")
+    lines.append(f"  on/off switches   {s['rvf_switches']} (delta_ij, each agent's view); "
+                 f"{s['rvf_jumps']} jumps of the switch; input total variation "
+                 f"{s['u_total_variation']:.1f} m/s^2")
     if s.get("messages_lost") and any(s["messages_lost"].values()):
         lines.append("  messages lost     " + ", ".join(
             f"{k} {v}" for k, v in s["messages_lost"].items()) + " (emulated loss)")
@@ -265,6 +285,10 @@ def format_summary(s: dict[str, Any]) -> str:
                      f"{_common_dir(s['plots'])}")
     for w in s["warnings"]:
         lines.append(f"  warning: {w}")
+    if "audit" in s:
+        lines.append(f"  guarantee audit   {s['audit']['verdict']}")
+        for b in s["audit"]["broken"]:
+            lines.append(f"    - {b['assumption']}: {b['detail']}")
     return "\n".join(lines)
 
 
@@ -460,6 +484,72 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from tools import sweep as sw
+    from tools.sweep_plots import write_sweep_figures
+    from world import scenario
+
+    if not args.vary:
+        raise UsageError("sweep: give at least one --vary KEY=START:STOP:STEP")
+    try:
+        varies = [sw.parse_vary(v) for v in args.vary]
+    except sw.SweepError as exc:
+        raise UsageError(str(exc)) from None
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    for m in methods:
+        if m not in METHODS:
+            raise UsageError(f"--methods {args.methods}: unknown method {m!r}; choose from "
+                             + ", ".join(METHODS))
+    # every key must be one a scenario has: check on the first and last values
+    for v in varies:
+        for x in (v.values[0], v.values[-1]):
+            try:
+                sc = scenario.load(args.config, [*args.overrides, f"{v.key}={x!r}"])
+            except scenario.ScenarioError as exc:
+                raise UsageError(f"--vary {v.key}: {exc}") from None
+    _warn(sc)
+    total = len(sw.grid(varies, methods, args.seeds))
+    print(f"sweep: {total} runs ({' x '.join(str(len(v.values)) for v in varies)} values x "
+          f"{len(methods)} methods x {args.seeds} seeds) on "
+          f"{'real lockstep launches' if args.distributed else 'the reference simulator'}, "
+          f"{args.jobs} at a time, into {args.out}", file=sys.stderr)
+    try:
+        result = sw.sweep(args.config, varies, methods=methods, seeds=args.seeds,
+                          jobs=args.jobs, distributed=args.distributed, out=Path(args.out),
+                          base_overrides=args.overrides, progress=_sweep_progress())
+    except sw.SweepError as exc:
+        raise UsageError(str(exc)) from None
+    figures = write_sweep_figures(Path(result["results"]), Path(args.out),
+                                  [v.key for v in varies], sc.control.d)
+    print(f"sweep: {result['ran']} runs done, {result['skipped']} already in "
+          f"{result['results']}, {len(result['failed'])} failed; {len(figures)} figures in "
+          f"{args.out}", file=sys.stderr)
+    for f in result["failed"]:
+        print(f"sweep: failed: {f}", file=sys.stderr)
+    return 1 if result["failed"] else 0
+
+
+def _sweep_progress():
+    tty = sys.stderr.isatty()
+    state = {"last": 0.0}
+
+    def show(done: int, total: int, elapsed: float) -> None:
+        eta = elapsed / done * (total - done) if done else 0.0
+        width = 30
+        bar = "#" * (width * done // max(total, 1))
+        text = (f"[{bar:<{width}}] {done}/{total} runs, {elapsed:.0f} s elapsed, about "
+                f"{eta:.0f} s left")
+        if tty:
+            print("\r" + text, end="\n" if done == total else "", file=sys.stderr, flush=True)
+        elif done == total or elapsed - state["last"] >= 10.0:
+            state["last"] = elapsed
+            print(text, file=sys.stderr, flush=True)
+
+    return show
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from tools import logread
     from world import metrics
@@ -486,7 +576,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 COMMANDS = {"simulate": cmd_simulate, "bound": cmd_bound, "launch": cmd_launch,
-            "world": cmd_world, "agent": cmd_agent, "record": cmd_record, "report": cmd_report}
+            "world": cmd_world, "agent": cmd_agent, "record": cmd_record, "report": cmd_report,
+            "sweep": cmd_sweep}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from world.audit import audit
 from world.scenario import Scenario, formation_offsets, laplacian, target_shape
 from world.trajectory import Trajectory
 
@@ -58,6 +59,34 @@ def switches(active: np.ndarray) -> int:
         return 0
     padded = np.concatenate([np.zeros((1, *active.shape[1:]), dtype=bool), active])
     return int(np.count_nonzero(padded[1:] != padded[:-1]))
+
+
+def delta_series(z: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """delta_ij over time for every pair, (K+1, P), from the true positions, with the
+    scenario's switch (eq. 13's step or the smooth one)."""
+    from agent.avoidance import smooth_delta
+
+    p = scenario.control
+    dist = pairwise_distances(z)
+    if p.switch == "smooth":
+        return np.vectorize(lambda x: smooth_delta(x, p.D, p.switch_band))(dist) \
+            if dist.size else dist
+    return (dist <= p.D).astype(float)
+
+
+def jumps(delta: np.ndarray) -> int:
+    """Steps at which some delta_ij jumped by 1/2 or more: discontinuities of the control."""
+    if delta.shape[0] < 2:
+        return 0
+    return int(np.count_nonzero(np.abs(np.diff(delta, axis=0)) >= 0.5))
+
+
+def total_variation(u: np.ndarray) -> float:
+    """sum over steps and agents of ||u_i(k+1) - u_i(k)|| [m/s^2]: how much the input moves."""
+    if u.shape[0] < 2:
+        return 0.0
+    d = np.diff(u, axis=0)
+    return float(np.hypot(d[..., 0], d[..., 1]).sum())
 
 
 def shape_error(z_final: np.ndarray, scenario: Scenario) -> float:
@@ -112,9 +141,12 @@ def summarize(traj: Trajectory, scenario: Scenario) -> dict[str, Any]:
         if absu.size else 0.0
     out["max_speed"] = float(np.hypot(traj.v[..., 0], traj.v[..., 1]).max())
     out["rvf_switches"] = switches(traj.active)
+    out["rvf_jumps"] = jumps(delta_series(traj.z, scenario)) if p.method != "none" else 0
+    out["u_total_variation"] = total_variation(traj.u)
     out["amax_active_time"] = float(np.count_nonzero(traj.amax.any(axis=1)) * dt)
     out["amax_active_agent_time"] = float(np.count_nonzero(traj.amax) * dt)
     if traj.stats:
         out["messages_lost"] = dict(traj.stats.get("lost", {}))
     out["warnings"] = list(scenario.warnings)
+    out["audit"] = audit(traj, scenario, out["min_distance"])
     return out

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from agent import bounds
-from agent.params import METHODS, ControlParams
+from agent.params import METHODS, SWITCHES, ControlParams
 from agent.saturation import KINDS
 from world.latency import CHANNELS, LatencyModel, LinkModel
 
@@ -155,6 +155,9 @@ SECTIONS: dict[str, dict[str, Field]] = {
         "rpa_gain": Field(_positive, 1.0, "k of the repulsive potential"),
         "saturation": Field(_choice(KINDS), "hard"),
         "saturation_linear_fraction": Field(_fraction, 0.8, "L / M of the smooth saturation"),
+        "switch": Field(_choice(SWITCHES), "step",
+                        "RVF on/off: step (eq. 13) or smooth over a band inside D"),
+        "switch_band": Field(_positive, 0.2, "[m] width of the smooth switch, below D"),
     },
     "metrics": {
         "convergence_tol": Field(_positive, 0.01, "max |ztilde| component for convergence [m]"),
@@ -378,6 +381,10 @@ def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
         raise ScenarioError(
             f"{where}: controller.d: the safety distance d = {c['d']} must be below the "
             f"sensing distance D = {c['D']}")
+    if c["switch_band"] >= c["D"] - c["d"]:
+        raise ScenarioError(
+            f"{where}: controller.switch_band: the band {c['switch_band']:g} m must end before "
+            f"the safety distance: below D - d = {c['D'] - c['d']:g} m")
     if 2 * c["M1"] >= c["M2"]:
         raise ScenarioError(
             f"{where}: controller.M2: eq. (10) needs 2 M1 < M2, got M1 = {c['M1']}, "
@@ -436,7 +443,8 @@ def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
         method=s["method"], D=c["D"], d=c["d"], M1=c["M1"], M2=c["M2"], eta=c["eta"],
         epsilon=epsilon, alpha=c["alpha"], a_max=c["a_max"], a_max_enabled=c["a_max_enabled"],
         rpa_gain=c["rpa_gain"], saturation=c["saturation"],
-        saturation_linear_fraction=c["saturation_linear_fraction"])
+        saturation_linear_fraction=c["saturation_linear_fraction"], switch=c["switch"],
+        switch_band=c["switch_band"])
 
     name = s["name"] or default_name
     resolved = {
