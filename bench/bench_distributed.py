@@ -290,6 +290,8 @@ class Watch:
             args = cmdline(c)
             if args[1:3] in (["-m", "world"], ["-m", "agent"]):
                 self.procs[c] = Proc(c, args[2], args)
+            elif args[1:4] == ["-m", "tools", "record"]:
+                self.procs[c] = Proc(c, "recorder", args)
 
     def sample(self) -> None:
         with self.lock:
@@ -306,7 +308,8 @@ class Watch:
         launcher just reported (kept only if every process is still there)."""
         with self.lock:
             self.discover()
-            ticks = {"world": 0, "agent": 0, "launcher": read_ticks(self.launcher) or 0}
+            ticks = {"world": 0, "agent": 0, "recorder": 0,
+                     "launcher": read_ticks(self.launcher) or 0}
             for p in self.procs.values():
                 t = read_ticks(p.pid)
                 if t is None:
@@ -346,6 +349,29 @@ def read_pty(fd: int, watch: Watch, lines: list[str]) -> None:
                 lines.append(text)
 
 
+_HAS_NO_RECORD: list[bool] = []
+
+
+def launch_has_no_record() -> bool:
+    """Whether ``formation launch`` records by default and takes --no-record."""
+    if not _HAS_NO_RECORD:
+        out = subprocess.run([*formation_cmd(), "launch", "--help"], capture_output=True,
+                             text=True, cwd=ROOT).stdout
+        _HAS_NO_RECORD.append("--no-record" in out)
+    return _HAS_NO_RECORD[0]
+
+
+def git_state() -> str:
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, cwd=ROOT).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, cwd=ROOT).stdout.strip()
+    except OSError:
+        return "unknown"
+    return f"{head or 'unknown'}{' with uncommitted changes' if dirty else ''}"
+
+
 def formation_cmd() -> list[str]:
     exe = Path(sys.executable).parent / "formation"
     if exe.exists():
@@ -365,6 +391,7 @@ class RunResult:
     cpu_world_ms: float | None  # per step, over the loop
     cpu_agents_ms: float | None
     cpu_launcher_ms: float | None
+    cpu_recorder_ms: float | None  # None: no recorder
     marks: int  # progress reports the CPU figures are fitted over
     rss_mean_mb: float
     rss_max_mb: float
@@ -378,8 +405,13 @@ class RunResult:
 
 
 def launch_once(label: str, config: Path, overrides: list[str], env: dict,
-                timeout: float) -> RunResult:
+                timeout: float, record: Path | None = None) -> RunResult:
+    """One ``formation launch``; ``record``: the MCAP log to write (None: no recorder)."""
     cmd = [*formation_cmd(), "launch", str(config), "--json", "--start-timeout", "180"]
+    if record is not None:
+        cmd += ["--record", str(record), "--overwrite"]
+    elif launch_has_no_record():
+        cmd += ["--no-record"]  # otherwise the launch writes runs/<name>-<time>.mcap
     for o in overrides:
         cmd += ["--set", o]
     master, slave = pty.openpty()
@@ -427,7 +459,7 @@ def launch_once(label: str, config: Path, overrides: list[str], env: dict,
     marks = [m for m in watch.marks if m[0] < steps]
     if len(marks) >= 2 and marks[-1][0] > marks[0][0]:
         xs = [m[0] for m in marks]
-        for kind in ("world", "agent", "launcher"):
+        for kind in ("world", "agent", "recorder", "launcher"):
             cpu[kind] = 1000.0 / TICK * _slope(xs, [m[1][kind] for m in marks])
     agents = [p for p in watch.procs.values() if p.kind == "agent"]
     world = [p for p in watch.procs.values() if p.kind == "world"]
@@ -438,7 +470,8 @@ def launch_once(label: str, config: Path, overrides: list[str], env: dict,
     return RunResult(
         label=label, n=summary["agents"], steps=steps, duration=summary["duration"],
         loop_s=loop_s, launch_s=launch_s, cpu_world_ms=cpu.get("world"),
-        cpu_agents_ms=cpu.get("agent"), cpu_launcher_ms=cpu.get("launcher"), marks=len(marks),
+        cpu_agents_ms=cpu.get("agent"), cpu_launcher_ms=cpu.get("launcher"),
+        cpu_recorder_ms=cpu.get("recorder") if record else None, marks=len(marks),
         rss_mean_mb=statistics.fmean(rss), rss_max_mb=max(rss),
         hwm_max_mb=max(p.hwm_kb for p in agents) * PAGE_MB,
         world_rss_mb=world[0].peak_rss_kb * PAGE_MB if world else float("nan"),
@@ -535,6 +568,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="only N = 2 and 10 (the paper configs), short durations")
     ap.add_argument("--durations", default="2=10,10=10,25=4,50=2", metavar="N=S,...",
                     help="simulated seconds per N (default %(default)s)")
+    ap.add_argument("--no-recorder-row", dest="recorder_row", action="store_false",
+                    help="skip the extra paper_10 run with the MCAP recorder on")
     ap.add_argument("--no-chain", action="store_true",
                     help="skip the generated chain scenarios for N = 2 and 10")
     ap.add_argument("--only", default=None, metavar="N,...", help="run only these N")
@@ -573,13 +608,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         durations = {2: 3.0, 10: 3.0}
         args.no_chain = True
+        args.recorder_row = False
         args.rtt_count = min(args.rtt_count, 1000)
     only = {int(x) for x in args.only.split(",")} if args.only else None
 
     print(f"Python {platform.python_version()}, numpy {np.__version__}, eclipse-zenoh "
           f"{metadata.version('eclipse-zenoh')}")
     print(f"CPU: {cpu_model()}, {os.cpu_count()} logical cores; "
-          f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}")
+          f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}; formation-lab {git_state()}")
     waited, share = wait_quiet(args.wait_quiet)
     print(f"other processes used {100 * share:.0f}% of the CPUs before the start (waited "
           f"{waited:.0f} s for a quiet machine); load average {os.getloadavg()[0]:.2f}")
@@ -601,23 +637,25 @@ def main(argv: list[str] | None = None) -> int:
     print(flush=True)
 
     tmp = tempfile.TemporaryDirectory(prefix="bench-distributed-")
-    plan: list[tuple[str, Path, list[str]]] = []
+    plan: list[tuple[str, Path, list[str], bool]] = []
     paper = {2: ROOT / "configs/paper_two_agents.toml", 10: ROOT / "configs/paper_ten_agents.toml"}
     for n, dur in sorted(durations.items()):
         if only and n not in only:
             continue
         over = [f"scenario.duration={dur:g}"]
         if n in paper:
-            plan.append((f"paper_{n}", paper[n], over))
+            plan.append((f"paper_{n}", paper[n], over, False))
+            if n == 10 and args.recorder_row:
+                plan.append(("paper_10r", paper[n], over, True))
         if n not in paper or not args.no_chain:
             path = Path(tmp.name) / f"chain{n}.toml"
             path.write_text(chain_toml(n, dur))
-            plan.append((f"chain{n}", path, []))
+            plan.append((f"chain{n}", path, [], False))
 
     results: list[tuple[RunResult, float]] = []
     problems: list[str] = []
     try:
-        for label, path, over in plan:
+        for label, path, over, record in plan:
             best = None
             for rep in range(args.repeat):
                 waited, share = wait_quiet(min(20.0, args.wait_quiet))
@@ -626,7 +664,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"other load {100 * share:.0f}%, probe {probe:.0f} ms) ...",
                       file=sys.stderr, flush=True)
                 try:
-                    r = launch_once(label, path, over, env, args.timeout)
+                    log = Path(tmp.name) / f"{label}.mcap" if record else None
+                    r = launch_once(label, path, over, env, args.timeout, record=log)
                 except RuntimeError as exc:
                     problems.append(str(exc))
                     print(f"  FAILED: {exc}", file=sys.stderr, flush=True)
@@ -680,12 +719,17 @@ def main(argv: list[str] | None = None) -> int:
     print("*: other processes used more than 0.1 cores during that launch; the row is "
           "disturbed.")
     print(f"Each row is the fastest of {args.repeat} launches; the simulator is the best of 3.")
+    print("Launches run without the MCAP recorder (--no-record), except paper_10r, which "
+          "records (one more process that receives every message).")
     print()
     for r, _ in results:
         print(f"{r.label}: best of {r.tries} launches (probe {r.probe_ms:.0f} ms); world "
               f"peak RSS {r.world_rss_mb:.1f} MB; agent VmHWM max "
               f"{r.hwm_max_mb:.1f} MB; {r.threads} threads per agent process; launcher CPU "
-              f"{_fmt(r.cpu_launcher_ms)} ms/step; CPU fitted over {r.marks} progress "
+              f"{_fmt(r.cpu_launcher_ms)} ms/step; "
+              + ("" if r.cpu_recorder_ms is None else
+                 f"recorder CPU {r.cpu_recorder_ms:.2f} ms/step; ")
+              + f"CPU fitted over {r.marks} progress "
               f"reports; CPU of every process of the launch {r.cpu_total_s:.1f} s (start-up "
               f"included) in {r.launch_s:.1f} s; other processes used "
               f"{r.foreign_share:.2f} cores meanwhile")

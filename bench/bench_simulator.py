@@ -23,6 +23,7 @@ import argparse
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -85,6 +86,17 @@ def speed_probe() -> float:
     return 1000 * best
 
 
+def git_state() -> str:
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, cwd=ROOT).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, cwd=ROOT).stdout.strip()
+    except OSError:
+        return "unknown"
+    return f"{head or 'unknown'}{' with uncommitted changes' if dirty else ''}"
+
+
 def best_of(repeat: int, fn: Callable[[], object]) -> float:
     best = float("inf")
     for _ in range(repeat):
@@ -143,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"Python {platform.python_version()} ({platform.python_implementation()}), "
           f"numpy {np.__version__}")
     print(f"CPU: {cpu_model()}, {os.cpu_count()} logical cores")
-    print(f"best of {args.repeat} repetitions; {time.strftime('%Y-%m-%d %H:%M:%S %Z')}")
+    print(f"best of {args.repeat} repetitions; {time.strftime('%Y-%m-%d %H:%M:%S %Z')}; "
+          f"formation-lab {git_state()}")
     waited, share = wait_quiet(args.wait_quiet)
     print(f"other processes used {100 * share:.0f}% of the CPUs before the start (waited "
           f"{waited:.0f} s for a quiet machine)")

@@ -1,0 +1,253 @@
+"""``formation view``: a run, live, in Foxglove, through Foxglove's own WebSocket server.
+
+A Zenoh client subscribes to ``formation/**`` (or one run's keys); every message goes through
+the same ``tools.recorder.Transcriber`` as the MCAP recorder, with a sink that logs to
+foxglove-sdk channels instead of a file. So Foxglove shows the very channels of a log: one per
+wire key (JSON, with the JSON Schemas of tools/log_schema.py), ``/diagnostics`` (JSON) and
+``/scene`` (foxglove.SceneUpdate: the protobuf bytes the Transcriber makes, logged on a channel
+that carries Foxglove's published protobuf schema, ``SceneUpdate.get_schema()``). Log time is
+sim time, and the server broadcasts sim time as its clock (capability Time).
+
+The Transcriber needs the run's scenario: the viewer asks the run's params queryable, which the
+world answers in a live run and ``formation replay`` answers for a replayed one.
+
+Which run: the one given with ``--run``, else the first one heard; when that one has ended
+(status done or error) or has been silent for a while, a message of another run switches to it.
+When sim time jumps back (``formation replay --loop`` starting over), the view starts afresh
+and tells the connected clients to reset (a new session id). Payloads that are not protocol
+messages are counted, not shown.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import sys
+import time
+from collections.abc import Callable
+
+import foxglove
+import zenoh
+from foxglove.websocket import Capability
+
+from agent.node import fetch_params
+from agent.protocol import ROOT, Keys, ProtocolError, Status
+from tools import log_schema
+from tools.recorder import Transcriber, scene_schema
+from world import scenario as scenario_mod
+
+SILENT_SWITCH = 5.0  # [s] a run silent this long may be replaced by another
+RETRY_PARAMS = 5.0  # [s] between two params queries for a run that did not answer
+BACKWARDS = 1.0  # [s] of sim time: a message this far behind means the run started over
+
+
+class FoxgloveSink:
+    """A Transcriber sink: one foxglove channel per topic, logged with log_time = sim time."""
+
+    def __init__(self, context: foxglove.Context) -> None:
+        self.ctx = context
+        self.channels: dict[str, foxglove.Channel] = {}
+        self.skipped = 0
+
+    def _channel(self, topic: str, schema: str) -> foxglove.Channel:
+        ch = self.channels.get(topic)
+        if ch is None:
+            if schema == "foxglove.SceneUpdate":
+                ch = foxglove.Channel(topic, schema=scene_schema(), message_encoding="protobuf",
+                                      context=self.ctx)
+            else:
+                ch = foxglove.Channel(topic, schema=foxglove.Schema(
+                    name=schema, encoding="jsonschema",
+                    data=json.dumps(log_schema.SCHEMAS[schema]).encode()),
+                    message_encoding="json", context=self.ctx)
+            self.channels[topic] = ch
+        return ch
+
+    def write(self, topic: str, schema: str | None, encoding: str, data: bytes, log_time: int,
+              publish_time: int) -> None:
+        if schema is None:  # raw bytes of a payload that did not decode: nothing to show
+            self.skipped += 1
+            return
+        self._channel(topic, schema).log(data, log_time=log_time)
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        for ch in self.channels.values():
+            ch.close()
+        self.channels.clear()
+
+
+def run_of(key: str) -> str | None:
+    parts = key.split("/")
+    if len(parts) < 3 or parts[0] != ROOT:
+        return None
+    return parts[1]
+
+
+def _sim_time(msg, dt: float) -> float | None:
+    if hasattr(msg, "t"):
+        return msg.t
+    if isinstance(msg, Status) or not hasattr(msg, "step"):
+        return None
+    return msg.step * dt
+
+
+class Viewer:
+    """Zenoh messages in, Foxglove channels out."""
+
+    def __init__(self, session: zenoh.Session, server, context: foxglove.Context, *,
+                 run: str | None = None, wait: float = 10.0,
+                 log: Callable[[str], None] | None = None) -> None:
+        self.session, self.server, self.ctx = session, server, context
+        self.fixed = run
+        self.wait = wait
+        self.log = log or (lambda text: print(f"view: {text}", file=sys.stderr, flush=True))
+        self.events: queue.Queue = queue.Queue()
+        self.declared: list = []
+        self.run: str | None = None
+        self.mode = ""
+        self.sc = None
+        self.sink: FoxgloveSink | None = None
+        self.tr: Transcriber | None = None
+        self.ended = False
+        self.last_heard = 0.0
+        self.failed: dict[str, float] = {}
+        self.ignored: set[str] = set()
+        self.last_time_sent = -1
+        self.messages = 0
+
+    def declare(self) -> str:
+        key = Keys(self.fixed).everything if self.fixed else f"{ROOT}/**"
+        self.declared.append(self.session.declare_subscriber(
+            key, lambda s: self.events.put((str(s.key_expr), s.payload.to_bytes(),
+                                            time.time_ns()))))
+        return key
+
+    def close(self) -> None:
+        for d in reversed(self.declared):
+            try:
+                d.undeclare()
+            except Exception:  # the session may be gone; closing it is what matters
+                pass
+        self.declared.clear()
+        if self.sink is not None:
+            self.sink.close()
+
+    def poll(self, timeout: float = 0.5) -> None:
+        try:
+            key, payload, recv = self.events.get(timeout=timeout)
+        except queue.Empty:
+            return
+        self.handle(key, payload, recv)
+
+    # --- runs -----------------------------------------------------------------------------
+
+    def _follow(self, run: str) -> bool:
+        """Start following ``run``: fetch its scenario; False if it does not answer."""
+        tried = self.failed.get(run)
+        if tried is not None and time.monotonic() - tried < RETRY_PARAMS:
+            return False
+        try:
+            data, info = fetch_params(self.session, Keys(run), self.wait)
+            sc = scenario_mod.from_dict(data, where=f"scenario of run '{run}'")
+        except Exception as exc:  # AgentError, ScenarioError: one line, then retry later
+            self.failed[run] = time.monotonic()
+            self.log(f"run '{run}': {exc}; its messages are ignored for now")
+            return False
+        self.failed.pop(run, None)
+        if self.sink is not None:
+            self.sink.close()  # unadvertise the previous run's channels
+        self.run, self.sc, self.mode = run, sc, str(info.get("mode", "?"))
+        self.sink = FoxgloveSink(self.ctx)
+        self._fresh()
+        source = "a replay" if info.get("replay") else f"mode {self.mode}"
+        self.log(f"following run '{run}' ({sc.n} agents, {source})")
+        self._status(f"formation-lab: run {run} ({sc.n} agents, {source})")
+        return True
+
+    def _fresh(self) -> None:
+        """A new Transcriber (the run started, or started over): clients reset their state."""
+        if self.tr is not None:
+            self.tr.finish()
+        self.tr = Transcriber(self.sc, self.sink)
+        self.ended = False
+        self.last_time_sent = -1
+        self.server.clear_session()
+
+    def _status(self, text: str) -> None:
+        try:
+            self.server.publish_status(text, foxglove.StatusLevel.Info, id="formation-run")
+        except Exception:  # informational only
+            pass
+
+    def handle(self, key: str, payload: bytes, recv_ns: int) -> None:
+        run = run_of(key)
+        if run is None:
+            return
+        now = time.monotonic()
+        if run != self.run:
+            switch = self.run is None or (self.fixed is None and (
+                self.ended or now - self.last_heard > SILENT_SWITCH))
+            if not switch:
+                if run not in self.ignored:
+                    self.ignored.add(run)
+                    self.log(f"run '{run}' ignored while following '{self.run}'")
+                return
+            if not self._follow(run):
+                return
+        self.last_heard = now
+        assert self.tr is not None and self.sc is not None
+        try:
+            msg = log_schema.decode(payload)
+        except ProtocolError:
+            msg = None
+        if msg is not None:
+            t = _sim_time(msg, self.sc.dt)
+            if t is not None and t < self.tr.now - BACKWARDS:
+                self.log(f"run '{run}' started over")
+                self._fresh()
+            if isinstance(msg, Status) and msg.state in ("done", "error"):
+                self.ended = True
+        self.tr.wire(key, payload, recv_ns)
+        self.messages += 1
+        stamp = int(round(self.tr.now * 1e9))
+        if stamp > self.last_time_sent:
+            self.last_time_sent = stamp
+            self.server.broadcast_time(stamp)
+        if self.ended:
+            self.tr.finish()  # the last state's diagnostics and scene: no next state comes
+
+
+def start_server(port: int, context: foxglove.Context):
+    """Foxglove's WebSocket server on 127.0.0.1 only."""
+    return foxglove.start_server(name="formation-lab", host="127.0.0.1", port=port,
+                                 capabilities=[Capability.Time], context=context)
+
+
+def run_view(conf: zenoh.Config, *, port: int, run: str | None = None, where: str = "",
+             wait: float = 10.0, on_ready: Callable[[int], None] | None = None) -> int:
+    """Serve until interrupted (KeyboardInterrupt propagates, after everything is closed)."""
+    from agent.bus import open_session
+
+    context = foxglove.Context()
+    server = start_server(port, context)
+    session = None
+    viewer = None
+    try:
+        session = open_session(conf)
+        viewer = Viewer(session, server, context, run=run, wait=wait)
+        key = viewer.declare()
+        print(f"view: Foxglove WebSocket server on ws://127.0.0.1:{server.port}; subscribed "
+              f"to {key}" + (f" via {where}" if where else ""), file=sys.stderr, flush=True)
+        if on_ready is not None:
+            on_ready(server.port)
+        while True:
+            viewer.poll(0.5)
+    finally:
+        if viewer is not None:
+            viewer.close()
+        if session is not None:
+            session.close()
+        server.stop()
