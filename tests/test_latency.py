@@ -9,6 +9,8 @@ import pytest
 
 from world.latency import CHANNELS, WORLD, LatencyModel, LinkModel, _mix
 
+from .conftest import TWO
+
 DT = 0.01
 N_MSG = 20000
 
@@ -188,3 +190,15 @@ def test_jitter_independent_of_loss():
     counts = Counter(lags)
     for lag in range(1, 11):
         assert abs(counts[lag] / len(lags) - 0.1) < 0.015
+
+
+def test_simulator_counts_the_losses_the_model_predicts():
+    from world import scenario, simulator
+    from world.latency import lost_counts
+
+    sc = scenario.load(TWO,
+                       ["scenario.duration=3", "latency.peer.loss=0.2", "latency.sense.loss=0.1",
+                        "latency.actuate.loss=0.3", "latency.seed=4"])
+    live = simulator.simulate(sc).stats["lost"]
+    assert live == lost_counts(sc.latency, sc.ids, sc.steps, sc.dt)
+    assert live["peer"] > 0 and live["sense"] > 0 and live["actuate"] > 0

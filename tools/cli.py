@@ -181,6 +181,34 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--out", required=True, metavar="DIR", help="where results.csv and the "
                      "plots go")
 
+    rpl = sub.add_parser("replay", help="publish a run's logged messages on Zenoh again, at "
+                         "their recorded pace")
+    rpl.add_argument("log", help="an MCAP log written by formation launch or simulate --record")
+    rpl.add_argument("--speed", type=_positive_float, default=1.0, metavar="X",
+                     help="seconds of sim time per second of wall-clock time (default 1)")
+    rpl.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
+    rpl_where = rpl.add_mutually_exclusive_group()
+    rpl_where.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                           help="listen as a Zenoh peer, as a world does, for consumers to "
+                           f"connect to (default {DEFAULT_ENDPOINT})")
+    rpl_where.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                           help="join a Zenoh router or peer as a client instead")
+    rpl.add_argument("--zenoh-config", metavar="FILE",
+                     help="Zenoh configuration file (JSON5); endpoints given as options "
+                     "override its own")
+    rpl.add_argument("--wait-subscriber", action="store_true",
+                     help="start publishing once a subscriber matches (gives up after 30 s)")
+
+    viw = sub.add_parser("view", help="show a live run (or a replay) in Foxglove: a Foxglove "
+                         "WebSocket server on 127.0.0.1")
+    viw.add_argument("--port", type=_tcp_port, default=8765,
+                     help="WebSocket port on 127.0.0.1 (default 8765; 0 picks a free one)")
+    viw.add_argument("--run", default=None,
+                     help="the run to show (default: the first one heard, then the next)")
+    add_zenoh_args(viw, listen_default=False)
+    viw.add_argument("--wait", type=_positive_float, default=10.0, metavar="S",
+                     help="how long to wait for a run's scenario (params) answer (default 10 s)")
+
     bnd = sub.add_parser("bound", help="the epsilon bounds of Theorems 2 and 3")
     bnd.add_argument("--D", type=_positive_float, required=True, help="sensing distance")
     bnd.add_argument("--d", type=_positive_float, required=True, help="safety distance")
@@ -575,9 +603,73 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tcp_port(text: str) -> int:
+    try:
+        x = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a TCP port (0-65535), got {text!r}"
+                                         ) from None
+    if not 0 <= x <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a TCP port (0-65535), got {text!r}")
+    return x
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from agent.bus import BusError
+    from tools import logread
+    from tools.replay import ReplayError, run_replay
+
+    if args.connect:
+        conf = _zenoh_config(args, "client")
+        where = "connected to " + ", ".join(args.connect)
+    else:
+        listen = args.listen or ([] if args.zenoh_config else [DEFAULT_ENDPOINT])
+        conf = _zenoh_config(args, "peer", listen=listen)
+        where = "listening on " + (", ".join(listen) or f"the endpoints of {args.zenoh_config}")
+    _terminate_on_sigterm()
+    try:
+        stats = run_replay(args.log, conf, speed=args.speed, loop=args.loop,
+                           wait_subscriber=args.wait_subscriber, where=where)
+    except logread.LogError as exc:
+        raise UsageError(str(exc)) from None
+    except (ReplayError, BusError) as exc:
+        print(f"replay: error: {exc}", file=sys.stderr, flush=True)
+        return EXIT_FAILED
+    print(f"replay: published {stats['messages']} messages on {stats['keys']} keys of run "
+          f"'{stats['run']}'", file=sys.stderr)
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from agent.bus import BusError
+    from agent.protocol import ProtocolError, check_run
+    from tools.view import ViewError, run_view
+
+    if args.run is not None:
+        try:
+            check_run(args.run)
+        except ProtocolError as exc:
+            raise UsageError(f"--run: {exc}") from None
+    if not args.connect and not args.zenoh_config:
+        args.connect = [DEFAULT_ENDPOINT]
+    conf = _zenoh_config(args, "client")
+    _terminate_on_sigterm()
+    try:
+        run_view(conf, port=args.port, run=args.run, wait=args.wait,
+                 where=", ".join(args.connect) or str(args.zenoh_config))
+    except ViewError as exc:
+        raise UsageError(str(exc)) from None
+    except BusError as exc:
+        print(f"view: error: {exc}", file=sys.stderr, flush=True)
+        return EXIT_FAILED
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the way a viewer ends
+        print("view: stopped", file=sys.stderr)
+    return 0
+
+
 COMMANDS = {"simulate": cmd_simulate, "bound": cmd_bound, "launch": cmd_launch,
             "world": cmd_world, "agent": cmd_agent, "record": cmd_record, "report": cmd_report,
-            "sweep": cmd_sweep}
+            "sweep": cmd_sweep, "replay": cmd_replay, "view": cmd_view}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -41,6 +41,10 @@ RETRY_PARAMS = 5.0  # [s] between two params queries for a run that did not answ
 BACKWARDS = 1.0  # [s] of sim time: a message this far behind means the run started over
 
 
+class ViewError(RuntimeError):
+    """The viewer cannot start (its port is taken); str() is one line."""
+
+
 class FoxgloveSink:
     """A Transcriber sink: one foxglove channel per topic, logged with log_time = sim time."""
 
@@ -116,6 +120,7 @@ class Viewer:
         self.failed: dict[str, float] = {}
         self.ignored: set[str] = set()
         self.last_time_sent = -1
+        self.last_time_wall = 0.0
         self.messages = 0
 
     def declare(self) -> str:
@@ -213,8 +218,8 @@ class Viewer:
         self.tr.wire(key, payload, recv_ns)
         self.messages += 1
         stamp = int(round(self.tr.now * 1e9))
-        if stamp > self.last_time_sent:
-            self.last_time_sent = stamp
+        if stamp > self.last_time_sent and (self.ended or now - self.last_time_wall >= 0.05):
+            self.last_time_sent, self.last_time_wall = stamp, now
             self.server.broadcast_time(stamp)
         if self.ended:
             self.tr.finish()  # the last state's diagnostics and scene: no next state comes
@@ -222,27 +227,46 @@ class Viewer:
 
 def start_server(port: int, context: foxglove.Context):
     """Foxglove's WebSocket server on 127.0.0.1 only."""
-    return foxglove.start_server(name="formation-lab", host="127.0.0.1", port=port,
-                                 capabilities=[Capability.Time], context=context)
+    try:
+        return foxglove.start_server(name="formation-lab", host="127.0.0.1", port=port,
+                                     capabilities=[Capability.Time], context=context)
+    except RuntimeError as exc:
+        raise ViewError(f"--port {port}: cannot serve on 127.0.0.1: "
+                        f"{str(exc).removeprefix('FoxgloveError: ')}") from None
+
+
+def _connect(conf: zenoh.Config, where: str) -> zenoh.Session:
+    """A Zenoh session; a client waits (until interrupted) for its router or peer to be up."""
+    from agent.bus import BusError, open_session
+
+    said = False
+    while True:
+        try:
+            return open_session(conf)
+        except BusError:
+            if not said:
+                target = where or "the configured endpoints"
+                print(f"view: waiting for a Zenoh peer or router at {target} (a world, "
+                      "formation replay, ...)", file=sys.stderr, flush=True)
+                said = True
+            time.sleep(0.2)
 
 
 def run_view(conf: zenoh.Config, *, port: int, run: str | None = None, where: str = "",
-             wait: float = 10.0, on_ready: Callable[[int], None] | None = None) -> int:
+             wait: float = 10.0) -> None:
     """Serve until interrupted (KeyboardInterrupt propagates, after everything is closed)."""
-    from agent.bus import open_session
-
     context = foxglove.Context()
     server = start_server(port, context)
     session = None
     viewer = None
     try:
-        session = open_session(conf)
+        print(f"view: Foxglove WebSocket server on ws://127.0.0.1:{server.port}",
+              file=sys.stderr, flush=True)
+        session = _connect(conf, where)
         viewer = Viewer(session, server, context, run=run, wait=wait)
         key = viewer.declare()
-        print(f"view: Foxglove WebSocket server on ws://127.0.0.1:{server.port}; subscribed "
-              f"to {key}" + (f" via {where}" if where else ""), file=sys.stderr, flush=True)
-        if on_ready is not None:
-            on_ready(server.port)
+        print(f"view: subscribed to {key}" + (f" via {where}" if where else ""),
+              file=sys.stderr, flush=True)
         while True:
             viewer.poll(0.5)
     finally:

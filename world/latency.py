@@ -15,6 +15,7 @@ with no shared state. docs/latency.md states the model with a worked example.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -117,9 +118,16 @@ def _mix(x: int) -> int:
     return x ^ (x >> 31)
 
 
-def _uniforms(seed: int, channel: int, src: int, dst: int, step: int) -> tuple[float, float]:
+@functools.lru_cache(maxsize=65536)
+def _link_hash(seed: int, channel: int, src: int, dst: int) -> int:
+    """The hash of a link, computed once: each message then costs two mixes, not six."""
     h = _mix(seed & _MASK)
-    for part in (channel, src, dst, step):
+    for part in (channel, src, dst):
         h = _mix(h ^ (part & _MASK))
+    return h
+
+
+def _uniforms(seed: int, channel: int, src: int, dst: int, step: int) -> tuple[float, float]:
+    h = _mix(_link_hash(seed, channel, src, dst) ^ (step & _MASK))
     h2 = _mix(h ^ 0x5DEECE66D)
     return (h >> 11) * 2.0**-53, (h2 >> 11) * 2.0**-53

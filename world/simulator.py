@@ -24,7 +24,7 @@ import numpy as np
 from agent.brain import AgentBrain, Beacon
 from agent.protocol import BeaconMsg, CommandMsg, Keys, Sense, world_state
 from world import dynamics
-from world.latency import WORLD, lost_counts
+from world.latency import WORLD
 from world.scenario import Scenario
 from world.trajectory import Trajectory
 
@@ -62,13 +62,16 @@ def simulate(scenario: Scenario, progress: Progress | None = None, tap: Tap | No
     sense_q: dict[int, list[tuple[int, int, tuple, tuple]]] = defaultdict(list)
     peer_q: dict[int, list[tuple[int, Beacon]]] = defaultdict(list)
     act_q: dict[int, list[tuple[int, int, tuple]]] = defaultdict(list)
+    lost = {"sense": 0, "peer": 0, "actuate": 0}  # what latency.lost_counts gives, counted live
 
     for k in range(steps):
         # 1. sense (Python floats: the agent process gets them off the wire as such)
         zl, vl = z.tolist(), v.tolist()
         for i, a in enumerate(ids):
             due = lat.delivery("sense", WORLD, a, k, dt)
-            if due is not None:
+            if due is None:
+                lost["sense"] += 1
+            else:
                 sense_q[due].append((i, k, tuple(zl[i]), tuple(vl[i])))
         if wire:
             wire.sense(k, zl, vl)
@@ -81,7 +84,9 @@ def simulate(scenario: Scenario, progress: Progress | None = None, tap: Tap | No
                 wire.beacon(beacon)
             for j in peer_index[i]:
                 due = lat.delivery("peer", b.id, ids[j], k, dt)
-                if due is not None:
+                if due is None:
+                    lost["peer"] += 1
+                else:
                     peer_q[due].append((j, beacon))
         for j, beacon in peer_q.pop(k, ()):
             brains[j].hear(beacon)
@@ -95,7 +100,9 @@ def simulate(scenario: Scenario, progress: Progress | None = None, tap: Tap | No
             if wire:
                 wire.command(b, k, cmd)
             due = lat.delivery("actuate", b.id, WORLD, k, dt)
-            if due is not None:
+            if due is None:
+                lost["actuate"] += 1
+            else:
                 act_q[due].append((i, k, cmd.u))
         # 4. the world
         for i, stamp, u in act_q.pop(k, ()):
@@ -112,7 +119,7 @@ def simulate(scenario: Scenario, progress: Progress | None = None, tap: Tap | No
 
     if wire:
         wire.state(steps, z.tolist(), v.tolist(), [[0.0, 0.0]] * n)
-    traj.stats = {"lost": lost_counts(lat, ids, steps, dt)}
+    traj.stats = {"lost": lost}
     return traj
 
 
