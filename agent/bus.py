@@ -11,6 +11,7 @@ it, and the world routes their messages to each other.
 from __future__ import annotations
 
 import json
+import re
 import socket
 from collections.abc import Sequence
 from pathlib import Path
@@ -20,6 +21,13 @@ import zenoh
 
 class BusError(RuntimeError):
     """A Zenoh session that cannot be configured or opened; str() is one line."""
+
+
+def one_line(exc: BaseException) -> str:
+    """Zenoh's errors span lines and end with the Rust source location: keep the message."""
+    text = " ".join(part.strip() for part in str(exc).splitlines() if part.strip())
+    text = re.sub(r"\s+at /\S+\.rs:\d+\.?", "", text)
+    return re.sub(r"\s+", " ", text).strip()
 
 
 def free_port() -> int:
@@ -40,7 +48,7 @@ def make_config(mode: str, *, listen: Sequence[str] = (), connect: Sequence[str]
         try:
             conf = zenoh.Config.from_file(str(config_file))
         except Exception as exc:  # zenoh raises ZError with the parser's message
-            raise BusError(f"--zenoh-config {config_file}: {exc}") from None
+            raise BusError(f"--zenoh-config {config_file}: {one_line(exc)}") from None
     else:
         conf = zenoh.Config()
         conf.insert_json5("scouting/multicast/enabled", "false")
@@ -57,4 +65,4 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
     try:
         return zenoh.open(conf)
     except Exception as exc:
-        raise BusError(f"cannot open a Zenoh session: {exc}") from None
+        raise BusError(f"cannot open a Zenoh session: {one_line(exc)}") from None

@@ -246,3 +246,41 @@ def test_garbage_on_the_run_keys_changes_nothing(tmp_path):
     summary = json.loads(out)
     assert summary["malformed_messages"] > 0  # the world saw the garbage and counted it
     assert Trajectory.load(saved).same_as(simulator.simulate(scenario.load(TWO)))
+
+
+def test_zenoh_config_files_for_world_and_agents(tmp_path):
+    from agent.bus import free_port, loopback
+
+    endpoint = loopback(free_port())
+    world_conf = tmp_path / "world.json5"
+    no_multicast = "scouting: { multicast: { enabled: false } }"
+    world_conf.write_text("{ // Zenoh's own format\n"
+                          f'  listen: {{ endpoints: ["{endpoint}"] }},\n  {no_multicast} }}\n')
+    agent_conf = tmp_path / "agent.json5"
+    agent_conf.write_text(f'{{ connect: {{ endpoints: ["{endpoint}"] }}, {no_multicast} }}\n')
+    run = "withconf"
+    world = procs.start_module("world", TWO, "--run", run, "--zenoh-config", world_conf,
+                               "--set", "scenario.duration=1", "--json")
+    agents = [procs.start_module("agent", "--run", run, "--id", str(a), "--zenoh-config",
+                                 agent_conf) for a in (1, 2)]
+    try:
+        out, err = world.communicate(timeout=60)
+        assert world.returncode == 0, err
+        assert json.loads(out)["steps"] == 100
+        for ag in agents:
+            ag.communicate(timeout=10)
+            assert ag.returncode == 0
+    finally:
+        for p in [world, *agents]:
+            procs.stop(p)
+
+
+def test_bad_zenoh_config_is_one_line(tmp_path, formation):
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ this is not json5 ")
+    for args in (["world", TWO, "--zenoh-config", bad],
+                 ["agent", "--run", "x", "--id", "1", "--zenoh-config", bad]):
+        r = formation(*args)
+        assert r.returncode == 2, r.stderr
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and "--zenoh-config" in lines[0] and str(bad) in lines[0]
