@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import re
 import socket
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -61,8 +62,25 @@ def make_config(mode: str, *, listen: Sequence[str] = (), connect: Sequence[str]
     return conf
 
 
-def open_session(conf: zenoh.Config) -> zenoh.Session:
-    try:
-        return zenoh.open(conf)
-    except Exception as exc:
-        raise BusError(f"cannot open a Zenoh session: {one_line(exc)}") from None
+def open_session(conf: zenoh.Config, wait: float = 0.0) -> zenoh.Session:
+    """Open a session; retry for up to ``wait`` seconds while nothing listens yet (a process
+    started by hand may come up before the world it connects to)."""
+    deadline = time.monotonic() + wait
+    while True:
+        try:
+            return zenoh.open(conf)
+        except Exception as exc:
+            if time.monotonic() >= deadline:
+                raise BusError(f"cannot open a Zenoh session: {one_line(exc)}") from None
+        time.sleep(0.2)
+
+
+def undeclare_all(entities: list) -> None:
+    """Undeclare subscribers, publishers and tokens, newest first, whatever state the session
+    is in: what must not be skipped is closing the session afterwards."""
+    for entity in reversed(entities):
+        try:
+            entity.undeclare()
+        except Exception:  # already gone with its session
+            pass
+    entities.clear()

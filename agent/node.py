@@ -26,6 +26,7 @@ from zenoh import CongestionControl
 
 from agent import protocol
 from agent.brain import AgentBrain, Beacon, Known
+from agent.bus import open_session, undeclare_all
 from agent.protocol import BeaconMsg, CommandMsg, Hello, Keys, ProtocolError, Sense, Status
 from world.latency import WORLD, LatencyModel
 
@@ -155,12 +156,7 @@ class AgentNode:
         d.append(s.liveliness().declare_token(k.agent_alive(self.id)))
 
     def undeclare(self) -> None:
-        for entity in reversed(self.declared):
-            try:
-                entity.undeclare()
-            except Exception:  # the session may already be gone; closing it is what matters
-                pass
-        self.declared.clear()
+        undeclare_all(self.declared)
 
     # --- the loop -----------------------------------------------------------------------------
 
@@ -340,22 +336,9 @@ class AgentNode:
 def run_agent(run: str, agent_id: int, conf: zenoh.Config, *, wait: float = 30.0,
               log: Callable[[str], None] | None = None) -> int:
     """Open a session, join run ``run`` as agent ``agent_id`` and take part until it ends."""
-    from agent.bus import open_session
-
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
-    from agent.bus import BusError
-
     keys = Keys(run)
-    # Started by hand, an agent may come up before the world listens: retry for a while.
-    deadline = time.monotonic() + wait
-    while True:
-        try:
-            session = open_session(conf)
-            break
-        except BusError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
+    session = open_session(conf, wait)
     node = None
     try:
         scenario_data, run_info = fetch_params(session, keys, wait)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import zenoh
 
-from agent.bus import BusError, open_session
+from agent.bus import open_session, undeclare_all
 from agent.node import fetch_params
 from agent.protocol import Keys, ProtocolError, Status
 from tools.recorder import LogWriter
@@ -26,15 +26,7 @@ def run_recorder(run: str, conf: zenoh.Config, out: str | Path, *,
     from world import scenario as scenario_mod
 
     keys = Keys(run)
-    deadline = time.monotonic() + wait
-    while True:
-        try:
-            session = open_session(conf)
-            break
-        except BusError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
+    session = open_session(conf, wait)
     writer = None
     declared: list = []
     try:
@@ -73,11 +65,7 @@ def run_recorder(run: str, conf: zenoh.Config, out: str | Path, *,
     finally:
         if writer is not None and not writer.closed:
             writer.close()  # Ctrl-C, SIGTERM, an error: the file is still finished properly
-        for d in reversed(declared):
-            try:
-                d.undeclare()
-            except Exception:  # the session may be gone; closing it is what matters
-                pass
+        undeclare_all(declared)
         session.close()
 
 

@@ -29,6 +29,7 @@ import zenoh
 from zenoh import CongestionControl
 
 from agent import protocol
+from agent.bus import open_session, undeclare_all
 from agent.node import Contiguous, Inbox
 from agent.protocol import CommandMsg, Keys, ProtocolError, Sense, Status, world_state
 from world import dynamics, metrics
@@ -106,12 +107,7 @@ class WorldNode:
         d.append(s.liveliness().declare_token(k.world_alive))
 
     def undeclare(self) -> None:
-        for entity in reversed(self.declared):
-            try:
-                entity.undeclare()
-            except Exception:  # the session may already be gone; closing it is what matters
-                pass
-        self.declared.clear()
+        undeclare_all(self.declared)
 
     def publish_status(self, state: str, step: int, info: dict[str, Any]) -> None:
         self.status_pub.put(Status(state, step, info).encode())
@@ -316,8 +312,6 @@ def run_world(sc: Scenario, run: str, conf: zenoh.Config, *, mode: str = "lockst
               events: bool = False, start_timeout: float = 60.0, save: str | None = None,
               expect_recorder: bool = False) -> tuple[int, dict | None]:
     """Run the world of ``sc`` as run ``run``. Returns (exit status, summary)."""
-    from agent.bus import open_session
-
     keys = Keys(run)
 
     def report(ev: dict) -> None:
