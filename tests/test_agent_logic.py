@@ -1,0 +1,85 @@
+"""The agent process's loop logic, without Zenoh: a fake publisher records what it sends.
+
+The real thing runs in tests/test_distributed.py; this pins the lockstep waiting rule."""
+
+from __future__ import annotations
+
+from agent.node import AgentNode, Contiguous, Inbox
+from agent.protocol import BeaconMsg, CommandMsg, Keys, Sense
+from world import scenario
+
+from .conftest import TWO
+
+
+class FakePub:
+    def __init__(self):
+        self.sent = []
+
+    def put(self, payload):
+        self.sent.append(payload)
+
+
+def node(overrides=(), mode="lockstep"):
+    sc = scenario.load(TWO, list(overrides))
+    logs = []
+    n = AgentNode(None, Keys("t"), 1, dict(sc.resolved), {"mode": mode}, logs.append)
+    n.beacon_pub, n.cmd_pub = FakePub(), FakePub()
+    return n, logs
+
+
+def sense(k, z=(3.0, 0.0)):
+    return Sense(1, k, k * 0.01, z, (0.0, 0.0)).encode()
+
+
+def peer_beacon(k, z=(-3.0, 0.0)):
+    return BeaconMsg(2, k, k, z, (0.0, 0.0)).encode()
+
+
+def test_contiguous_and_inbox():
+    c = Contiguous()
+    for s in (0, 2, 3):
+        c.add(s)
+    assert c.upto == 0
+    c.add(1)
+    assert c.upto == 3 and not c.early
+    box = Inbox()
+    for due, item in ((5, "a"), (3, "b"), (5, "c"), (9, "d")):
+        box.put(due, item)
+    assert list(box.pop_due(5)) == ["b", "a", "c"] and list(box.pop_due(8)) == []
+
+
+def test_lockstep_waits_for_the_beacon_due_now():
+    n, _ = node()
+    n.handle(("sense", "formation/t/sense/1", sense(0)))
+    assert len(n.beacon_pub.sent) == 1 and n.cmd_pub.sent == []  # waits for agent 2's step 0
+    n.handle(("beacon", "formation/t/beacon/2", peer_beacon(0)))
+    assert len(n.cmd_pub.sent) == 1
+    assert CommandMsg.decode(n.cmd_pub.sent[0]).step == 0
+
+
+def test_with_peer_delay_it_waits_only_for_what_can_be_due():
+    n, _ = node(["latency.peer.delay=0.03"])  # 3 steps
+    for k in range(3):
+        n.handle(("sense", "formation/t/sense/1", sense(k)))
+        assert len(n.cmd_pub.sent) == k + 1  # nothing sent before step 0 can be due yet
+    n.handle(("sense", "formation/t/sense/1", sense(3)))
+    assert len(n.cmd_pub.sent) == 3  # beacon 0 of agent 2 is due at step 3: wait for it
+    n.handle(("beacon", "formation/t/beacon/2", peer_beacon(0, z=(-2.0, 0.0))))
+    assert len(n.cmd_pub.sent) == 4
+    assert n.brain.heard[2][1].z == (-2.0, 0.0)  # delivered at step 3, used for step 3
+
+
+def test_garbage_is_counted_and_ignored():
+    n, logs = node()
+    for payload in (b"", b"junk", BeaconMsg(3, 0, 0, (0, 0), (0, 0)).encode()):
+        n.handle(("beacon", "formation/t/beacon/2", payload))
+    n.handle(("beacon", "formation/t/beacon/x", peer_beacon(0)))
+    n.handle(("sense", "formation/t/sense/1", b"FL\x01\x01"))
+    assert n.malformed == 5 and len(logs) == 5
+    assert n.heard_from[2].upto == -1 and n.step == -1
+
+
+def test_realtime_does_not_wait():
+    n, _ = node(mode="realtime")
+    n.handle(("sense", "formation/t/sense/1", sense(0)))
+    assert len(n.cmd_pub.sent) == 1
