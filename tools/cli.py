@@ -122,6 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "per agent over Zenoh")
     add_scenario_args(lau)
     lau.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    lau.add_argument("--listen", metavar="ENDPOINT",
+                     help="where the world listens, e.g. tcp/127.0.0.1:7447 for formation view "
+                     "to connect to (default: a free port on 127.0.0.1)")
     rec = lau.add_mutually_exclusive_group()
     rec.add_argument("--record", metavar="PATH.mcap",
                      help="where to write the MCAP log (default runs/<scenario>-<time>.mcap)")
@@ -426,7 +429,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
         summary = launch(args.config, ids=sc.ids, name=sc.name, overrides=args.overrides,
                          method=args.method, mode=args.mode, save=args.save,
                          start_timeout=args.start_timeout,
-                         record=str(record) if record else None, overwrite=args.overwrite)
+                         record=str(record) if record else None, overwrite=args.overwrite,
+                         listen=args.listen)
     except LaunchFailed as exc:
         print(f"formation: error: the run failed: {exc}", file=sys.stderr)
         return EXIT_FAILED

@@ -76,6 +76,7 @@ class Launch:
     start_timeout: float = 60.0
     record: str | None = None
     overwrite: bool = False
+    listen: str | None = None  # the world's endpoint; None: a free port on 127.0.0.1
     run: str = ""
     children: list[Child] = field(default_factory=list)
     tmpdir: tempfile.TemporaryDirectory | None = None
@@ -97,7 +98,7 @@ class Launch:
     def start_world(self, name: str) -> tuple[Child, str]:
         self.tmpdir = tempfile.TemporaryDirectory(prefix="formation-launch-")
         self.run = f"{name}-{secrets.token_hex(4)}"
-        endpoint = loopback(free_port())
+        endpoint = self.listen or loopback(free_port())
         world_args = ["-m", "world", self.config, "--run", self.run, "--listen", endpoint,
                       "--mode", self.mode, "--events",
                       "--start-timeout", str(self.start_timeout)]
@@ -170,10 +171,10 @@ def _reader(stream, out: queue.Queue) -> None:
 def launch(config: str, *, ids: Sequence[int], name: str, overrides: Sequence[str] = (),
            method: str | None = None, mode: str = "lockstep", save: str | None = None,
            show_progress: bool = True, start_timeout: float = 60.0, record: str | None = None,
-           overwrite: bool = False) -> dict:
+           overwrite: bool = False, listen: str | None = None) -> dict:
     """Run a scenario as N + 1 processes (N + 2 with the recorder); return the summary."""
     job = Launch(config, overrides, method, mode, save, show_progress, start_timeout,
-                 record, overwrite)
+                 record, overwrite, listen)
     recorder = None
     progress = _Progress(enabled=show_progress)
     try:

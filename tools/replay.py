@@ -24,7 +24,7 @@ from pathlib import Path
 import zenoh
 from mcap.exceptions import McapError
 
-from agent.bus import open_session
+from agent.bus import open_session, undeclare_all
 from agent.protocol import Keys, ProtocolError, encode_params
 from tools import logread
 
@@ -70,11 +70,7 @@ class Replay:
         return pub
 
     def close(self) -> None:
-        for entity in [*self.publishers.values(), *reversed(self.declared)]:
-            try:
-                entity.undeclare()
-            except Exception:  # the session may be gone already; closing it is what matters
-                pass
+        undeclare_all([*self.declared, *self.publishers.values()])
         self.publishers.clear()
         self.declared.clear()
 
@@ -89,7 +85,7 @@ class Replay:
             return
         pub = self.publisher(first[0])
         deadline = time.monotonic() + timeout
-        while not pub.matching_status:
+        while not pub.matching_status.matching:
             if time.monotonic() > deadline:
                 raise ReplayError(f"no subscriber to {first[0]} within {timeout:g} s")
             time.sleep(0.01)

@@ -30,6 +30,7 @@ import foxglove
 import zenoh
 from foxglove.websocket import Capability
 
+from agent.bus import undeclare_all
 from agent.node import fetch_params
 from agent.protocol import ROOT, Keys, ProtocolError, Status
 from tools import log_schema
@@ -131,12 +132,7 @@ class Viewer:
         return key
 
     def close(self) -> None:
-        for d in reversed(self.declared):
-            try:
-                d.undeclare()
-            except Exception:  # the session may be gone; closing it is what matters
-                pass
-        self.declared.clear()
+        undeclare_all(self.declared)
         if self.sink is not None:
             self.sink.close()
 
@@ -162,6 +158,9 @@ class Viewer:
             self.log(f"run '{run}': {exc}; its messages are ignored for now")
             return False
         self.failed.pop(run, None)
+        if self.tr is not None:
+            self.tr.finish()  # the previous run's last state, while its channels are open
+            self.tr = None
         if self.sink is not None:
             self.sink.close()  # unadvertise the previous run's channels
         self.run, self.sc, self.mode = run, sc, str(info.get("mode", "?"))

@@ -1,0 +1,195 @@
+"""formation view (issue 4): a run on Foxglove's WebSocket protocol, from a replay.
+
+A plain WebSocket client (the ``websockets`` package) speaks Foxglove's protocol to the
+viewer: foxglove-sdk 0.30's server accepts the subprotocol "foxglove.sdk.v1" (it rejects
+"foxglove.websocket.v1" with HTTP 400), sends "serverInfo", then "advertise" for its channels,
+and after a "subscribe" binary message data frames (opcode 1, u32 subscription id, u64 log
+time in ns, payload).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import socket
+import struct
+import time
+
+import pytest
+import websockets
+
+from agent.bus import free_port, loopback
+from tools.log_schema import SCHEMAS
+
+from . import procs
+from .conftest import TWO, run_formation
+
+SUBPROTOCOL = "foxglove.sdk.v1"
+RUN = "paper_two_agents"
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory):
+    path = tmp_path_factory.mktemp("view") / "sim.mcap"
+    r = run_formation("simulate", TWO, "--set", "scenario.duration=3", "--record", path)
+    assert r.returncode == 0, r.stderr
+    return path
+
+
+async def _session(port: int, proc, timeout: float) -> dict:
+    """Connect, read serverInfo and the advertised channels until the run's are all there,
+    subscribe to /diagnostics and read a few of its messages."""
+    deadline = time.monotonic() + timeout
+    while True:  # the server is up once the process has started it: retry until then
+        if proc.poll() is not None:
+            raise AssertionError(f"formation view exited: {proc.communicate()[1]}")
+        try:
+            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL],
+                                          open_timeout=5)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.05)
+    wanted = {"/scene", "/diagnostics", f"formation/{RUN}/state",
+              *(f"formation/{RUN}/{kind}/{a}" for kind in ("sense", "beacon", "cmd")
+                for a in (1, 2))}
+    async with ws:
+        assert ws.subprotocol == SUBPROTOCOL
+        first = json.loads(await asyncio.wait_for(ws.recv(), timeout))
+        channels: dict[str, dict] = {}
+        while not wanted <= set(channels):
+            left = deadline - time.monotonic()
+            assert left > 0, f"advertised only {sorted(channels)}"
+            m = await asyncio.wait_for(ws.recv(), left)
+            if isinstance(m, str):
+                d = json.loads(m)
+                if d["op"] == "advertise":
+                    channels.update({c["topic"]: c for c in d["channels"]})
+                elif d["op"] == "unadvertise":
+                    gone = set(d["channelIds"])
+                    channels = {t: c for t, c in channels.items() if c["id"] not in gone}
+        diag = channels["/diagnostics"]["id"]
+        await ws.send(json.dumps({"op": "subscribe",
+                                  "subscriptions": [{"id": 7, "channelId": diag}]}))
+        data = []
+        while len(data) < 5:
+            left = deadline - time.monotonic()
+            assert left > 0, "no /diagnostics message came"
+            m = await asyncio.wait_for(ws.recv(), left)
+            if isinstance(m, bytes) and m[0] == 1:
+                sub_id, log_time = struct.unpack_from("<IQ", m, 1)
+                data.append((sub_id, log_time, json.loads(m[13:])))
+    return {"serverInfo": first, "channels": channels, "diagnostics": data}
+
+
+def test_view_of_a_replay_advertises_the_run(sim_log):
+    endpoint = loopback(free_port())
+    port = free_port()
+    rep = procs.start("replay", sim_log, "--speed", "5", "--loop", "--listen", endpoint,
+                      "--wait-subscriber")
+    view = procs.start("view", "--port", port, "--connect", endpoint)
+    try:
+        got = asyncio.run(_session(port, view, timeout=120))
+        os.kill(view.pid, signal.SIGINT)
+        _, view_err = view.communicate(timeout=30)
+    finally:
+        procs.stop(view)
+        procs.stop(rep)
+    info = got["serverInfo"]
+    assert info["op"] == "serverInfo" and info["name"] == "formation-lab"
+    assert "time" in info["capabilities"]
+    ch = got["channels"]
+    assert ch["/scene"]["encoding"] == "protobuf"
+    assert ch["/scene"]["schemaName"] == "foxglove.SceneUpdate"
+    assert ch["/scene"]["schemaEncoding"] == "protobuf"
+    assert ch["/diagnostics"]["encoding"] == "json"
+    assert ch["/diagnostics"]["schemaEncoding"] == "jsonschema"
+    assert json.loads(ch["/diagnostics"]["schema"]) == SCHEMAS["formation.Diagnostics"]
+    cmd = ch[f"formation/{RUN}/cmd/1"]
+    assert cmd["schemaName"] == "formation.Command"
+    assert json.loads(cmd["schema"]) == SCHEMAS["formation.Command"]
+    for sub_id, log_time, d in got["diagnostics"]:
+        assert sub_id == 7
+        assert log_time == round(d["t"] * 1e9)  # log time is sim time
+        assert d["min_distance"] > 0 and d["step"] == round(d["t"] / 0.01)
+    # Ctrl-C is how a viewer ends: exit 0, no traceback, the replay's params were used
+    assert view.returncode == 0, view_err
+    assert "Traceback" not in view_err
+    assert f"following run '{RUN}' (2 agents, a replay)" in view_err
+
+
+def test_bad_port_and_run_are_one_line(formation):
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        taken = s.getsockname()[1]
+        ep = loopback(free_port())
+        for args, text in ((["--port", str(taken)], f"--port {taken}"),
+                           (["--port", "70000"], "--port"),
+                           (["--run", "a/b"], "--run")):
+            r = formation("view", *args, "--connect", ep, timeout=60)
+            assert r.returncode == 2, (args, r.stderr)
+            assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+            assert text in r.stderr and "Traceback" not in r.stderr
+
+
+class FakeServer:
+    def __init__(self) -> None:
+        self.sessions = 0
+        self.times: list[int] = []
+
+    def clear_session(self) -> None:
+        self.sessions += 1
+
+    def broadcast_time(self, ns: int) -> None:
+        self.times.append(ns)
+
+    def publish_status(self, *args, **kw) -> None:
+        pass
+
+
+def test_viewer_follows_restarts_and_switches_runs(sim_log, monkeypatch):
+    """The Viewer alone, fed a log's messages: one run at a time, a fresh start when sim time
+    jumps back, the next run once the first is done."""
+    import foxglove
+
+    from agent.protocol import Status
+    from tools import logread, view
+
+    scenario = json.loads(logread.open_log(sim_log).meta["scenario"])
+    asked = []
+
+    def fake_fetch(session, keys, wait):
+        asked.append(keys.run)
+        return scenario, {"mode": "simulate", "replay": True}
+
+    monkeypatch.setattr(view, "fetch_params", fake_fetch)
+    server = FakeServer()
+    lines: list[str] = []
+    v = view.Viewer(None, server, foxglove.Context(), log=lines.append)
+    wire = [(k, p) for k, p, _ in logread.wire_messages(sim_log)]
+    for k, p in wire:
+        v.handle(k, p, 0)
+    assert asked == [RUN] and server.sessions == 1
+    topics = set(v.sink.channels)
+    assert {"/scene", "/diagnostics", f"formation/{RUN}/cmd/1"} <= topics
+    assert v.tr.counts["/diagnostics"] == 300  # the last state waits for a next one
+    assert server.times == sorted(server.times) and server.times[-1] <= round(3.0 * 1e9)
+
+    for k, p in wire[:50]:  # --loop: the log again from the start
+        v.handle(k, p, 0)
+    assert f"run '{RUN}' started over" in lines and server.sessions == 2
+
+    other = [(k.replace(RUN, "other"), p) for k, p in wire[:50]]
+    v.handle(*other[0], 0)  # RUN is neither done nor silent: ignored
+    assert v.run == RUN and f"run 'other' ignored while following '{RUN}'" in lines
+    v.handle(f"formation/{RUN}/status", Status("done", 300, {}).encode(), 0)
+    for k, p in other:
+        v.handle(k, p, 0)
+    assert v.run == "other" and asked == [RUN, "other"] and server.sessions == 3
+    assert "formation/other/cmd/1" in v.sink.channels
+    assert not any(t.startswith(f"formation/{RUN}/") for t in v.sink.channels)
+    v.close()
