@@ -40,10 +40,10 @@ def analyze(folder: Path) -> None:
     for m in sorted(by):
         pts = by[m]
         print(f"### {m}\n")
-        print("| delay [s] | runs | min d (min over seeds) | mean min d | seeds <= d | converged "
+        print(f"| {key} | runs | min d (min over seeds) | mean min d | seeds <= d | converged "
               "| mean conv. time [s] | max conv. time [s] | mean switches | mean jumps "
-              "| max speed [m/s] |")
-        print("|" + "---|" * 11)
+              "| mean u_total_variation | max speed [m/s] |")
+        print("|" + "---|" * 12)
         first_viol = first_nonconv = first_noconv = None
         all_viol_from = None
         for x in sorted(pts):
@@ -54,6 +54,7 @@ def analyze(folder: Path) -> None:
             sw = [int(r["rvf_switches"]) for r in rs]
             jp = [int(r["rvf_jumps"]) for r in rs]
             sp = [float(r["max_speed"]) for r in rs]
+            tv = [float(r["u_total_variation"]) for r in rs]
             if viol and first_viol is None:
                 first_viol = x
             if viol == len(rs):
@@ -67,13 +68,13 @@ def analyze(folder: Path) -> None:
             print(f"| {x:g} | {len(rs)} | {min(md):.3f} | {sum(md) / len(md):.3f} | {viol} "
                   f"| {len(conv)}/{len(rs)} | {fmt(sum(conv) / len(conv) if conv else None, 2)} "
                   f"| {fmt(max(conv) if conv else None, 2)} | {sum(sw) / len(sw):.1f} "
-                  f"| {sum(jp) / len(jp):.1f} | {max(sp):.2f} |")
+                  f"| {sum(jp) / len(jp):.1f} | {sum(tv) / len(tv):.1f} | {max(sp):.2f} |")
         print()
-        print(f"- first delay with min_distance <= {D_SAFE} in some seed: {first_viol}")
-        print(f"- every seed violates d from this delay on (to the end of the sweep): "
+        print(f"- first {key} with min_distance <= {D_SAFE} in some seed: {first_viol}")
+        print(f"- every seed violates d from this value on (to the end of the sweep): "
               f"{all_viol_from}")
-        print(f"- first delay where some seed does not converge: {first_nonconv}")
-        print(f"- first delay where no seed converges: {first_noconv}")
+        print(f"- first {key} where some seed does not converge: {first_nonconv}")
+        print(f"- first {key} where no seed converges: {first_noconv}")
         verdicts: dict[str, int] = defaultdict(int)
         flags: dict[str, int] = defaultdict(int)
         for x in pts:
