@@ -411,6 +411,36 @@ def _log_writer(path, sc, **kw):
         raise UsageError(f"--record {path}: cannot write: {exc.strerror}") from None
 
 
+def _check_run(run: str | None) -> None:
+    from agent.protocol import ProtocolError, check_run
+
+    if run is not None:
+        try:
+            check_run(run)
+        except ProtocolError as exc:
+            raise UsageError(f"--run: {exc}") from None
+
+
+def _client_setup(args: argparse.Namespace):
+    """The Zenoh configuration of a process that connects (agent, recorder, viewer): to the
+    default endpoint unless told otherwise. SIGTERM then unwinds like Ctrl-C."""
+    if not args.connect and not args.zenoh_config:
+        args.connect = [DEFAULT_ENDPOINT]
+    conf = _zenoh_config(args, "client")
+    _terminate_on_sigterm()
+    return conf
+
+
+def _listener_setup(args: argparse.Namespace):
+    """The configuration of a process others connect to (world, replay) and where it
+    listens."""
+    listen = args.listen or ([] if args.zenoh_config else [DEFAULT_ENDPOINT])
+    conf = _zenoh_config(args, "peer", listen=listen)
+    _terminate_on_sigterm()
+    where = ", ".join(listen) or f"the endpoints of {args.zenoh_config}"
+    return conf, where
+
+
 def cmd_launch(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -440,23 +470,17 @@ def cmd_launch(args: argparse.Namespace) -> int:
 
 def cmd_world(args: argparse.Namespace) -> int:
     from agent.bus import BusError
-    from agent.protocol import ProtocolError, check_run
     from world.node import run_world
 
     sc = _load(args)
     _warn(sc)
     run = args.run or sc.name
-    try:
-        check_run(run)
-    except ProtocolError as exc:
-        raise UsageError(f"--run: {exc}") from None
-    listen = args.listen or ([] if args.zenoh_config else [DEFAULT_ENDPOINT])
-    conf = _zenoh_config(args, "peer", listen=listen)
-    _terminate_on_sigterm()
+    _check_run(run)
+    conf, where = _listener_setup(args)
     if not args.events:
         print(f"world: run '{run}', {sc.n} agents, mode {args.mode}, listening on "
-              f"{', '.join(listen) or 'the endpoints of ' + str(args.zenoh_config)}; start "
-              f"each agent with: formation agent --run {run} --id ID --connect ENDPOINT",
+              f"{where}; start each agent with: formation agent --run {run} --id ID "
+              "--connect ENDPOINT",
               file=sys.stderr)
     try:
         rc, summary = run_world(sc, run, conf, mode=args.mode, events=args.events,
@@ -473,16 +497,9 @@ def cmd_world(args: argparse.Namespace) -> int:
 def cmd_agent(args: argparse.Namespace) -> int:
     from agent.bus import BusError
     from agent.node import AgentError, run_agent
-    from agent.protocol import ProtocolError, check_run
 
-    try:
-        check_run(args.run)
-    except ProtocolError as exc:
-        raise UsageError(f"--run: {exc}") from None
-    if not args.connect and not args.zenoh_config:
-        args.connect = [DEFAULT_ENDPOINT]
-    conf = _zenoh_config(args, "client")
-    _terminate_on_sigterm()
+    _check_run(args.run)
+    conf = _client_setup(args)
     try:
         return run_agent(args.run, args.id, conf, wait=args.wait)
     except (AgentError, BusError) as exc:
@@ -492,18 +509,11 @@ def cmd_agent(args: argparse.Namespace) -> int:
 
 def cmd_record(args: argparse.Namespace) -> int:
     from agent.bus import BusError
-    from agent.protocol import ProtocolError, check_run
     from tools.record_node import RecorderError, main_line, run_recorder
     from tools.recorder import LogExists
 
-    try:
-        check_run(args.run)
-    except ProtocolError as exc:
-        raise UsageError(f"--run: {exc}") from None
-    if not args.connect and not args.zenoh_config:
-        args.connect = [DEFAULT_ENDPOINT]
-    conf = _zenoh_config(args, "client")
-    _terminate_on_sigterm()
+    _check_run(args.run)
+    conf = _client_setup(args)
     try:
         stats = run_recorder(args.run, conf, args.out, scenario_file=args.scenario_file,
                              overwrite=args.overwrite, wait=args.wait)
@@ -624,13 +634,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from tools.replay import ReplayError, run_replay
 
     if args.connect:
-        conf = _zenoh_config(args, "client")
+        conf = _client_setup(args)
         where = "connected to " + ", ".join(args.connect)
     else:
-        listen = args.listen or ([] if args.zenoh_config else [DEFAULT_ENDPOINT])
-        conf = _zenoh_config(args, "peer", listen=listen)
-        where = "listening on " + (", ".join(listen) or f"the endpoints of {args.zenoh_config}")
-    _terminate_on_sigterm()
+        conf, where = _listener_setup(args)
+        where = "listening on " + where
     try:
         stats = run_replay(args.log, conf, speed=args.speed, loop=args.loop,
                            wait_subscriber=args.wait_subscriber, where=where)
@@ -646,18 +654,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_view(args: argparse.Namespace) -> int:
     from agent.bus import BusError
-    from agent.protocol import ProtocolError, check_run
     from tools.view import ViewError, run_view
 
-    if args.run is not None:
-        try:
-            check_run(args.run)
-        except ProtocolError as exc:
-            raise UsageError(f"--run: {exc}") from None
-    if not args.connect and not args.zenoh_config:
-        args.connect = [DEFAULT_ENDPOINT]
-    conf = _zenoh_config(args, "client")
-    _terminate_on_sigterm()
+    _check_run(args.run)
+    conf = _client_setup(args)
     try:
         run_view(conf, port=args.port, run=args.run, wait=args.wait,
                  where=", ".join(args.connect) or str(args.zenoh_config))
