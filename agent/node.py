@@ -144,7 +144,7 @@ class AgentNode:
         d.append(s.liveliness().declare_subscriber(k.agent_alive("*"), self._on_live("peer"),
                                                    history=True))
         # Beacons are not express: the world can then batch the ones it forwards to each agent,
-        # which made ten-agent lockstep runs about 1.8x faster (measured; docs/performance.md).
+        # which made ten-agent lockstep runs 1.5-1.8x faster (measured; docs/performance.md).
         # BLOCK, not zenoh's default DROP: a lockstep run waits for every message it sends.
         self.beacon_pub = s.declare_publisher(k.beacon(self.id), express=False,
                                                congestion_control=CongestionControl.BLOCK)

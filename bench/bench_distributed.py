@@ -1,20 +1,27 @@
 """Lockstep distributed speed for 2 to 50 agent processes, with Zenoh and simulator baselines.
 
-Run from the repository root (it takes about 5 minutes; --quick about 1):
+Run from the repository root (about 4 minutes on two cores; --quick about 1):
 
-    python bench/bench_distributed.py [--quick] [--env KEY=VALUE ...]
+    python bench/bench_distributed.py [--quick] [--repeat 2] [--env KEY=VALUE ...]
 
-For each scenario it runs ``formation launch CONFIG --json`` (the world and one process per
-agent, lockstep, over Zenoh on 127.0.0.1) and reports:
+For each scenario it runs ``formation launch CONFIG --json --no-record`` (the world and one
+process per agent, lockstep, over Zenoh on 127.0.0.1) and reports:
 
 - steps, the stepping loop's wall time (the summary's "wall_time", start-up excluded),
   steps/s, the real-time factor (sim seconds / loop seconds) and ms per step;
 - start-up: the launch's whole wall time minus the loop (so it includes shutting down);
-- CPU per step over the loop, world and agents apart (from /proc/<pid>/stat, read when the
-  launcher's progress line reports a step; the launcher's stderr is a pseudo-terminal so that
-  it draws that line), and the CPU per delivered message;
+- CPU per step over the loop, world and agents apart, the CPU per delivered message and the
+  context switches per step, from /proc/<pid>/stat and /proc/<pid>/task/*/status, read each
+  time the launcher's progress line reports a step (the launcher's stderr is a
+  pseudo-terminal so that it draws that line), fitted against the step; and the same per
+  thread name (python = the interpreter's threads, rx-/tx-/app-/acc- = Zenoh's runtimes);
 - memory per agent process: peak resident set (VmRSS sampled every 0.1 s from
-  /proc/<pid>/status of the launcher's children while the run goes), mean and max in MB.
+  /proc/<pid>/status of the launcher's children while the run goes), mean and max in MB;
+- the agent's own Python work per step measured in-process without Zenoh (an AgentNode fed
+  the messages of a step), as a share of the agents' measured CPU.
+
+Each scenario is launched ``--repeat`` times and the fastest loop is kept; one extra run of
+the ten-agent paper scenario records to MCAP (paper_10r) to show what the recorder costs.
 
 In the same run, for comparison:
 
@@ -22,12 +29,18 @@ In the same run, for comparison:
   peer listening on tcp/127.0.0.1) and a ping process (a client), express publishers, 64-byte
   payload, p50/p99 over 2000 round trips after a warm-up, and the CPU each side spends per
   round trip (a round trip is one send and one receive in each process);
+- a one-way Zenoh stream (client -> listening peer, 64 B, express and not, received through
+  a callback and a queue as the project does): CPU per message at each end under load;
 - the reference simulator (``world.simulator.simulate``, one process) on the same scenarios.
 
 Scenarios: the paper's two- and ten-agent configs with a shortened duration, and generated
 "chain" scenarios of N = 2, 10, 25, 50 agents (a line formation: edges i <-> i+1 with
 |c| = 2 m > D, agents on a grid 2.5 m apart, the paper's controller with epsilon = 29),
 written as TOML to a temporary directory. The chain rows compare like with like across N.
+
+The machine is shared: before each launch the script waits (up to 15 s) for other processes
+to leave the CPUs idle, measures how much CPU they used during the launch (/proc/stat minus
+our own processes) and flags rows where they used more than 0.1 cores.
 
 Every Zenoh session here disables multicast scouting and uses tcp/127.0.0.1 endpoints only
 (agent.bus.make_config). Every process started is stopped by its pid.
@@ -156,6 +169,126 @@ def role_ping(endpoint: str, count: int, warmup: int) -> int:
     return 0
 
 
+def role_sink(endpoint: str, count: int) -> int:
+    """A listening peer that receives ``count`` messages through a callback and a queue (as
+    the agents and the world do) and prints the CPU per message it spent receiving them."""
+    import zenoh
+
+    from agent.bus import make_config
+
+    session = zenoh.open(make_config("peer", listen=[endpoint]))
+    inbox: queue.Queue = queue.Queue()
+    sub = session.declare_subscriber("bench/tput", lambda s: inbox.put(s.payload.to_bytes()))
+    print("ready", flush=True)
+    try:
+        inbox.get(timeout=60)
+        cpu0, t0 = time.process_time(), time.perf_counter()
+        for _ in range(count - 1):
+            inbox.get(timeout=60)
+        cpu, wall = time.process_time() - cpu0, time.perf_counter() - t0
+    finally:
+        sub.undeclare()
+        session.close()
+    print(json.dumps({"cpu_us": 1e6 * cpu / (count - 1), "wall_us": 1e6 * wall / (count - 1)}))
+    return 0
+
+
+def role_source(endpoint: str, count: int, express: bool) -> int:
+    """A client that publishes ``count`` 64-byte messages as fast as it can (BLOCK)."""
+    import zenoh
+    from zenoh import CongestionControl
+
+    from agent.bus import make_config
+
+    session = zenoh.open(make_config("client", connect=[endpoint]))
+    pub = session.declare_publisher("bench/tput", express=express,
+                                    congestion_control=CongestionControl.BLOCK)
+    payload = b"T" * PAYLOAD
+    try:
+        time.sleep(1.0)  # let the subscription reach us
+        cpu0, t0 = time.process_time(), time.perf_counter()
+        for _ in range(count):
+            pub.put(payload)
+        cpu, wall = time.process_time() - cpu0, time.perf_counter() - t0
+        time.sleep(0.5)
+    finally:
+        pub.undeclare()
+        session.close()
+    print(json.dumps({"cpu_us": 1e6 * cpu / count, "wall_us": 1e6 * wall / count}))
+    return 0
+
+
+def measure_throughput(count: int, express: bool, env: dict) -> dict:
+    from agent.bus import free_port, loopback
+
+    endpoint = loopback(free_port())
+    me = [sys.executable, str(Path(__file__).resolve())]
+    sink = subprocess.Popen([*me, "--role", "sink", "--endpoint", endpoint, "--count",
+                             str(count)], stdout=subprocess.PIPE, text=True,
+                            start_new_session=True, env=env)
+    source = None
+    try:
+        if sink.stdout.readline().strip() != "ready":
+            raise RuntimeError("sink process did not start")
+        source = subprocess.Popen([*me, "--role", "source", "--endpoint", endpoint, "--count",
+                                   str(count)] + (["--express"] if express else []),
+                                  stdout=subprocess.PIPE, text=True, start_new_session=True,
+                                  env=env)
+        out_src, _ = source.communicate(timeout=120)
+        out_sink, _ = sink.communicate(timeout=120)
+        return {"source": json.loads(out_src.strip().splitlines()[-1]),
+                "sink": json.loads(out_sink.strip().splitlines()[-1])}
+    finally:
+        for p in (source, sink):
+            if p is not None:
+                stop_pid(p)
+
+
+def agent_work(config: Path, overrides: list[str], steps: int = 200) -> float | str:
+    """Microseconds of Python work per agent-step in the agent's own code, without Zenoh
+    (best of 3):
+    an ``AgentNode`` of the scenario's first agent handles, in-process, one sense and N
+    beacons per step (what its main loop takes off its queue) and sends its command to a stub.
+    Returns a reason string if the node's internals are not what this expects."""
+    try:
+        from agent.node import AgentNode
+        from agent.protocol import BeaconMsg, Keys, Sense
+        from world import scenario
+
+        class Stub:
+            sent = 0
+
+            def put(self, data: bytes) -> None:
+                Stub.sent += 1
+
+        sc = scenario.load(config, overrides)
+        keys, me = Keys("bench"), sc.ids[0]
+        z, v = sc.initial_state()
+        zl, vl = z.tolist(), v.tolist()
+        events = []
+        for k in range(steps):
+            events.append(("sense", keys.sense(me),
+                           Sense(me, k, k * sc.dt, tuple(zl[0]), tuple(vl[0])).encode()))
+            for i, a in enumerate(sc.ids):
+                events.append(("beacon", keys.beacon(a),
+                               BeaconMsg(a, k, k, tuple(zl[i]), tuple(vl[i])).encode()))
+        best = float("inf")
+        for _ in range(3):  # best of 3, a fresh node each time
+            node = AgentNode(None, keys, me, dict(sc.resolved), {"mode": "lockstep"},
+                             lambda line: None)
+            node.beacon_pub, node.cmd_pub = Stub(), Stub()
+            Stub.sent = 0
+            t0 = time.perf_counter()
+            for ev in events:
+                node.handle(ev)
+            best = min(best, time.perf_counter() - t0)
+            if Stub.sent != 2 * steps:
+                return f"n/a (the stub node sent {Stub.sent} messages, expected {2 * steps})"
+        return 1e6 * best / steps
+    except Exception as exc:  # the node's internals changed: say so, do not fail the bench
+        return f"n/a ({type(exc).__name__}: {exc})"
+
+
 def measure_rtt(count: int, warmup: int, env: dict) -> dict:
     from agent.bus import free_port, loopback
 
@@ -256,6 +389,44 @@ def read_ticks(pid: int) -> int | None:
     return int(fields[11]) + int(fields[12])  # utime + stime
 
 
+def read_switches(pid: int) -> int:
+    """Context switches (voluntary and not) of every thread of ``pid`` so far."""
+    total = 0
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return 0
+    for task in tasks:
+        try:
+            for line in (task / "status").read_text().splitlines():
+                if line.startswith(("voluntary_ctxt_switches", "nonvoluntary_ctxt_switches")):
+                    total += int(line.split()[1])
+        except OSError:
+            pass
+    return total
+
+
+def read_threads(pid: int) -> dict[str, tuple[int, int, int]]:
+    """Per thread name (digits dropped: rx-0, rx-1 -> rx-): (CPU ticks, kernel ticks,
+    context switches) of every thread of ``pid`` so far."""
+    out: dict[str, tuple[int, int, int]] = {}
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return out
+    for task in tasks:
+        try:
+            name = re.sub(r"\d+$", "", (task / "comm").read_text().strip())
+            f = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            sw = sum(int(x) for x in re.findall(r"ctxt_switches:\s+(\d+)",
+                                                (task / "status").read_text()))
+        except OSError:
+            continue
+        t, k, c = out.get(name, (0, 0, 0))
+        out[name] = (t + int(f[11]) + int(f[12]), k + int(f[12]), c + sw)
+    return out
+
+
 def cmdline(pid: int) -> list[str]:
     try:
         return Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
@@ -280,6 +451,9 @@ class Watch:
     launcher: int
     procs: dict[int, Proc] = field(default_factory=dict)
     marks: list[tuple[int, dict[str, int]]] = field(default_factory=list)
+    # (step, {(kind, thread name): (ticks, kernel ticks, switches)}), every 2 s or so
+    thread_marks: list[tuple[int, dict]] = field(default_factory=list)
+    last_thread_mark: float = 0.0
     lock: threading.Lock = field(default_factory=threading.Lock)
     stop: threading.Event = field(default_factory=threading.Event)
 
@@ -308,14 +482,24 @@ class Watch:
         launcher just reported (kept only if every process is still there)."""
         with self.lock:
             self.discover()
-            ticks = {"world": 0, "agent": 0, "recorder": 0,
+            ticks = {"world": 0, "agent": 0, "recorder": 0, "switches": 0,
                      "launcher": read_ticks(self.launcher) or 0}
             for p in self.procs.values():
                 t = read_ticks(p.pid)
                 if t is None:
                     return  # shutting down
                 ticks[p.kind] += t
+                ticks["switches"] += read_switches(p.pid)
             self.marks.append((step, ticks))
+            now = time.monotonic()
+            if now - self.last_thread_mark >= 2.0:
+                self.last_thread_mark = now
+                per: dict[tuple[str, str], tuple[int, int, int]] = {}
+                for p in self.procs.values():
+                    for name, v in read_threads(p.pid).items():
+                        old = per.get((p.kind, name), (0, 0, 0))
+                        per[(p.kind, name)] = tuple(a + b for a, b in zip(old, v, strict=True))
+                self.thread_marks.append((step, per))
 
     def run(self) -> None:
         while not self.stop.wait(0.1):
@@ -365,10 +549,12 @@ def git_state() -> str:
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                               text=True, cwd=ROOT).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, cwd=ROOT).stdout.strip()
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                capture_output=True, text=True, cwd=ROOT).stdout.splitlines()
     except OSError:
         return "unknown"
+    # changes to the benchmarks and the docs do not change what is measured
+    dirty = [ln for ln in status if not ln[3:].startswith(("bench/", "docs/"))]
     return f"{head or 'unknown'}{' with uncommitted changes' if dirty else ''}"
 
 
@@ -392,6 +578,7 @@ class RunResult:
     cpu_agents_ms: float | None
     cpu_launcher_ms: float | None
     cpu_recorder_ms: float | None  # None: no recorder
+    switches: float | None  # context switches per step, every thread of every process
     marks: int  # progress reports the CPU figures are fitted over
     rss_mean_mb: float
     rss_max_mb: float
@@ -401,7 +588,10 @@ class RunResult:
     cpu_total_s: float  # every process of the launch, start-up included
     foreign_share: float  # CPU used by processes not ours during the launch, in cores
     probe_ms: float = float("nan")  # the speed probe just before the launch
+    agent_work_us: float | str = "n/a"  # the agent's own Python work per agent-step
     tries: int = 1  # launches this is the fastest of
+    # (kind, thread name) -> (CPU ms, kernel ms, context switches) per step, all processes
+    per_thread: dict = field(default_factory=dict)
 
 
 def launch_once(label: str, config: Path, overrides: list[str], env: dict,
@@ -457,10 +647,19 @@ def launch_once(label: str, config: Path, overrides: list[str], env: dict,
     # are saturated; a fit over every report averages that out.
     cpu = {}
     marks = [m for m in watch.marks if m[0] < steps]
-    if len(marks) >= 2 and marks[-1][0] > marks[0][0]:
+    if len(marks) >= 3 and marks[-1][0] > marks[0][0]:  # fewer: too short to say
         xs = [m[0] for m in marks]
         for kind in ("world", "agent", "recorder", "launcher"):
             cpu[kind] = 1000.0 / TICK * _slope(xs, [m[1][kind] for m in marks])
+        cpu["switches"] = _slope(xs, [m[1]["switches"] for m in marks])
+    threads = {}
+    tm = [m for m in watch.thread_marks if m[0] < steps]
+    if len(tm) >= 2 and tm[-1][0] > tm[0][0]:
+        (s0, a), (s1, b) = tm[0], tm[-1]
+        for key, (t1, k1, c1) in b.items():
+            t0, k0, c0 = a.get(key, (0, 0, 0))
+            threads[key] = (1000.0 / TICK * (t1 - t0) / (s1 - s0),
+                            1000.0 / TICK * (k1 - k0) / (s1 - s0), (c1 - c0) / (s1 - s0))
     agents = [p for p in watch.procs.values() if p.kind == "agent"]
     world = [p for p in watch.procs.values() if p.kind == "world"]
     if len(agents) != summary["agents"]:
@@ -472,6 +671,7 @@ def launch_once(label: str, config: Path, overrides: list[str], env: dict,
         loop_s=loop_s, launch_s=launch_s, cpu_world_ms=cpu.get("world"),
         cpu_agents_ms=cpu.get("agent"), cpu_launcher_ms=cpu.get("launcher"),
         cpu_recorder_ms=cpu.get("recorder") if record else None, marks=len(marks),
+        switches=cpu.get("switches"), per_thread=threads,
         rss_mean_mb=statistics.fmean(rss), rss_max_mb=max(rss),
         hwm_max_mb=max(p.hwm_kb for p in agents) * PAGE_MB,
         world_rss_mb=world[0].peak_rss_kb * PAGE_MB if world else float("nan"),
@@ -574,17 +774,20 @@ def main(argv: list[str] | None = None) -> int:
                     help="skip the generated chain scenarios for N = 2 and 10")
     ap.add_argument("--only", default=None, metavar="N,...", help="run only these N")
     ap.add_argument("--rtt-count", type=int, default=2000)
+    ap.add_argument("--tput-count", type=int, default=20000)
     ap.add_argument("--repeat", type=int, default=2,
                     help="launches per scenario; the fastest loop is reported (default 2)")
     ap.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
                     help="extra environment for the launch (the launcher passes it on to the "
                     "world and agents), e.g. ZENOH_RUNTIME=...")
     ap.add_argument("--timeout", type=float, default=600.0, help="per launch [s]")
-    ap.add_argument("--wait-quiet", type=float, default=300.0, metavar="S",
+    ap.add_argument("--wait-quiet", type=float, default=120.0, metavar="S",
                     help="wait up to S seconds for other processes to leave the CPUs idle "
                     "before starting (default %(default)s)")
     # internal: the two ends of the round-trip measurement
-    ap.add_argument("--role", choices=("echo", "ping"), help=argparse.SUPPRESS)
+    ap.add_argument("--role", choices=("echo", "ping", "sink", "source"),
+                    help=argparse.SUPPRESS)
+    ap.add_argument("--express", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
     ap.add_argument("--count", type=int, default=2000, help=argparse.SUPPRESS)
     ap.add_argument("--warmup", type=int, default=200, help=argparse.SUPPRESS)
@@ -594,6 +797,10 @@ def main(argv: list[str] | None = None) -> int:
         return role_echo(args.endpoint)
     if args.role == "ping":
         return role_ping(args.endpoint, args.count, args.warmup)
+    if args.role == "sink":
+        return role_sink(args.endpoint, args.count)
+    if args.role == "source":
+        return role_source(args.endpoint, args.count, args.express)
 
     import numpy as np
 
@@ -610,6 +817,7 @@ def main(argv: list[str] | None = None) -> int:
         args.no_chain = True
         args.recorder_row = False
         args.rtt_count = min(args.rtt_count, 1000)
+        args.tput_count = min(args.tput_count, 5000)
     only = {int(x) for x in args.only.split(",")} if args.only else None
 
     print(f"Python {platform.python_version()}, numpy {np.__version__}, eclipse-zenoh "
@@ -634,6 +842,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  p50 {rtt['p50_us']:.0f} us, p99 {rtt['p99_us']:.0f} us, mean "
           f"{rtt['mean_us']:.0f} us, min {rtt['min_us']:.0f} us; CPU per round trip: client "
           f"{rtt['client_cpu_us_per_rt']:.0f} us, echo {rtt['echo_cpu_us_per_rt']:.0f} us")
+    tput = {e: measure_throughput(args.tput_count, e, env) for e in (True, False)}
+    print(f"Zenoh one-way stream, client -> listening peer, {args.tput_count} messages of "
+          f"{PAYLOAD} B as fast as BLOCK allows, received through a callback and a queue:")
+    for e, t in tput.items():
+        print(f"  {'express    ' if e else 'not express'}: sender {t['source']['cpu_us']:.1f} "
+              f"us CPU per message, receiver {t['sink']['cpu_us']:.1f} us CPU per message, "
+              f"{t['sink']['wall_us']:.1f} us per message")
     print(flush=True)
 
     tmp = tempfile.TemporaryDirectory(prefix="bench-distributed-")
@@ -658,7 +873,7 @@ def main(argv: list[str] | None = None) -> int:
         for label, path, over, record in plan:
             best = None
             for rep in range(args.repeat):
-                waited, share = wait_quiet(min(20.0, args.wait_quiet))
+                waited, share = wait_quiet(min(15.0, args.wait_quiet))
                 probe = speed_probe()
                 print(f"running {label} #{rep + 1} (waited {waited:.0f} s for quiet CPUs, "
                       f"other load {100 * share:.0f}%, probe {probe:.0f} ms) ...",
@@ -680,6 +895,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             best.tries = args.repeat
             sim = simulate_once(path, over, repeat=3)
+            best.agent_work_us = agent_work(path, over)
             results.append((best, sim))
     finally:
         tmp.cleanup()
@@ -719,8 +935,11 @@ def main(argv: list[str] | None = None) -> int:
     print("*: other processes used more than 0.1 cores during that launch; the row is "
           "disturbed.")
     print(f"Each row is the fastest of {args.repeat} launches; the simulator is the best of 3.")
-    print("Launches run without the MCAP recorder (--no-record), except paper_10r, which "
-          "records (one more process that receives every message).")
+    if any(r.cpu_recorder_ms is not None for r, _ in results):
+        print("Launches run without the MCAP recorder (--no-record), except paper_10r, which "
+              "records (one more process that receives every message).")
+    else:
+        print("Launches run without the MCAP recorder (--no-record).")
     print()
     for r, _ in results:
         print(f"{r.label}: best of {r.tries} launches (probe {r.probe_ms:.0f} ms); world "
@@ -733,6 +952,24 @@ def main(argv: list[str] | None = None) -> int:
               f"reports; CPU of every process of the launch {r.cpu_total_s:.1f} s (start-up "
               f"included) in {r.launch_s:.1f} s; other processes used "
               f"{r.foreign_share:.2f} cores meanwhile")
+        if r.switches is not None:
+            print(f"  context switches per step (every thread of the world and the agents): "
+                  f"{r.switches:.0f}, {r.switches / r.n:.0f} per agent")
+        for kind, count in (("agent", r.n), ("world", 1)):
+            rows = sorted(((name, v) for (k, name), v in r.per_thread.items() if k == kind),
+                          key=lambda x: -x[1][0])
+            rows = [(name, v) for name, v in rows if v[0] >= 0.005 * count]
+            if rows:
+                print(f"  {kind} threads, per {kind}-step (CPU ms, kernel part, switches): "
+                      + "; ".join(f"{name} {v[0] / count:.3f} ({v[1] / count:.3f}) "
+                                  f"{v[2] / count:.1f}" for name, v in rows))
+        if isinstance(r.agent_work_us, float) and r.cpu_agents_ms:
+            share = 100 * r.agent_work_us * r.n / (1000 * r.cpu_agents_ms)
+            print(f"  the agent's own Python work (in-process, no Zenoh): "
+                  f"{r.agent_work_us:.0f} us per agent-step = {share:.0f}% of the agents' "
+                  f"measured CPU per step")
+        else:
+            print(f"  the agent's own Python work: {r.agent_work_us}")
     print(f"speed probe at the start {probe0:.0f} ms, at the end {speed_probe():.0f} ms")
     problems += LEFTOVERS
     if problems:

@@ -15,6 +15,11 @@ For each scenario (default: the two paper scenarios, full durations) it times
 The difference between the simulator and the two baselines is the simulator's own overhead
 (message routing through the latency model, brains, recording the trajectory). Each figure is
 the best of ``--repeat`` repetitions. Nothing here touches the network.
+
+The machine may be shared: the script first waits (up to ``--wait-quiet`` s) for other
+processes to leave the CPUs idle, prints a speed probe (a fixed pure-Python loop) at the
+start and the end, and reports how much CPU other processes used during the timed
+repetitions.
 """
 
 from __future__ import annotations
@@ -90,10 +95,12 @@ def git_state() -> str:
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                               text=True, cwd=ROOT).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, cwd=ROOT).stdout.strip()
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                capture_output=True, text=True, cwd=ROOT).stdout.splitlines()
     except OSError:
         return "unknown"
+    # changes to the benchmarks and the docs do not change what is measured
+    dirty = [ln for ln in status if not ln[3:].startswith(("bench/", "docs/"))]
     return f"{head or 'unknown'}{' with uncommitted changes' if dirty else ''}"
 
 
@@ -147,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("configs", nargs="*", default=list(DEFAULT_CONFIGS))
     ap.add_argument("--repeat", type=int, default=3, help="repetitions; the best is kept")
-    ap.add_argument("--wait-quiet", type=float, default=300.0, metavar="S",
+    ap.add_argument("--wait-quiet", type=float, default=120.0, metavar="S",
                     help="wait up to S seconds for other processes to leave the CPUs idle "
                     "(default %(default)s)")
     args = ap.parse_args(argv)
