@@ -154,7 +154,7 @@ def test_smooth_switch_removes_the_jumps_and_most_of_the_chatter():
     a = metrics.summarize(simulator.simulate(step), step)
     b = metrics.summarize(simulator.simulate(smooth), smooth)
     # measured on this scenario: step switch 84 on/off switches, 42 jumps of delta_ij and an
-    # input total variation of 333 m/s^2; smooth switch 52 on/off, 0 jumps, 235 m/s^2
+    # input total variation of 333 m/s^2; smooth switch 52 on/off, 0 jumps, 185 m/s^2
     assert a["rvf_jumps"] >= 40 and b["rvf_jumps"] == 0
     assert b["rvf_switches"] <= 0.65 * a["rvf_switches"]
     assert b["u_total_variation"] <= 0.75 * a["u_total_variation"]
