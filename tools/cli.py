@@ -32,45 +32,26 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def _positive_float(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-    if not (math.isfinite(x) and x > 0):
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return x
+def _number_type(parse, ok, what: str):
+    """An argparse type: ``parse`` the text (int or float), which must satisfy ``ok``."""
+
+    def check(text: str):
+        try:
+            x = parse(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not (math.isfinite(x) and ok(x)):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return x
+
+    return check
 
 
-def _non_negative_float(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
-    if not (math.isfinite(x) and x >= 0):
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return x
-
-
-def _agent_id(text: str) -> int:
-    try:
-        x = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an agent id (integer >= 0), got {text!r}"
-                                         ) from None
-    if x < 0:
-        raise argparse.ArgumentTypeError(f"expected an agent id (integer >= 0), got {text!r}")
-    return x
-
-
-def _rho(text: str) -> int:
-    try:
-        x = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if x < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-    return x
+_positive_float = _number_type(float, lambda x: x > 0, "a number > 0")
+_non_negative_float = _number_type(float, lambda x: x >= 0, "a number >= 0")
+_agent_id = _number_type(int, lambda x: x >= 0, "an agent id (integer >= 0)")
+_rho = _number_type(int, lambda x: x >= 1, "an integer >= 1")
+_tcp_port = _number_type(int, lambda x: 0 <= x <= 65535, "a TCP port (0-65535)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -615,17 +596,6 @@ def cmd_report(args: argparse.Namespace) -> int:
             raise UsageError(f"--out {args.out}: cannot write figures: {exc}") from None
     print(json.dumps(summary) if args.json else format_summary(summary))
     return 0
-
-
-def _tcp_port(text: str) -> int:
-    try:
-        x = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a TCP port (0-65535), got {text!r}"
-                                         ) from None
-    if not 0 <= x <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a TCP port (0-65535), got {text!r}")
-    return x
 
 
 def cmd_replay(args: argparse.Namespace) -> int:

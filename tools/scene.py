@@ -96,25 +96,24 @@ class SceneBuilder:
                 texts=[TextPrimitive(pose=_pose(x, y, 0.3), billboard=True, font_size=14.0,
                                      scale_invariant=True, color=Color(r=1, g=1, b=1, a=1),
                                      text=str(a))]))
-        edges = []
-        for e in self.sc.edges:
-            (xa, ya), (xb, yb) = z[self.index[e.src]], z[self.index[e.dst]]
-            edges += [Point3(x=xa, y=ya, z=0.0), Point3(x=xb, y=yb, z=0.0)]
-        entities.append(SceneEntity(
-            timestamp=ts, frame_id=FRAME, id="graph",
-            lines=[LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_pose(0.0, 0.0),
-                                 thickness=0.015, scale_invariant=False, points=edges,
-                                 color=Color(r=0.6, g=0.6, b=0.6, a=0.5))] if edges else []))
-        hot = []
-        for a, b in active_pairs:
-            (xa, ya), (xb, yb) = z[self.index[a]], z[self.index[b]]
-            hot += [Point3(x=xa, y=ya, z=0.01), Point3(x=xb, y=yb, z=0.01)]
-        entities.append(SceneEntity(
-            timestamp=ts, frame_id=FRAME, id="active_repulsion",
-            lines=[LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_pose(0.0, 0.0),
-                                 thickness=0.06, scale_invariant=False, points=hot,
-                                 color=Color(r=1.0, g=0.1, b=0.1, a=0.9))] if hot else []))
+        entities.append(self._segments(
+            ts, "graph", [(e.src, e.dst) for e in self.sc.edges], z, 0.0, 0.015,
+            Color(r=0.6, g=0.6, b=0.6, a=0.5)))
+        entities.append(self._segments(ts, "active_repulsion", active_pairs, z, 0.01, 0.06,
+                                       Color(r=1.0, g=0.1, b=0.1, a=0.9)))
         return SceneUpdate(entities=entities)
+
+    def _segments(self, ts: Timestamp, entity: str, pairs, z, height: float,
+                  thickness: float, color: Color) -> SceneEntity:
+        """One entity drawing a segment between the agents of each pair (none if empty)."""
+        pts = []
+        for a, b in pairs:
+            (xa, ya), (xb, yb) = z[self.index[a]], z[self.index[b]]
+            pts += [Point3(x=xa, y=ya, z=height), Point3(x=xb, y=yb, z=height)]
+        lines = [LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_pose(0.0, 0.0),
+                               thickness=thickness, scale_invariant=False, points=pts,
+                               color=color)] if pts else []
+        return SceneEntity(timestamp=ts, frame_id=FRAME, id=entity, lines=lines)
 
     def _target(self, a: int, z) -> tuple[float, float] | None:
         """z_a* = mean over N_a of (z_j + c_ja)   (eq. 5)."""
