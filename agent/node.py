@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import os
 import queue
 import sys
 import time
@@ -22,7 +23,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import zenoh
-from zenoh import CongestionControl
+from zenoh import CongestionControl, Locality
+from zenoh.handlers import FifoChannel
 
 from agent import protocol
 from agent.brain import AgentBrain, Beacon, Known
@@ -31,6 +33,17 @@ from agent.protocol import BeaconMsg, CommandMsg, Hello, Keys, ProtocolError, Se
 from world.latency import WORLD, LatencyModel
 
 HELLO_PERIOD = 0.05  # [s] between hellos while waiting for the run to start
+START_POLL = 0.005  # [s] between looks at the sense channel before the run starts
+# Room in each data channel. When one is full, Zenoh's receiving thread waits; a lockstep
+# agent never holds more than about two steps of beacons (2 (N - 1)).
+CHANNEL_CAPACITY = 4096
+
+
+class _Finished(Exception):
+    """The run is over for this agent, with this exit status."""
+
+    def __init__(self, status: int) -> None:
+        self.status = status
 
 
 class AgentError(RuntimeError):
@@ -119,24 +132,46 @@ class AgentNode:
         self.malformed = 0
         self.world_alive = False
         self.declared: list = []
+        self._blocked_on: str | None = None  # the key to wake the main thread on, if it waits
+        # A wake-up is a session-local sample with this payload: no message of the protocol
+        # looks like it, and no other process can know it.
+        self._wake = b"wake:" + os.urandom(16)
 
-    # --- Zenoh callbacks: they only queue events; the loop does the work ----------------------
+    # --- Zenoh ---------------------------------------------------------------------------
+    #
+    # Data (the own sense, the peers' beacons) goes into two Zenoh FIFO channels that the main
+    # thread reads itself: the receiving Zenoh thread hands a sample straight to it. With a
+    # callback per subscriber, zenoh-python hands it first to a Python thread of its own and
+    # the callback then to the main thread, which made ten-agent lockstep runs 1.2x slower
+    # (measured; docs/performance.md). The rare control events (hellos, status, liveliness)
+    # come by callbacks into a queue; one that arrives while the main thread waits on a
+    # channel wakes it with a session-local sample only this process can recognise.
 
     def _on_sample(self, tag: str):
         def handler(sample: zenoh.Sample) -> None:
-            self.events.put((tag, str(sample.key_expr), sample.payload.to_bytes()))
+            self._control((tag, str(sample.key_expr), sample.payload.to_bytes()))
         return handler
 
     def _on_live(self, tag: str):
         def handler(sample: zenoh.Sample) -> None:
-            self.events.put((tag, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+            self._control((tag, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
         return handler
+
+    def _control(self, event: tuple) -> None:
+        self.events.put(event)
+        key = self._blocked_on  # read once: the main thread may change it meanwhile
+        if key is not None:
+            try:
+                self.session.put(key, self._wake, allowed_destination=Locality.SESSION_LOCAL)
+            except Exception:  # the session is closing: nobody waits any more
+                pass
 
     def declare(self) -> None:
         k, s = self.keys, self.session
         d = self.declared
-        d.append(s.declare_subscriber(k.sense(self.id), self._on_sample("sense")))
-        d.append(s.declare_subscriber(k.beacon("*"), self._on_sample("beacon")))
+        self.sense_sub = s.declare_subscriber(k.sense(self.id), FifoChannel(CHANNEL_CAPACITY))
+        self.beacon_sub = s.declare_subscriber(k.beacon("*"), FifoChannel(CHANNEL_CAPACITY))
+        d += [self.sense_sub, self.beacon_sub]
         d.append(s.declare_subscriber(k.hello("*"), self._on_sample("hello")))
         d.append(s.declare_subscriber(k.status, self._on_sample("status")))
         d.append(s.liveliness().declare_subscriber(k.world_alive, self._on_live("world"),
@@ -146,10 +181,12 @@ class AgentNode:
         # Beacons are not express: the world can then batch the ones it forwards to each agent,
         # which made ten-agent lockstep runs 1.5-1.8x faster (measured; docs/performance.md).
         # BLOCK, not zenoh's default DROP: a lockstep run waits for every message it sends.
+        # REMOTE: our own beacon is of no use to us; it would only cost a delivery each step.
         self.beacon_pub = s.declare_publisher(k.beacon(self.id), express=False,
-                                               congestion_control=CongestionControl.BLOCK)
+                                               congestion_control=CongestionControl.BLOCK,
+                                               allowed_destination=Locality.REMOTE)
         self.cmd_pub = s.declare_publisher(k.cmd(self.id), express=True,
-                                               congestion_control=CongestionControl.BLOCK)
+                                           congestion_control=CongestionControl.BLOCK)
         self.hello_pub = s.declare_publisher(k.hello(self.id))
         d += [self.beacon_pub, self.cmd_pub, self.hello_pub]
         # Presence: declared only now that every subscription is in place.
@@ -162,35 +199,82 @@ class AgentNode:
 
     def run(self, start_wait: float) -> int:
         self.declare()
+        try:
+            data = self._start(start_wait)
+            lockstep = self.mode == "lockstep"
+            while True:
+                if not lockstep:  # realtime: act on the newest step, with what has arrived
+                    data = self._newest_sense(data)
+                    while (beacon := self._try_recv(self.beacon_sub)) is not None:
+                        self.on_beacon(*beacon)
+                self.on_sense(data)
+                while self.waiting is not None:  # lockstep: the beacons that may be due
+                    self.on_beacon(*self._recv(self.beacon_sub, self.keys.beacon(self.id)))
+                data = self._recv(self.sense_sub, self.keys.sense(self.id))[1]
+        except _Finished as fin:
+            return fin.status
+
+    def _start(self, start_wait: float) -> bytes:
+        """Say hello until every peer has said it back, declare readiness, and return the
+        world's first sense. Hellos go on until then, for peers that join later."""
         ready_token = None
         next_hello = 0.0
         deadline = time.monotonic() + start_wait
         while True:
             now = time.monotonic()
-            if self.step < 0:
-                if now >= next_hello:
-                    self.hello_pub.put(Hello(self.id).encode())
-                    next_hello = now + HELLO_PERIOD
-                if ready_token is None and self.hello_from >= set(self.peers):
-                    ready_token = self.session.liveliness().declare_token(
-                        self.keys.agent_ready(self.id))
-                    self.declared.append(ready_token)
-                if now > deadline:
-                    missing = sorted(set(self.peers) - self.hello_from)
-                    raise AgentError(
-                        f"the run did not start within {start_wait:g} s"
-                        + (f"; never heard agents {', '.join(map(str, missing))}"
-                           if missing else "; the world never sent step 0"))
+            if now >= next_hello:
+                self.hello_pub.put(Hello(self.id).encode())
+                next_hello = now + HELLO_PERIOD
+            if ready_token is None and self.hello_from >= set(self.peers):
+                ready_token = self.session.liveliness().declare_token(
+                    self.keys.agent_ready(self.id))
+                self.declared.append(ready_token)
+            if now > deadline:
+                missing = sorted(set(self.peers) - self.hello_from)
+                raise AgentError(
+                    f"the run did not start within {start_wait:g} s"
+                    + (f"; never heard agents {', '.join(map(str, missing))}"
+                       if missing else "; the world never sent step 0"))
+            first = self._try_recv(self.sense_sub)
+            if first is not None:
+                return first[1]
             try:
-                timeout = HELLO_PERIOD if self.step < 0 else 5.0
-                event = self.events.get(timeout=timeout)
+                self._dispatch(self.events.get(timeout=START_POLL))
             except queue.Empty:
-                if self.step >= 0 and not self.world_alive:
-                    raise AgentError("the world left the run") from None
-                continue
-            result = self.handle(event)
-            if result is not None:
-                return result
+                pass
+
+    def _try_recv(self, sub) -> tuple[str, bytes] | None:
+        """The next data sample of ``sub`` as (key, payload), or None if there is none now."""
+        while (sample := sub.try_recv()) is not None:
+            data = sample.payload.to_bytes()
+            if data != self._wake:
+                return str(sample.key_expr), data
+        return None
+
+    def _recv(self, sub, wake_key: str) -> tuple[str, bytes]:
+        """The next data sample of ``sub``, waiting for it; control events are handled
+        first, and one that comes while we wait is sent a wake-up on ``wake_key``."""
+        while True:
+            self._blocked_on = wake_key
+            self._handle_control()  # after setting _blocked_on, so that no event is missed
+            sample = sub.recv()
+            self._blocked_on = None
+            data = sample.payload.to_bytes()
+            if data != self._wake:
+                return str(sample.key_expr), data
+
+    def _handle_control(self) -> None:
+        while True:
+            try:
+                event = self.events.get_nowait()
+            except queue.Empty:
+                return
+            self._dispatch(event)
+
+    def _dispatch(self, event: tuple) -> None:
+        status = self.handle(event)
+        if status is not None:
+            raise _Finished(status)
 
     def handle(self, event: tuple) -> int | None:
         tag, key, data = event
@@ -278,11 +362,6 @@ class AgentNode:
             return None
         if msg.step <= self.step:
             return None  # a duplicate or an old step
-        if self.mode == "realtime":
-            # Act on the newest step only; older ones queued behind it are stale.
-            newer = self._newest_queued_sense()
-            if newer is not None and newer.step > msg.step:
-                msg = newer
         k = msg.step
         due = self.lat.delivery("sense", WORLD, self.id, k, self.dt)
         if due is not None:
@@ -297,23 +376,24 @@ class AgentNode:
         self._try_finish()
         return None
 
-    def _newest_queued_sense(self) -> Sense | None:
-        """Drain queued events, handling all but sense messages, and return the newest sense."""
-        newest = None
-        while True:
-            try:
-                ev = self.events.get_nowait()
-            except queue.Empty:
-                return newest
-            if ev[0] == "sense":
-                try:
-                    s = Sense.decode(ev[2])
-                except ProtocolError:
-                    continue
-                if newest is None or s.step > newest.step:
-                    newest = s
-            else:
-                self.handle(ev)
+    def _newest_sense(self, data: bytes) -> bytes:
+        """Realtime: of ``data`` and the senses queued behind it, the one of the newest step;
+        the older ones are stale."""
+        newest, best = data, self._sense_step(data)
+        while (item := self._try_recv(self.sense_sub)) is not None:
+            step = self._sense_step(item[1])
+            if step is None:
+                self._malformed(item[0], "sense")
+            elif best is None or step > best:
+                newest, best = item[1], step
+        return newest
+
+    @staticmethod
+    def _sense_step(data: bytes) -> int | None:
+        try:
+            return Sense.decode(data).step
+        except ProtocolError:
+            return None
 
     def _try_finish(self) -> None:
         k = self.waiting

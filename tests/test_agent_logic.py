@@ -4,6 +4,8 @@ The real thing runs in tests/test_distributed.py; this pins the lockstep waiting
 
 from __future__ import annotations
 
+import time
+
 from agent.node import AgentNode, Contiguous, Inbox
 from agent.protocol import BeaconMsg, CommandMsg, Keys, Sense
 from world import scenario
@@ -83,3 +85,72 @@ def test_realtime_does_not_wait():
     n, _ = node(mode="realtime")
     n.handle(("sense", "formation/t/sense/1", sense(0)))
     assert len(n.cmd_pub.sent) == 1
+
+
+def _live_node():
+    """An AgentNode declared on a real Zenoh session (a loopback peer, nothing else)."""
+    from agent.bus import free_port, loopback, make_config, open_session
+
+    session = open_session(make_config("peer", listen=[loopback(free_port())]))
+    sc = scenario.load(TWO, [])
+    n = AgentNode(session, Keys("wake"), 1, dict(sc.resolved), {"mode": "lockstep"},
+                  lambda line: None)
+    n.declare()
+    return n, session
+
+
+def test_a_control_event_wakes_the_main_thread_waiting_on_a_channel():
+    """The main thread blocks in a Zenoh FIFO channel; the world's "error" status, which
+    comes by a callback, must still end its wait (else an agent would hang when the world
+    ends a run)."""
+    import threading
+
+    from agent.node import _Finished
+    from agent.protocol import Status
+
+    n, session = _live_node()
+    outcome = []
+
+    def wait():
+        try:
+            outcome.append(n._recv(n.sense_sub, n.keys.sense(1)))
+        except _Finished as fin:
+            outcome.append(fin.status)
+
+    try:
+        t = threading.Thread(target=wait, daemon=True)
+        t.start()
+        deadline = time.monotonic() + 5
+        while n._blocked_on is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert n._blocked_on == n.keys.sense(1)
+        n._on_sample("status")(_FakeSample(n.keys.status, Status("error", 3, {}).encode()))
+        t.join(5)
+        assert outcome == [1]
+    finally:
+        n.undeclare()
+        session.close()
+
+
+def test_an_empty_or_foreign_payload_is_data_not_a_wake_up():
+    """Only this process's own wake-up payload is skipped; anything else on the channel is
+    handed on as data (so garbage is still counted as malformed)."""
+    n, session = _live_node()
+    try:
+        for payload in (b"", b"wake:", n._wake + b"x"):
+            session.put(n.keys.sense(1), payload)
+        session.put(n.keys.sense(1), n._wake)
+        session.put(n.keys.sense(1), sense(0))
+        got = [n._recv(n.sense_sub, n.keys.sense(1))[1] for _ in range(4)]
+        assert got == [b"", b"wake:", n._wake + b"x", sense(0)]
+    finally:
+        n.undeclare()
+        session.close()
+
+
+class _FakeSample:
+    def __init__(self, key, payload):
+        import zenoh
+
+        self.key_expr = key
+        self.payload = zenoh.ZBytes(payload)
