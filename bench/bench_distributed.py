@@ -31,7 +31,10 @@ In the same run, for comparison:
   round trip (a round trip is one send and one receive in each process);
 - a one-way Zenoh stream (client -> listening peer, 64 B, express and not, received through
   a callback and a queue as the project does): CPU per message at each end under load;
-- the reference simulator (``world.simulator.simulate``, one process) on the same scenarios.
+- the reference simulator (``world.simulator.simulate``, one process) on the same scenarios;
+- the "floor": the messages of lockstep steps between a world and N agent processes with
+  nothing else (bench/message_floor.py), for every N launched: what any implementation of
+  this architecture could reach here at most.
 
 Scenarios: the paper's two- and ten-agent configs with a shortened duration, and generated
 "chain" scenarios of N = 2, 10, 25, 50 agents (a line formation: edges i <-> i+1 with
@@ -289,6 +292,21 @@ def agent_work(config: Path, overrides: list[str], steps: int = 200) -> float | 
         return 1e6 * best / steps
     except Exception as exc:  # the node's internals changed: say so, do not fail the bench
         return f"n/a ({type(exc).__name__}: {exc})"
+
+
+def measure_floor(n: int, steps: int, repeat: int, env: dict) -> dict | str:
+    """The message pattern alone (bench/message_floor.py), fastest of ``repeat`` runs."""
+    import message_floor
+
+    runs = []
+    for _ in range(max(repeat, 1)):
+        wait_quiet(15.0)
+        try:
+            runs.append(message_floor.measure(n, steps, env=env))
+        except (RuntimeError, OSError, ValueError, subprocess.TimeoutExpired) as exc:
+            return f"n/a ({exc})"
+    best = max(runs, key=lambda m: m["rtf"])
+    return {**best, "all_rtf": [m["rtf"] for m in runs]}
 
 
 def measure_rtt(count: int, warmup: int, env: dict) -> dict:
@@ -836,6 +854,7 @@ def main(argv: list[str] | None = None) -> int:
             plan.append((f"chain{n}", path, [], False))
 
     results: list[tuple[RunResult, float]] = []
+    floors: dict[int, dict | str] = {}
     problems: list[str] = []
     try:
         for label, path, over, record in plan:
@@ -862,6 +881,8 @@ def main(argv: list[str] | None = None) -> int:
             if best is None:
                 continue
             best.tries = args.repeat
+            if best.n not in floors:
+                floors[best.n] = measure_floor(best.n, best.steps, args.repeat, env)
             sim = simulate_once(path, over, repeat=3)
             best.agent_work_us = agent_work(path, over)
             results.append((best, sim))
@@ -870,10 +891,11 @@ def main(argv: list[str] | None = None) -> int:
 
     header = (f"{'scenario':<9} {'N':>3} {'steps':>5} {'loop s':>7} {'steps/s':>7} "
               f"{'RTF':>6} {'ms/step':>8} {'start s':>7} {'CPU ms/step':>12} "
-              f"{'us/msg':>6} {'RSS MB':>11} {'sim st/s':>8} {'sim RTF':>7} {'x':>5}")
+              f"{'us/msg':>6} {'RSS MB':>11} {'sim st/s':>8} {'sim RTF':>7} {'x':>5} "
+              f"{'floor':>6} {'of':>5}")
     print(header)
     print(f"{'':<50} {'world+agents':>12} {'':>6} {'mean/max':>11} {'':>8} {'':>7} "
-          f"{'slower':>5}")
+          f"{'slower':>5} {'RTF':>6} {'floor':>5}")
     print("-" * len(header))
     for r, sim in results:
         sps = r.steps / r.loop_s
@@ -889,7 +911,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{rtf:>6.2f} {1000 * r.loop_s / r.steps:>8.2f} "
               f"{r.launch_s - r.loop_s:>7.1f} {cpu:>12} {per_msg:>6} "
               f"{r.rss_mean_mb:>5.1f}/{r.rss_max_mb:<5.1f} {r.steps / sim:>8.0f} "
-              f"{r.duration / sim:>7.1f} {r.loop_s / sim:>5.0f}")
+              f"{r.duration / sim:>7.1f} {r.loop_s / sim:>5.0f} "
+              + (f"{floors[r.n]['rtf']:>6.2f} {100 * rtf / floors[r.n]['rtf']:>4.0f}%"
+                 if isinstance(floors.get(r.n), dict) else f"{'-':>6} {'-':>5}"))
     print()
     print("RTF: real-time factor, simulated seconds per wall-clock second of the stepping loop.")
     print("start s: launch wall time minus loop wall time (start-up and shutdown).")
@@ -900,6 +924,8 @@ def main(argv: list[str] | None = None) -> int:
     print("RSS: peak VmRSS per agent process (sampled every 0.1 s), mean/max.")
     print("sim: the reference simulator on the same scenario (one process, no messages); "
           "x slower: loop time / simulator time.")
+    print("floor: the same messages per step between N + 1 processes with nothing else "
+          "(bench/message_floor.py), the fastest of the repeats; of floor: RTF / floor RTF.")
     print("*: other processes used more than 0.1 cores during that launch; the row is "
           "disturbed.")
     print(f"Each row is the fastest of {args.repeat} launches; the simulator is the best of 3.")
@@ -938,6 +964,14 @@ def main(argv: list[str] | None = None) -> int:
                   f"measured CPU per step")
         else:
             print(f"  the agent's own Python work: {r.agent_work_us}")
+    for n, f in sorted(floors.items()):
+        if isinstance(f, dict):
+            print(f"floor N = {n}: {f['steps']} steps, RTF of each repeat "
+                  + ", ".join(f"{x:.2f}" for x in f["all_rtf"])
+                  + f"; CPU per step of the fastest: world {f['world_cpu_ms']:.2f} ms, agents "
+                  f"{f['agents_cpu_ms']:.2f} ms")
+        else:
+            print(f"floor N = {n}: {f}")
     print(f"speed probe at the start {probe0:.0f} ms, at the end {speed_probe():.0f} ms")
     problems += LEFTOVERS
     if problems:
