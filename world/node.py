@@ -211,16 +211,19 @@ class WorldNode:
         next_report = t_wall0
         dmin: float | None = None  # min distance so far, for progress reports
         reported = 0  # states up to this index are in dmin
+        def send_senses(k: int, zl: list, vl: list) -> None:
+            for i, a in enumerate(self.ids):
+                self.sense_pub[a].put(Sense(a, k, k * dt, tuple(zl[i]), tuple(vl[i])).encode())
+
+        zl, vl = z.tolist(), v.tolist()
+        send_senses(0, zl, vl)
         for k in range(steps):
             self.current_step = k
-            zl, vl = z.tolist(), v.tolist()
             t = k * dt
             if self.mode == "realtime":
                 start = t_wall0 + k * dt
                 if time.monotonic() > start + dt:
                     rt.overruns += 1
-            for i, a in enumerate(self.ids):
-                self.sense_pub[a].put(Sense(a, k, t, tuple(zl[i]), tuple(vl[i])).encode())
             if self.mode == "lockstep":
                 self._wait_lockstep(k, arrived, on_cmd, step_timeout)
             else:
@@ -242,8 +245,13 @@ class WorldNode:
             for a in rt.dead_agents:
                 held[self.index[a]] = 0.0  # realtime: a dead agent drifts with zero input
             traj.u[k] = held
-            self.state_pub.put(world_state(k, t, self.ids, zl, vl, held.tolist()).encode())
             z, v = dynamics.step(z, v, held, dt)
+            z_next, v_next = z.tolist(), v.tolist()
+            if k + 1 < steps:
+                # First what the agents wait for; the bookkeeping below happens meanwhile.
+                send_senses(k + 1, z_next, v_next)
+            self.state_pub.put(world_state(k, t, self.ids, zl, vl, held.tolist()).encode())
+            zl, vl = z_next, v_next
             traj.z[k + 1], traj.v[k + 1] = z, v
             now = time.monotonic()
             if now >= next_report or k + 1 == steps:
@@ -260,8 +268,7 @@ class WorldNode:
                 self.publish_status("running", k + 1, info)
                 next_report = now + PROGRESS_PERIOD
         zero = [[0.0, 0.0]] * n
-        self.state_pub.put(world_state(steps, steps * dt, self.ids, z.tolist(), v.tolist(),
-                                       zero).encode())
+        self.state_pub.put(world_state(steps, steps * dt, self.ids, zl, vl, zero).encode())
         traj.stats = {"lost": lost_counts(lat, self.ids, steps, dt),
                       "wall_time": time.monotonic() - t_wall0,
                       "malformed_messages": self.malformed}
