@@ -129,6 +129,7 @@ class AgentNode:
         self.beacons = Inbox()
         self.step = -1
         self.waiting: int | None = None  # the step whose command is still to be sent
+        self.missing: set[int] = set()  # lockstep: peers whose beacon for it is awaited
         self.malformed = 0
         self.world_alive = False
         self.declared: list = []
@@ -349,8 +350,10 @@ class AgentNode:
                 self.brain.hear(beacon)
             else:
                 self.beacons.put(due, beacon)
-        if self.waiting is not None:
-            self._try_finish()
+        if self.waiting is not None and sender in self.missing:
+            if self.heard_from[sender].upto >= self.waiting - self.min_peer_delay[sender]:
+                self.missing.discard(sender)
+                self._try_finish()
 
     def on_sense(self, data: bytes) -> int | None:
         try:
@@ -373,6 +376,9 @@ class AgentNode:
         self.beacon_pub.put(BeaconMsg(self.id, k, b.sensed.stamp, b.sensed.z,
                                       b.sensed.v).encode())
         self.waiting = k
+        if self.mode == "lockstep":  # the peers whose beacon that may be due now is not in
+            self.missing = {j for j in self.peers
+                            if self.heard_from[j].upto < k - self.min_peer_delay[j]}
         self._try_finish()
         return None
 
@@ -399,11 +405,8 @@ class AgentNode:
         k = self.waiting
         if k is None:
             return
-        if self.mode == "lockstep":
-            for j in self.peers:
-                need = k - self.min_peer_delay[j]
-                if need >= 0 and self.heard_from[j].upto < need:
-                    return  # a beacon that may be due now has not arrived yet
+        if self.missing:
+            return  # lockstep: a beacon that may be due now has not arrived yet
         for beacon in self.beacons.pop_due(k):
             self.brain.hear(beacon)
         cmd = self.brain.command()
