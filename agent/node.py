@@ -34,9 +34,10 @@ from world.latency import WORLD, LatencyModel
 
 HELLO_PERIOD = 0.05  # [s] between hellos while waiting for the run to start
 START_POLL = 0.005  # [s] between looks at the sense channel before the run starts
-# Room in each data channel. When one is full, Zenoh's receiving thread waits; a lockstep
-# agent never holds more than about two steps of beacons (2 (N - 1)).
-CHANNEL_CAPACITY = 4096
+# Room in each data channel. When one is full, Zenoh's receiving thread waits, and what
+# comes behind on the link with it (the next sense, say). A lockstep agent never holds more
+# than about two steps of beacons, 2 (N - 1); the rest is room for garbage from outside.
+CHANNEL_CAPACITY = 1 << 16
 
 
 class _Finished(Exception):

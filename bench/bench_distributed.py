@@ -34,7 +34,8 @@ In the same run, for comparison:
 - the reference simulator (``world.simulator.simulate``, one process) on the same scenarios;
 - the "floor": the messages of lockstep steps between a world and N agent processes with
   nothing else (bench/message_floor.py), for every N launched: what any implementation of
-  this architecture could reach here at most.
+  this architecture could reach here at most; for N > 7 also with each agent hearing only
+  6 others, what sending beacons only to the agents that need them would give.
 
 Scenarios: the paper's two- and ten-agent configs with a shortened duration, and generated
 "chain" scenarios of N = 2, 10, 25, 50 agents (a line formation: edges i <-> i+1 with
@@ -75,6 +76,7 @@ from pathlib import Path
 from machine import busy_seconds, cpu_model, git_state, speed_probe  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+FLOOR_PEERS = 6  # the floor is also measured with each agent hearing only this many others
 TICK = os.sysconf("SC_CLK_TCK")
 PAGE_MB = 1.0 / 1024  # VmRSS is in kB
 PAYLOAD = 64
@@ -294,15 +296,17 @@ def agent_work(config: Path, overrides: list[str], steps: int = 200) -> float | 
         return f"n/a ({type(exc).__name__}: {exc})"
 
 
-def measure_floor(n: int, steps: int, repeat: int, env: dict) -> dict | str:
-    """The message pattern alone (bench/message_floor.py), fastest of ``repeat`` runs."""
+def measure_floor(n: int, steps: int, repeat: int, env: dict,
+                  peers: int | None = None) -> dict | str:
+    """The message pattern alone (bench/message_floor.py), fastest of ``repeat`` runs; with
+    ``peers`` = K each agent hears only K others."""
     import message_floor
 
     runs = []
     for _ in range(max(repeat, 1)):
         wait_quiet(15.0)
         try:
-            runs.append(message_floor.measure(n, steps, env=env))
+            runs.append(message_floor.measure(n, steps, env=env, peers=peers))
         except (RuntimeError, OSError, ValueError, subprocess.TimeoutExpired) as exc:
             return f"n/a ({exc})"
     best = max(runs, key=lambda m: m["rtf"])
@@ -855,6 +859,7 @@ def main(argv: list[str] | None = None) -> int:
 
     results: list[tuple[RunResult, float]] = []
     floors: dict[int, dict | str] = {}
+    floors_few: dict[int, dict | str] = {}
     problems: list[str] = []
     try:
         for label, path, over, record in plan:
@@ -883,6 +888,9 @@ def main(argv: list[str] | None = None) -> int:
             best.tries = args.repeat
             if best.n not in floors:
                 floors[best.n] = measure_floor(best.n, best.steps, args.repeat, env)
+                if best.n > FLOOR_PEERS + 1:  # what beacons to nearby agents only would give
+                    floors_few[best.n] = measure_floor(best.n, best.steps, 1, env,
+                                                       peers=FLOOR_PEERS)
             sim = simulate_once(path, over, repeat=3)
             best.agent_work_us = agent_work(path, over)
             results.append((best, sim))
@@ -972,6 +980,13 @@ def main(argv: list[str] | None = None) -> int:
                   f"{f['agents_cpu_ms']:.2f} ms")
         else:
             print(f"floor N = {n}: {f}")
+        few = floors_few.get(n)
+        if isinstance(few, dict):
+            print(f"  if each agent heard only {few['peers']} others: RTF {few['rtf']:.2f}; CPU "
+                  f"per step: world {few['world_cpu_ms']:.2f} ms, agents "
+                  f"{few['agents_cpu_ms']:.2f} ms")
+        elif few is not None:
+            print(f"  if each agent heard only {FLOOR_PEERS} others: {few}")
     print(f"speed probe at the start {probe0:.0f} ms, at the end {speed_probe():.0f} ms")
     problems += LEFTOVERS
     if problems:

@@ -98,7 +98,16 @@ def role_world(endpoint: str, n: int, steps: int, warmup: int) -> int:
     return 0
 
 
-def role_agent(endpoint: str, me: int, n: int, steps: int, warmup: int) -> int:
+def heard_by(me: int, n: int, peers: int | None) -> list[int]:
+    """Whose beacons agent ``me`` waits for: everyone else, or with ``peers`` = K only K
+    others (the next ids, wrapping), as if beacons reached only the agents that need them."""
+    if peers is None or peers >= n - 1:
+        return [j for j in range(n) if j != me]
+    return [(me + d) % n for d in range(1, peers + 1)]
+
+
+def role_agent(endpoint: str, me: int, n: int, steps: int, warmup: int,
+               peers: int | None = None) -> int:
     import zenoh
     from zenoh import CongestionControl, Locality
     from zenoh.handlers import FifoChannel
@@ -109,7 +118,13 @@ def role_agent(endpoint: str, me: int, n: int, steps: int, warmup: int) -> int:
     session = zenoh.open(make_config("client", connect=[endpoint]))
     try:
         sense = session.declare_subscriber(f"{PREFIX}/sense/{me}", FifoChannel(4096))
-        beacons = session.declare_subscriber(f"{PREFIX}/beacon/*", FifoChannel(4096))
+        sources = heard_by(me, n, peers)
+        if len(sources) == n - 1:  # one subscription for all, as the agents have
+            channels = [session.declare_subscriber(f"{PREFIX}/beacon/*", FifoChannel(4096))]
+        else:
+            channels = [session.declare_subscriber(f"{PREFIX}/beacon/{j}", FifoChannel(4096))
+                        for j in sources]
+        per_channel = len(sources) // len(channels)
         hellos = session.declare_subscriber(f"{PREFIX}/hello/*", FifoChannel(4096))
         beacon_pub = session.declare_publisher(f"{PREFIX}/beacon/{me}", express=False,
                                                congestion_control=CongestionControl.BLOCK,
@@ -125,12 +140,14 @@ def role_agent(endpoint: str, me: int, n: int, steps: int, warmup: int) -> int:
         first = None
         while first is None:
             hello_pub.put(b"hello")
-            time.sleep(0.005)
+            time.sleep(0.02)
             while (s := hellos.try_recv()) is not None:
                 heard.add(str(s.key_expr))
-            if token is None and len(heard) >= n - 1:
+            if token is None and len(heard) >= n - 1:  # every route exists
                 token = session.liveliness().declare_token(f"{PREFIX}/ready/{me}")
             first = sense.try_recv()
+        # A full channel would stall Zenoh's receiving thread, and late peers still say hello.
+        hellos.undeclare()
         early: dict[int, int] = {}
         cpu0 = time.process_time()
         sample = first
@@ -143,10 +160,12 @@ def role_agent(endpoint: str, me: int, n: int, steps: int, warmup: int) -> int:
                 raise RuntimeError(f"agent {me}: sense of another step at step {k}")
             sample = None
             beacon_pub.put(_payload(k, size["beacon"]))
-            while early.get(k, 0) < n - 1:
-                s = _step_of(beacons.recv())
-                early[s] = early.get(s, 0) + 1
-            del early[k]
+            for ch in channels:
+                key = (id(ch), k)
+                while early.get(key, 0) < per_channel:
+                    s = _step_of(ch.recv())
+                    early[(id(ch), s)] = early.get((id(ch), s), 0) + 1
+                del early[key]
             cmd_pub.put(_payload(k, size["cmd"]))
         print(json.dumps({"agent_cpu_s": time.process_time() - cpu0}), flush=True)
         time.sleep(0.3)
@@ -166,7 +185,7 @@ def _stop(p: subprocess.Popen) -> None:
 
 
 def measure(n: int, steps: int, warmup: int = 100, env: dict | None = None,
-            timeout: float = 300.0) -> dict:
+            timeout: float = 300.0, peers: int | None = None) -> dict:
     """Run the pattern once. Returns wall_s, steps, rtf (dt = 0.01 s), world and agents' CPU
     per step in ms."""
     from agent.bus import free_port, loopback
@@ -174,7 +193,7 @@ def measure(n: int, steps: int, warmup: int = 100, env: dict | None = None,
     endpoint = loopback(free_port())
     me = [sys.executable, str(Path(__file__).resolve())]
     common = ["--endpoint", endpoint, "--n", str(n), "--steps", str(steps),
-              "--warmup", str(warmup)]
+              "--warmup", str(warmup)] + ([] if peers is None else ["--peers", str(peers)])
     env = env or {**os.environ, "PYTHONUNBUFFERED": "1"}
     procs: list[subprocess.Popen] = []
     try:
@@ -202,7 +221,8 @@ def measure(n: int, steps: int, warmup: int = 100, env: dict | None = None,
     finally:
         for p in procs:
             _stop(p)
-    return {"n": n, "steps": steps, "wall_s": out["wall_s"],
+    return {"n": n, "steps": steps, "peers": len(heard_by(0, n, peers)),
+            "wall_s": out["wall_s"],
             "rtf": steps * 0.01 / out["wall_s"],
             "world_cpu_ms": 1000 * out["world_cpu_s"] / steps,
             "agents_cpu_ms": 1000 * agent_cpu / steps}
@@ -214,19 +234,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--warmup", type=int, default=100)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--peers", type=int, default=None, metavar="K",
+                    help="each agent hears only K others (default: all N - 1)")
     ap.add_argument("--role", choices=("world", "agent"), help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
     ap.add_argument("--id", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    # SIGTERM (a timeout, a supervisor) unwinds like Ctrl-C, so the children are stopped.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     if args.role == "world":
         return role_world(args.endpoint, args.n, args.steps, args.warmup)
     if args.role == "agent":
-        return role_agent(args.endpoint, args.id, args.n, args.steps, args.warmup)
-    print(f"message pattern of a lockstep step, N = {args.n}, payloads {payload_sizes()} B")
+        return role_agent(args.endpoint, args.id, args.n, args.steps, args.warmup, args.peers)
+    heard = len(heard_by(0, args.n, args.peers))
+    print(f"message pattern of a lockstep step, N = {args.n}, each agent hears {heard} "
+          f"others, payloads {payload_sizes()} B")
     print(f"{'run':>3} {'steps/s':>8} {'RTF':>6} {'world CPU ms/step':>18} "
           f"{'agents CPU ms/step':>19}")
     for r in range(args.repeat):
-        m = measure(args.n, args.steps, args.warmup)
+        m = measure(args.n, args.steps, args.warmup, peers=args.peers)
         print(f"{r + 1:>3} {m['steps'] / m['wall_s']:>8.0f} {m['rtf']:>6.2f} "
               f"{m['world_cpu_ms']:>18.2f} {m['agents_cpu_ms']:>19.2f}", flush=True)
     return 0
