@@ -30,7 +30,7 @@ In the same run, for comparison:
   payload, p50/p99 over 2000 round trips after a warm-up, and the CPU each side spends per
   round trip (a round trip is one send and one receive in each process);
 - a one-way Zenoh stream (client -> listening peer, 64 B, express and not, received through
-  a callback and a queue as the project does): CPU per message at each end under load;
+  a callback and a queue, as the world receives commands): CPU per message at each end under load;
 - the reference simulator (``world.simulator.simulate``, one process) on the same scenarios;
 - the "floor": the messages of lockstep steps between a world and N agent processes with
   nothing else (bench/message_floor.py), for every N launched: what any implementation of
@@ -178,7 +178,7 @@ def role_ping(endpoint: str, count: int, warmup: int) -> int:
 
 def role_sink(endpoint: str, count: int) -> int:
     """A listening peer that receives ``count`` messages through a callback and a queue (as
-    the agents and the world do) and prints the CPU per message it spent receiving them."""
+    the world receives commands) and prints the CPU per message it spent receiving them."""
     import zenoh
 
     from agent.bus import make_config
