@@ -182,6 +182,8 @@ def _stop(p: subprocess.Popen) -> None:
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait(5)
+    if p.stdout is not None:
+        p.stdout.close()
 
 
 def measure(n: int, steps: int, warmup: int = 100, env: dict | None = None,
