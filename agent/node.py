@@ -18,6 +18,7 @@ import itertools
 import os
 import queue
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -35,9 +36,12 @@ from world.latency import WORLD, LatencyModel
 HELLO_PERIOD = 0.05  # [s] between hellos while waiting for the run to start
 START_POLL = 0.005  # [s] between looks at the sense channel before the run starts
 # Room in each data channel. When one is full, Zenoh's receiving thread waits, and what
-# comes behind on the link with it (the next sense, say). A lockstep agent never holds more
-# than about two steps of beacons, 2 (N - 1); the rest is room for garbage from outside.
+# comes behind on the link with it (the next sense, say). The loop empties the beacon channel
+# every step, so it holds about two steps of beacons, 2 (N - 1); the rest is room for garbage
+# from outside.
 CHANNEL_CAPACITY = 1 << 16
+# With no data for this long and the world's token gone (or never seen), the world has left.
+SILENCE = 5.0  # [s]
 
 
 class _Finished(Exception):
@@ -138,6 +142,7 @@ class AgentNode:
         # A wake-up is a session-local sample with this payload: no message of the protocol
         # looks like it, and no other process can know it.
         self._wake = b"wake:" + os.urandom(16)
+        self._stopped = threading.Event()
 
     # --- Zenoh ---------------------------------------------------------------------------
     #
@@ -161,12 +166,21 @@ class AgentNode:
 
     def _control(self, event: tuple) -> None:
         self.events.put(event)
+        self._wake_if_waiting()
+
+    def _wake_if_waiting(self) -> None:
         key = self._blocked_on  # read once: the main thread may change it meanwhile
         if key is not None:
             try:
                 self.session.put(key, self._wake, allowed_destination=Locality.SESSION_LOCAL)
             except Exception:  # the session is closing: nobody waits any more
                 pass
+
+    def _watch(self) -> None:
+        """Wake the main thread now and then while it waits, so that it notices a silent
+        world (whose liveliness token it may never have seen go)."""
+        while not self._stopped.wait(SILENCE / 4):
+            self._wake_if_waiting()
 
     def declare(self) -> None:
         k, s = self.keys, self.session
@@ -201,20 +215,25 @@ class AgentNode:
 
     def run(self, start_wait: float) -> int:
         self.declare()
+        threading.Thread(target=self._watch, name="agent-watch", daemon=True).start()
         try:
             data = self._start(start_wait)
             lockstep = self.mode == "lockstep"
             while True:
-                if not lockstep:  # realtime: act on the newest step, with what has arrived
+                if not lockstep:  # realtime: act on the newest step
                     data = self._newest_sense(data)
-                    while (beacon := self._try_recv(self.beacon_sub)) is not None:
-                        self.on_beacon(*beacon)
+                # What has arrived by now: in realtime, all that can be used; in lockstep,
+                # beacons of later steps, read now so that the channel never fills up.
+                while (beacon := self._try_recv(self.beacon_sub)) is not None:
+                    self.on_beacon(*beacon)
                 self.on_sense(data)
                 while self.waiting is not None:  # lockstep: the beacons that may be due
                     self.on_beacon(*self._recv(self.beacon_sub, self.keys.beacon(self.id)))
                 data = self._recv(self.sense_sub, self.keys.sense(self.id))[1]
         except _Finished as fin:
             return fin.status
+        finally:
+            self._stopped.set()
 
     def _start(self, start_wait: float) -> bytes:
         """Say hello until every peer has said it back, declare readiness, and return the
@@ -256,6 +275,7 @@ class AgentNode:
     def _recv(self, sub, wake_key: str) -> tuple[str, bytes]:
         """The next data sample of ``sub``, waiting for it; control events are handled
         first, and one that comes while we wait is sent a wake-up on ``wake_key``."""
+        since = time.monotonic()
         while True:
             self._blocked_on = wake_key
             self._handle_control()  # after setting _blocked_on, so that no event is missed
@@ -264,6 +284,9 @@ class AgentNode:
             data = sample.payload.to_bytes()
             if data != self._wake:
                 return str(sample.key_expr), data
+            if (self.step >= 0 and not self.world_alive
+                    and time.monotonic() - since >= SILENCE):
+                raise AgentError(f"the world left the run at step {self.step}")
 
     def _handle_control(self) -> None:
         while True:

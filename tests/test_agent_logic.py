@@ -148,6 +148,37 @@ def test_an_empty_or_foreign_payload_is_data_not_a_wake_up():
         session.close()
 
 
+def test_a_silent_world_ends_the_wait(monkeypatch):
+    """If the world's liveliness token is not there (say its removal was never seen) and no
+    data comes for SILENCE seconds, the agent stops waiting with an error."""
+    import threading
+
+    import agent.node as node_mod
+    from agent.node import AgentError
+
+    monkeypatch.setattr(node_mod, "SILENCE", 0.3)
+    n, session = _live_node()
+    n.step, n.world_alive = 3, False
+    outcome = []
+
+    def wait():
+        try:
+            outcome.append(n._recv(n.sense_sub, n.keys.sense(1)))
+        except AgentError as exc:
+            outcome.append(str(exc))
+
+    try:
+        threading.Thread(target=n._watch, daemon=True).start()
+        t = threading.Thread(target=wait, daemon=True)
+        t.start()
+        t.join(5)
+        assert outcome == ["the world left the run at step 3"]
+    finally:
+        n._stopped.set()
+        n.undeclare()
+        session.close()
+
+
 class _FakeSample:
     def __init__(self, key, payload):
         import zenoh
