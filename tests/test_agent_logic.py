@@ -135,13 +135,23 @@ def test_a_control_event_wakes_the_main_thread_waiting_on_a_channel():
 def test_an_empty_or_foreign_payload_is_data_not_a_wake_up():
     """Only this process's own wake-up payload is skipped; anything else on the channel is
     handed on as data (so garbage is still counted as malformed)."""
+    import threading
+
     n, session = _live_node()
     try:
         for payload in (b"", b"wake:", n._wake + b"x"):
             session.put(n.keys.sense(1), payload)
         session.put(n.keys.sense(1), n._wake)
         session.put(n.keys.sense(1), sense(0))
-        got = [n._recv(n.sense_sub, n.keys.sense(1))[1] for _ in range(4)]
+        got = []
+
+        def receive():
+            for _ in range(4):
+                got.append(n._recv(n.sense_sub, n.keys.sense(1))[1])
+
+        t = threading.Thread(target=receive, daemon=True)  # a wrong filter would block
+        t.start()
+        t.join(5)
         assert got == [b"", b"wake:", n._wake + b"x", sense(0)]
     finally:
         n.undeclare()
