@@ -73,7 +73,15 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
-from machine import busy_seconds, cpu_model, git_state, speed_probe  # noqa: E402
+from machine import (  # noqa: E402
+    busy_seconds,
+    cpu_model,
+    git_state,
+    own_seconds,
+    quiet_start,
+    speed_probe,
+    wait_quiet,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 FLOOR_PEERS = 6  # the floor is also measured with each agent hearing only this many others
@@ -569,8 +577,6 @@ def launch_has_no_record() -> bool:
     return _HAS_NO_RECORD[0]
 
 
-
-
 def formation_cmd() -> list[str]:
     exe = Path(sys.executable).parent / "formation"
     if exe.exists():
@@ -714,32 +720,6 @@ def simulate_once(config: Path, overrides: list[str], repeat: int) -> float:
 # --------------------------------------------------------------------------------------------
 
 
-
-
-
-
-def own_seconds() -> float:
-    """CPU seconds of this process and of every child it has waited for."""
-    s = resource.getrusage(resource.RUSAGE_SELF)
-    c = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
-
-
-def wait_quiet(max_wait: float, threshold: float = 0.10) -> tuple[float, float]:
-    """Wait (up to ``max_wait`` s) until other processes use under ``threshold`` of the CPUs
-    over 2 s. Returns (seconds waited, the last busy share seen)."""
-    t0 = time.monotonic()
-    while True:
-        b0, o0 = busy_seconds(), own_seconds()
-        time.sleep(2.0)
-        share = (busy_seconds() - b0 - (own_seconds() - o0)) / (2.0 * (os.cpu_count() or 1))
-        waited = time.monotonic() - t0
-        if share < threshold or waited >= max_wait:
-            return waited, share
-
-
-
-
 def parse_durations(text: str) -> dict[int, float]:
     out = {}
     for part in text.split(","):
@@ -814,11 +794,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{metadata.version('eclipse-zenoh')}")
     print(f"CPU: {cpu_model()}, {os.cpu_count()} logical cores; "
           f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}; formation-lab {git_state()}")
-    waited, share = wait_quiet(args.wait_quiet)
-    print(f"other processes used {100 * share:.0f}% of the CPUs before the start (waited "
-          f"{waited:.0f} s for a quiet machine); load average {os.getloadavg()[0]:.2f}")
-    probe0 = speed_probe()
-    print(f"speed probe (fixed pure-Python loop, lower is faster): {probe0:.0f} ms")
+    probe0 = quiet_start(args.wait_quiet)
     if args.env:
         print("extra environment: " + " ".join(args.env))
     print()

@@ -34,7 +34,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from machine import busy_seconds, cpu_model, git_state, speed_probe  # noqa: E402
+from machine import busy_seconds, cpu_model, git_state, quiet_start, speed_probe  # noqa: E402
 
 from agent.control import control
 from agent.formation import Neighbour
@@ -46,28 +46,8 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIGS = ("configs/paper_two_agents.toml", "configs/paper_ten_agents.toml")
 
 
-
-
 TICK = os.sysconf("SC_CLK_TCK")
 FOREIGN: list[float] = []  # other processes' CPU during each timed repetition [cores]
-
-
-
-
-def wait_quiet(max_wait: float, threshold: float = 0.10) -> tuple[float, float]:
-    """Wait up to ``max_wait`` s until other processes use under ``threshold`` of the CPUs."""
-    t0 = time.monotonic()
-    while True:
-        b0, o0 = busy_seconds(), time.process_time()
-        time.sleep(2.0)
-        share = (busy_seconds() - b0 - (time.process_time() - o0)) / (2.0 * (os.cpu_count() or 1))
-        waited = time.monotonic() - t0
-        if share < threshold or waited >= max_wait:
-            return waited, share
-
-
-
-
 
 
 def best_of(repeat: int, fn: Callable[[], object]) -> float:
@@ -130,11 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"CPU: {cpu_model()}, {os.cpu_count()} logical cores")
     print(f"best of {args.repeat} repetitions; {time.strftime('%Y-%m-%d %H:%M:%S %Z')}; "
           f"formation-lab {git_state()}")
-    waited, share = wait_quiet(args.wait_quiet)
-    print(f"other processes used {100 * share:.0f}% of the CPUs before the start (waited "
-          f"{waited:.0f} s for a quiet machine)")
-    probe0 = speed_probe()
-    print(f"speed probe (fixed pure-Python loop, lower is faster): {probe0:.0f} ms")
+    probe0 = quiet_start(args.wait_quiet)
     print()
     header = (f"{'scenario':<18} {'what':<15} {'agents':>6} {'steps':>6} {'wall s':>8} "
               f"{'steps/s':>9} {'us/agent-step':>14}")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import platform
+import resource
 import subprocess
 import time
 from pathlib import Path
@@ -52,3 +53,33 @@ def git_state() -> str:
     # changes to the benchmarks and the docs do not change what is measured
     dirty = [ln for ln in status if not ln[3:].startswith(("bench/", "docs/"))]
     return f"{head or 'unknown'}{' with uncommitted changes' if dirty else ''}"
+
+
+def own_seconds() -> float:
+    """CPU seconds of this process and of every child it has waited for."""
+    s = resource.getrusage(resource.RUSAGE_SELF)
+    c = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+
+
+def wait_quiet(max_wait: float, threshold: float = 0.10) -> tuple[float, float]:
+    """Wait (up to ``max_wait`` s) until other processes use under ``threshold`` of the CPUs
+    over 2 s. Returns (seconds waited, the last busy share seen)."""
+    t0 = time.monotonic()
+    while True:
+        b0, o0 = busy_seconds(), own_seconds()
+        time.sleep(2.0)
+        share = (busy_seconds() - b0 - (own_seconds() - o0)) / (2.0 * (os.cpu_count() or 1))
+        waited = time.monotonic() - t0
+        if share < threshold or waited >= max_wait:
+            return waited, share
+
+
+def quiet_start(max_wait: float) -> float:
+    """Wait for a quiet machine, print how quiet it was and the speed probe; return it."""
+    waited, share = wait_quiet(max_wait)
+    print(f"other processes used {100 * share:.0f}% of the CPUs before the start (waited "
+          f"{waited:.0f} s for a quiet machine); load average {os.getloadavg()[0]:.2f}")
+    probe = speed_probe()
+    print(f"speed probe (fixed pure-Python loop, lower is faster): {probe:.0f} ms")
+    return probe
