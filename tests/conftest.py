@@ -39,3 +39,13 @@ def ten_launch(tmp_path_factory):
     assert r.returncode == 0, r.stderr
     return {"summary": json.loads(r.stdout), "npz": d / "traj.npz", "mcap": d / "run.mcap",
             "dir": d}
+
+
+@pytest.fixture(scope="session")
+def sim_log(tmp_path_factory):
+    """The MCAP log of a 3 s simulated two-agent run, read (never changed) by the replay and
+    viewer tests."""
+    path = tmp_path_factory.mktemp("sim-log") / "sim.mcap"
+    r = run_formation("simulate", TWO, "--set", "scenario.duration=3", "--record", path)
+    assert r.returncode == 0, r.stderr
+    return path

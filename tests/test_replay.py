@@ -29,7 +29,7 @@ from agent.bus import free_port, loopback, make_config
 from tools import logread
 
 from . import procs
-from .conftest import TWO, run_formation
+from .conftest import TWO
 
 SPEED = "20"
 
@@ -129,14 +129,6 @@ def independent_wire(path) -> list:
 
 
 # --- fixtures --------------------------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def sim_log(tmp_path_factory):
-    path = tmp_path_factory.mktemp("replay") / "sim.mcap"
-    r = run_formation("simulate", TWO, "--set", "scenario.duration=3", "--record", path)
-    assert r.returncode == 0, r.stderr
-    return path
 
 
 @pytest.fixture(scope="module")

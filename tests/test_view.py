@@ -17,25 +17,15 @@ import socket
 import struct
 import time
 
-import pytest
 import websockets
 
 from agent.bus import free_port, loopback
 from tools.log_schema import SCHEMAS
 
 from . import procs
-from .conftest import TWO, run_formation
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 RUN = "paper_two_agents"
-
-
-@pytest.fixture(scope="module")
-def sim_log(tmp_path_factory):
-    path = tmp_path_factory.mktemp("view") / "sim.mcap"
-    r = run_formation("simulate", TWO, "--set", "scenario.duration=3", "--record", path)
-    assert r.returncode == 0, r.stderr
-    return path
 
 
 async def _session(port: int, proc, timeout: float) -> dict:
