@@ -302,6 +302,9 @@ class AgentNode:
             raise _Finished(status)
 
     def handle(self, event: tuple) -> int | None:
+        """One event (tag, key, data); an exit status when the run is over for this agent.
+        The loop hands control events here and data to ``on_sense``/``on_beacon`` directly;
+        the unit tests and the benchmark feed data events here too."""
         tag, key, data = event
         if tag == "sense":
             return self.on_sense(data)
@@ -400,7 +403,7 @@ class AgentNode:
         self.beacon_pub.put(BeaconMsg(self.id, k, b.sensed.stamp, b.sensed.z,
                                       b.sensed.v).encode())
         self.waiting = k
-        if self.mode == "lockstep":  # the peers whose beacon that may be due now is not in
+        if self.mode == "lockstep":  # peers whose beacon that may be due now is not in yet
             self.missing = {j for j in self.peers
                             if self.heard_from[j].upto < k - self.min_peer_delay[j]}
         self._try_finish()

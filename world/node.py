@@ -211,6 +211,7 @@ class WorldNode:
         next_report = t_wall0
         dmin: float | None = None  # min distance so far, for progress reports
         reported = 0  # states up to this index are in dmin
+
         def send_senses(k: int, zl: list, vl: list) -> None:
             for i, a in enumerate(self.ids):
                 self.sense_pub[a].put(Sense(a, k, k * dt, tuple(zl[i]), tuple(vl[i])).encode())
