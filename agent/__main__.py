@@ -2,6 +2,6 @@
 
 import sys
 
-from tools.cli import main
+from agent.main import main
 
-sys.exit(main(["agent", *sys.argv[1:]]))
+sys.exit(main())

@@ -6,7 +6,7 @@ Both act only on the agents within the sensing distance D (the set M_i of Sectio
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 Vec = tuple[float, float]
 
@@ -27,6 +27,14 @@ def smooth_delta(dist: float, D: float, band: float) -> float:
     return s * s * (3.0 - 2.0 * s)
 
 
+def _offsets(z: Vec, others: Sequence[Vec]) -> Iterator[tuple[float, float, float]]:
+    """(p_ij, q_ij, d_ij) for each z_j of ``others``: p = x_j - x_i, q = y_j - y_i (eq. 14)."""
+    for zj in others:
+        p = zj[0] - z[0]
+        q = zj[1] - z[1]
+        yield p, q, math.hypot(p, q)
+
+
 def rvf(z: Vec, others: Sequence[Vec], D: float, epsilon: float,
         band: float = 0.0) -> tuple[Vec, tuple[bool, ...]]:
     """beta_i = -eps * sum_{j in M_i} delta_ij [p_ij - q_ij, p_ij + q_ij]   (eqs. 12-14).
@@ -39,10 +47,7 @@ def rvf(z: Vec, others: Sequence[Vec], D: float, epsilon: float,
     bx = 0.0
     by = 0.0
     active = []
-    for zj in others:
-        p = zj[0] - z[0]
-        q = zj[1] - z[1]
-        dist = math.hypot(p, q)
+    for p, q, dist in _offsets(z, others):
         if band > 0.0:
             w = smooth_delta(dist, D, band)
             on = w > 0.0
@@ -63,19 +68,17 @@ def rpa(z: Vec, others: Sequence[Vec], D: float, gain: float) -> tuple[Vec, tupl
 
     The paper compares against Tatsch's potential without writing it out; this stand-in with
     k = 1 reproduces the paper's behaviour (see shared/BRIEF.md). Coincident agents (d_ij = 0)
-    have no direction to push along and contribute nothing.
+    have no direction to push along and contribute nothing. z_i - z_j is (-p_ij, -q_ij),
+    exactly: a float difference changes only its sign when its operands are swapped.
     """
     bx = 0.0
     by = 0.0
     active = []
-    for zj in others:
-        dx = z[0] - zj[0]
-        dy = z[1] - zj[1]
-        dist = math.hypot(dx, dy)
+    for p, q, dist in _offsets(z, others):
         on = delta(dist, D)
         active.append(on)
         if on and dist > 0.0:
             s = gain * (1.0 / dist - 1.0 / D) / (dist * dist) / dist
-            bx += s * dx
-            by += s * dy
+            bx += s * -p
+            by += s * -q
     return (bx, by), tuple(active)

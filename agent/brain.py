@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from agent.control import Command, control
 from agent.formation import Neighbour
 from agent.params import ControlParams
+from agent.spec import RunSpec
 
 Vec = tuple[float, float]
 
@@ -87,3 +88,14 @@ class AgentBrain:
             nbrs.append(Neighbour(k.z, k.v, c))
         others = [self.heard[j][1].z for j in self.peers]
         return control(self.own.z, self.own.v, nbrs, others, self.params)
+
+    def active_ids(self, cmd: Command) -> tuple[int, ...]:
+        """The peers whose delta_ij was on in ``cmd`` (a command of this brain)."""
+        return tuple(j for j, on in zip(self.peers, cmd.active, strict=True) if on)
+
+
+def make_brain(spec: RunSpec, agent_id: int) -> AgentBrain:
+    """Agent ``agent_id``'s brain, as both the simulator and the agent process build it."""
+    initial = {a.id: (a.position, a.velocity) for a in spec.agents}
+    peers = [j for j in spec.ids if j != agent_id]
+    return AgentBrain(agent_id, peers, spec.neighbours_of(agent_id), spec.control, initial)

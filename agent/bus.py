@@ -1,86 +1,86 @@
-"""Opening Zenoh sessions with configurations that stay on this machine by default.
+"""The seam between the process loops and the network: a small interface, the way httpx has
+a transport.
 
-Zenoh's own defaults listen on every interface and scout over multicast. Every configuration
-made here turns multicast scouting off and, unless the user gives endpoints or a config file
-of their own, uses tcp/127.0.0.1 only.
+The agent and world loops (and the recorder, viewer and replay) talk only to a ``Bus``:
 
-The world is a peer that listens; agents (and every other tool) are clients that connect to
-it, and the world routes their messages to each other.
+- ``publisher(key)`` -> something with ``put(payload)``;
+- ``channel(key)`` subscribes with a FIFO of samples that the loop reads itself, with
+  ``recv(channel, timeout)`` (blocking) or ``try_recv(channel)``;
+- ``listen(key, tag)`` and ``watch(key, tag)`` turn rare control messages and liveliness
+  changes into ``Event``s in the bus's mailbox, drained with ``events()``. An event that
+  arrives while the loop is blocked in ``recv`` ends that wait (``recv`` returns None), so a
+  loop never misses one;
+- ``token(key)`` declares a liveliness token, ``serve(key, payload)`` answers queries on a key
+  with a fixed payload, ``query(key, timeout)`` asks one;
+- ``close()`` undeclares everything and closes the session, whatever state it is in.
+
+Two implementations: ``agent.zenoh_bus.ZenohBus`` (real Zenoh sessions; integration tests use
+it) and ``agent.memory_bus.MemoryNetwork`` (in one process, for unit tests of the real loops).
 """
 
 from __future__ import annotations
 
-import json
-import re
-import socket
-import time
-from collections.abc import Sequence
-from pathlib import Path
+from dataclasses import dataclass
+from typing import Protocol
 
-import zenoh
+from agent.errors import FormationError
 
 
-class BusError(RuntimeError):
-    """A Zenoh session that cannot be configured or opened; str() is one line."""
+class BusError(FormationError, RuntimeError):
+    """A bus that cannot be configured or opened; str() is one line."""
 
 
-def one_line(exc: BaseException) -> str:
-    """Zenoh's errors span lines and end with the Rust source location: keep the message."""
-    text = " ".join(part.strip() for part in str(exc).splitlines() if part.strip())
-    text = re.sub(r"\s+at /\S+\.rs:\d+\.?", "", text)
-    return re.sub(r"\s+", " ", text).strip()
+@dataclass(frozen=True)
+class Event:
+    """A control event: a message on a ``listen``ed key (``data`` is its payload) or a
+    liveliness change on a ``watch``ed one (``data`` is True when the token appeared)."""
+
+    tag: str
+    key: str
+    data: bytes | bool
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+class Publisher(Protocol):
+    def put(self, payload: bytes) -> None: ...
+
+    def has_subscribers(self) -> bool: ...
 
 
-def loopback(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
+class Channel(Protocol):
+    key: str
 
 
-def make_config(mode: str, *, listen: Sequence[str] = (), connect: Sequence[str] = (),
-                config_file: str | Path | None = None) -> zenoh.Config:
-    """A Zenoh configuration: the user's file if given, then our settings on top of it."""
-    if config_file is not None:
-        try:
-            conf = zenoh.Config.from_file(str(config_file))
-        except Exception as exc:  # zenoh raises ZError with the parser's message
-            raise BusError(f"--zenoh-config {config_file}: {one_line(exc)}") from None
-    else:
-        conf = zenoh.Config()
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("scouting/gossip/enabled", "false")
-    conf.insert_json5("mode", json.dumps(mode))
-    if listen or config_file is None:
-        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    if connect or config_file is None:
-        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    return conf
+class Bus(Protocol):
+    def publisher(self, key: str, *, express: bool = False,
+                  remote_only: bool = False) -> Publisher:
+        """A publisher on ``key``. Puts block rather than drop when the link is congested (a
+        lockstep run waits for every message it sends). ``express`` sends at once instead of
+        batching; ``remote_only`` keeps the process's own subscriptions from receiving it."""
+        ...
 
+    def channel(self, key: str) -> Channel: ...
 
-def open_session(conf: zenoh.Config, wait: float = 0.0) -> zenoh.Session:
-    """Open a session; retry for up to ``wait`` seconds while nothing listens yet (a process
-    started by hand may come up before the world it connects to)."""
-    deadline = time.monotonic() + wait
-    while True:
-        try:
-            return zenoh.open(conf)
-        except Exception as exc:
-            if time.monotonic() >= deadline:
-                raise BusError(f"cannot open a Zenoh session: {one_line(exc)}") from None
-        time.sleep(0.2)
+    def recv(self, channel: Channel, timeout: float | None = None) -> tuple[str, bytes] | None:
+        """The next sample of ``channel`` as (key, payload); None when an event is waiting in
+        the mailbox or ``timeout`` seconds have passed."""
+        ...
 
+    def try_recv(self, channel: Channel) -> tuple[str, bytes] | None: ...
 
-def undeclare_all(entities: list) -> None:
-    """Undeclare subscribers, publishers and tokens, newest first, whatever state the session
-    is in: what must not be skipped is closing the session afterwards."""
-    for entity in reversed(entities):
-        try:
-            entity.undeclare()
-        except Exception:  # already gone with its session
-            pass
-    entities.clear()
+    def listen(self, key: str, tag: str) -> None: ...
+
+    def watch(self, key: str, tag: str) -> None:
+        """Liveliness changes of tokens matching ``key``, those already there included."""
+        ...
+
+    def events(self) -> list[Event]: ...
+
+    def token(self, key: str) -> object: ...
+
+    def serve(self, key: str, payload: bytes) -> None: ...
+
+    def query(self, key: str, timeout: float) -> list[bytes | str]:
+        """The replies to a query on ``key``: payloads, or error texts for error replies."""
+        ...
+
+    def close(self) -> None: ...

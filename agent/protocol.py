@@ -1,20 +1,34 @@
-"""The wire protocol: every key expression and every message that crosses Zenoh.
+"""The wire protocol: every key expression and every message that crosses Zenoh, in both
+of its forms.
 
 Everything of a run lives under ``formation/<run>/``, so that runs never see each other.
 docs/protocol.md documents it for programs outside the project.
 
-Messages are little-endian binary, starting with a 4-byte header: b"FL", the protocol version
-(1) and the message kind. Floats are IEEE 754 doubles, so they round-trip exactly. A payload
-that does not decode raises ``ProtocolError``: receivers count it and carry on.
+On the wire, messages are little-endian binary, starting with a 4-byte header: b"FL", the
+protocol version (1) and the message kind. Floats are IEEE 754 doubles, so they round-trip
+exactly. In a log, each message is JSON with the JSON Schema of its kind (``SCHEMAS``); both
+conversions are exact, so a logged message turns back into the very bytes that were sent. A
+payload that does not decode raises ``ProtocolError``: receivers count it and carry on.
+
+The params reply (``encode_params``) carries the ``RunSpec`` every process of the run builds
+its part from, as JSON.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import re
 import struct
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
+
+from agent.errors import FormationError
+from agent.latency import CHANNELS, LatencyModel, LinkModel
+from agent.params import METHODS, SWITCHES, ControlParams
+from agent.saturation import KINDS
+from agent.spec import AgentStart, Edge, RunSpec
 
 VERSION = 1
 MAGIC = b"FL"
@@ -22,7 +36,7 @@ ROOT = "formation"
 _RUN_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
 
 
-class ProtocolError(ValueError):
+class ProtocolError(FormationError, ValueError):
     """A payload or key that is not a message of this protocol."""
 
 
@@ -102,7 +116,7 @@ def agent_of(key: str) -> int:
 
 
 # --------------------------------------------------------------------------------------------
-# Messages.
+# Messages: each kind with its bytes (encode/decode) and its JSON form (to_json/from_json).
 
 SENSE, HELLO, BEACON, COMMAND, STATUS, STATE = 1, 2, 3, 4, 5, 6
 _HEADER = struct.Struct("<2sBB")
@@ -125,10 +139,40 @@ def _unpack(payload: bytes, kind: int) -> bytes:
     return payload[_HEADER.size:]
 
 
+def _exact(s: struct.Struct, body: bytes) -> tuple:
+    if len(body) != s.size:
+        raise ProtocolError(f"body of {len(body)} bytes, expected {s.size}")
+    return s.unpack(body)
+
+
 def kind_of(payload: bytes) -> int:
     if len(payload) < _HEADER.size or payload[:2] != MAGIC:
         raise ProtocolError("not a formation-lab message")
     return payload[3]
+
+
+# JSON helpers: a vector is {"x": ..., "y": ...}.
+
+def _v(p: tuple[float, float]) -> dict:
+    return {"x": p[0], "y": p[1]}
+
+
+def _t(d: dict) -> tuple[float, float]:
+    return (float(d["x"]), float(d["y"]))
+
+
+_VEC = {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}},
+        "required": ["x", "y"], "additionalProperties": False}
+_INT = {"type": "integer"}
+_NUM = {"type": "number"}
+
+
+def _schema(title: str, props: dict[str, Any], required: list[str] | None = None) -> dict:
+    """A JSON Schema every Foxglove-type viewer parses: one type per field, no nulls."""
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": title,
+            "type": "object", "properties": props,
+            "required": list(props) if required is None else required,
+            "additionalProperties": False}
 
 
 @dataclass(frozen=True)
@@ -141,7 +185,11 @@ class Sense:
     z: tuple[float, float]
     v: tuple[float, float]
 
-    _S = struct.Struct("<Iqd4d")
+    KIND: ClassVar[int] = SENSE
+    NAME: ClassVar[str] = "formation.Sense"
+    SCHEMA: ClassVar[dict] = _schema(NAME, {"agent": _INT, "step": _INT, "t": _NUM,
+                                            "position": _VEC, "velocity": _VEC})
+    _S: ClassVar[struct.Struct] = struct.Struct("<Iqd4d")
 
     def encode(self) -> bytes:
         return _pack(SENSE, self._S.pack(self.agent, self.step, self.t, *self.z, *self.v))
@@ -151,6 +199,14 @@ class Sense:
         a, k, t, zx, zy, vx, vy = _exact(cls._S, _unpack(payload, SENSE))
         return cls(a, k, t, (zx, zy), (vx, vy))
 
+    def to_json(self) -> dict:
+        return {"agent": self.agent, "step": self.step, "t": self.t, "position": _v(self.z),
+                "velocity": _v(self.v)}
+
+    @classmethod
+    def from_json(cls, d: dict) -> Sense:
+        return cls(d["agent"], d["step"], float(d["t"]), _t(d["position"]), _t(d["velocity"]))
+
 
 @dataclass(frozen=True)
 class Hello:
@@ -158,7 +214,10 @@ class Hello:
 
     agent: int
 
-    _S = struct.Struct("<I")
+    KIND: ClassVar[int] = HELLO
+    NAME: ClassVar[str] = "formation.Hello"
+    SCHEMA: ClassVar[dict] = _schema(NAME, {"agent": _INT})
+    _S: ClassVar[struct.Struct] = struct.Struct("<I")
 
     def encode(self) -> bytes:
         return _pack(HELLO, self._S.pack(self.agent))
@@ -166,6 +225,13 @@ class Hello:
     @classmethod
     def decode(cls, payload: bytes) -> Hello:
         return cls(*_exact(cls._S, _unpack(payload, HELLO)))
+
+    def to_json(self) -> dict:
+        return {"agent": self.agent}
+
+    @classmethod
+    def from_json(cls, d: dict) -> Hello:
+        return cls(d["agent"])
 
 
 @dataclass(frozen=True)
@@ -178,7 +244,11 @@ class BeaconMsg:
     z: tuple[float, float]
     v: tuple[float, float]
 
-    _S = struct.Struct("<Iqq4d")
+    KIND: ClassVar[int] = BEACON
+    NAME: ClassVar[str] = "formation.Beacon"
+    SCHEMA: ClassVar[dict] = _schema(NAME, {"agent": _INT, "step": _INT, "sensed_step": _INT,
+                                            "position": _VEC, "velocity": _VEC})
+    _S: ClassVar[struct.Struct] = struct.Struct("<Iqq4d")
 
     def encode(self) -> bytes:
         return _pack(BEACON, self._S.pack(self.agent, self.step, self.sensed_step, *self.z,
@@ -188,6 +258,15 @@ class BeaconMsg:
     def decode(cls, payload: bytes) -> BeaconMsg:
         a, k, s, zx, zy, vx, vy = _exact(cls._S, _unpack(payload, BEACON))
         return cls(a, k, s, (zx, zy), (vx, vy))
+
+    def to_json(self) -> dict:
+        return {"agent": self.agent, "step": self.step, "sensed_step": self.sensed_step,
+                "position": _v(self.z), "velocity": _v(self.v)}
+
+    @classmethod
+    def from_json(cls, d: dict) -> BeaconMsg:
+        return cls(d["agent"], d["step"], d["sensed_step"], _t(d["position"]),
+                   _t(d["velocity"]))
 
 
 @dataclass(frozen=True)
@@ -205,7 +284,12 @@ class CommandMsg:
     amax: bool
     active: tuple[int, ...]
 
-    _S = struct.Struct("<Iq6dBH")
+    KIND: ClassVar[int] = COMMAND
+    NAME: ClassVar[str] = "formation.Command"
+    SCHEMA: ClassVar[dict] = _schema(NAME, {
+        "agent": _INT, "step": _INT, "u": _VEC, "gamma": _VEC, "beta": _VEC,
+        "amax": {"type": "boolean"}, "active": {"type": "array", "items": _INT}})
+    _S: ClassVar[struct.Struct] = struct.Struct("<Iq6dBH")
 
     def encode(self) -> bytes:
         head = self._S.pack(self.agent, self.step, *self.u, *self.gamma, *self.beta,
@@ -224,6 +308,16 @@ class CommandMsg:
         return cls(a, k, (ux, uy), (gx, gy), (bx, by), bool(amax),
                    struct.unpack(f"<{n}I", rest))
 
+    def to_json(self) -> dict:
+        return {"agent": self.agent, "step": self.step, "u": _v(self.u),
+                "gamma": _v(self.gamma), "beta": _v(self.beta), "amax": self.amax,
+                "active": list(self.active)}
+
+    @classmethod
+    def from_json(cls, d: dict) -> CommandMsg:
+        return cls(d["agent"], d["step"], _t(d["u"]), _t(d["gamma"]), _t(d["beta"]),
+                   bool(d["amax"]), tuple(d["active"]))
+
 
 @dataclass(frozen=True)
 class Status:
@@ -233,21 +327,35 @@ class Status:
     step: int
     info: dict[str, Any]
 
-    STATES = ("running", "done", "error")
+    STATES: ClassVar[tuple[str, ...]] = ("running", "done", "error")
+    KIND: ClassVar[int] = STATUS
+    NAME: ClassVar[str] = "formation.Status"
+    # ``info`` holds what the state reports (docs/protocol.md): progress, the closest approach,
+    # or the error's reason; every key is optional.
+    SCHEMA: ClassVar[dict] = _schema(NAME, {
+        "state": {"type": "string", "enum": list(STATES)}, "step": _INT,
+        "info": {"type": "object", "properties": {
+            "step": _INT, "steps": _INT, "t": _NUM, "rtf": _NUM, "min_distance": _NUM,
+            "missed_deadline": _INT, "error": {"type": "string"}}}})
 
     def encode(self) -> bytes:
-        return _pack(STATUS, json.dumps({"state": self.state, "step": self.step,
-                                         "info": self.info}).encode())
+        return _pack(STATUS, json.dumps(self.to_json()).encode())
 
     @classmethod
     def decode(cls, payload: bytes) -> Status:
         try:
-            d = json.loads(_unpack(payload, STATUS).decode())
-            if d["state"] not in cls.STATES or not isinstance(d["step"], int):
-                raise ProtocolError("status: unknown state")
-            return cls(d["state"], d["step"], dict(d["info"]))
+            return cls.from_json(json.loads(_unpack(payload, STATUS).decode()))
         except (ValueError, KeyError, TypeError) as exc:
-            raise ProtocolError(f"status: {exc}") from None
+            raise ProtocolError(f"status: {exc}") from exc
+
+    def to_json(self) -> dict:
+        return {"state": self.state, "step": self.step, "info": self.info}
+
+    @classmethod
+    def from_json(cls, d: dict) -> Status:
+        if d["state"] not in cls.STATES or not isinstance(d["step"], int):
+            raise ProtocolError("status: unknown state")
+        return cls(d["state"], d["step"], dict(d["info"]))
 
 
 @dataclass(frozen=True)
@@ -267,8 +375,16 @@ class WorldState:
     t: float
     agents: tuple[AgentState, ...]
 
-    _S = struct.Struct("<qdH")
-    _A = struct.Struct("<I6d")
+    KIND: ClassVar[int] = STATE
+    NAME: ClassVar[str] = "formation.WorldState"
+    SCHEMA: ClassVar[dict] = _schema(NAME, {
+        "step": _INT, "t": _NUM,
+        "agents": {"type": "array", "items": {
+            "type": "object",
+            "properties": {"id": _INT, "position": _VEC, "velocity": _VEC, "u": _VEC},
+            "required": ["id", "position", "velocity", "u"], "additionalProperties": False}}})
+    _S: ClassVar[struct.Struct] = struct.Struct("<qdH")
+    _A: ClassVar[struct.Struct] = struct.Struct("<I6d")
 
     def encode(self) -> bytes:
         parts = [self._S.pack(self.step, self.t, len(self.agents))]
@@ -289,6 +405,17 @@ class WorldState:
             agents.append(AgentState(a, (zx, zy), (vx, vy), (ux, uy)))
         return cls(step, t, tuple(agents))
 
+    def to_json(self) -> dict:
+        return {"step": self.step, "t": self.t,
+                "agents": [{"id": a.id, "position": _v(a.z), "velocity": _v(a.v),
+                            "u": _v(a.u)} for a in self.agents]}
+
+    @classmethod
+    def from_json(cls, d: dict) -> WorldState:
+        return cls(d["step"], float(d["t"]), tuple(
+            AgentState(a["id"], _t(a["position"]), _t(a["velocity"]), _t(a["u"]))
+            for a in d["agents"]))
+
 
 def world_state(step: int, t: float, ids, z, v, u) -> WorldState:
     """A WorldState from per-agent lists of [x, y] (as ``ndarray.tolist()`` gives them)."""
@@ -296,25 +423,141 @@ def world_state(step: int, t: float, ids, z, v, u) -> WorldState:
                                      for i, a in enumerate(ids)))
 
 
-def _exact(s: struct.Struct, body: bytes) -> tuple:
-    if len(body) != s.size:
-        raise ProtocolError(f"body of {len(body)} bytes, expected {s.size}")
-    return s.unpack(body)
+Message = Sense | Hello | BeaconMsg | CommandMsg | Status | WorldState
+MESSAGES: tuple[type, ...] = (Sense, Hello, BeaconMsg, CommandMsg, Status, WorldState)
+_BY_KIND = {cls.KIND: cls for cls in MESSAGES}
+_BY_NAME = {cls.NAME: cls for cls in MESSAGES}
+SCHEMAS: dict[str, dict] = {cls.NAME: cls.SCHEMA for cls in MESSAGES}
 
 
-# The reply to a params query: the resolved scenario plus the run's settings, as JSON.
+def decode(payload: bytes) -> Message:
+    """Any wire payload as its message; ProtocolError if it is not one."""
+    cls = _BY_KIND.get(kind_of(payload))
+    if cls is None:
+        raise ProtocolError(f"unknown message kind {payload[3]}")
+    return cls.decode(payload)
 
 
-def encode_params(resolved: dict, run: dict) -> bytes:
-    return json.dumps({"version": VERSION, "scenario": resolved, "run": run}).encode()
+def from_json(name: str, d: dict) -> Message:
+    """The message of schema ``name`` from its JSON form (the inverse of ``to_json``)."""
+    cls = _BY_NAME.get(name)
+    if cls is None:
+        raise ProtocolError(f"no wire message for schema {name}")
+    try:
+        return cls.from_json(d)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ProtocolError(f"{name}: {exc!r} in its JSON form") from exc
 
 
-def decode_params(payload: bytes) -> tuple[dict, dict]:
+def dumps(d: dict) -> bytes:
+    """Compact JSON, as the log stores it."""
+    return json.dumps(d, separators=(",", ":")).encode()
+
+
+# --------------------------------------------------------------------------------------------
+# The reply to a params query: the run's spec, the resolved scenario (for listeners that show
+# it) and the run's settings, as JSON.
+
+
+def encode_params(spec: RunSpec, resolved: Mapping[str, Any], run: Mapping[str, Any]) -> bytes:
+    return json.dumps({"version": VERSION, "spec": spec_to_json(spec),
+                       "scenario": dict(resolved), "run": dict(run)}).encode()
+
+
+@dataclass(frozen=True)
+class Params:
+    spec: RunSpec
+    scenario: dict[str, Any]  # the resolved scenario, every key of a scenario file
+    run: dict[str, Any]  # mode, host, ...
+
+
+def decode_params(payload: bytes) -> Params:
     try:
         d = json.loads(payload.decode())
-        if d.get("version") != VERSION:
-            raise ProtocolError(f"params: protocol version {d.get('version')}, expected "
-                                f"{VERSION}")
-        return d["scenario"], d["run"]
+        if not isinstance(d, dict) or d.get("version") != VERSION:
+            got = d.get("version") if isinstance(d, dict) else None
+            raise ProtocolError(f"params: protocol version {got}, expected {VERSION}")
+        if not isinstance(d["scenario"], dict) or not isinstance(d["run"], dict):
+            raise ProtocolError("params: scenario and run must be objects")
+        return Params(spec_from_json(d["spec"]), d["scenario"], d["run"])
     except (ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise ProtocolError(f"params: {exc}") from None
+        if isinstance(exc, ProtocolError):
+            raise
+        raise ProtocolError(f"params: {exc!r}") from exc
+
+
+def spec_to_json(spec: RunSpec) -> dict[str, Any]:
+    return {
+        "dt": spec.dt, "duration": spec.duration,
+        "control": {f.name: getattr(spec.control, f.name) for f in fields(ControlParams)},
+        "agents": [{"id": a.id, "position": list(a.position), "velocity": list(a.velocity)}
+                   for a in spec.agents],
+        "edges": [{"from": e.src, "to": e.dst, "c": list(e.c)} for e in spec.edges],
+        "latency": spec.latency.to_dict(),
+    }
+
+
+def spec_from_json(d: dict[str, Any]) -> RunSpec:
+    """A RunSpec from the wire, every value checked for its type (the world validated the
+    scenario; this guards against a payload that is not one)."""
+    ctl = {}
+    for f in fields(ControlParams):
+        want = type(f.default)
+        x = d["control"][f.name]
+        ctl[f.name] = _str(x, f.name) if want is str else _bool(x, f.name) if want is bool \
+            else _finite(x, f.name)
+    for key, allowed in (("method", METHODS), ("switch", SWITCHES), ("saturation", KINDS)):
+        if ctl[key] not in allowed:
+            raise ProtocolError(f"params: control.{key} {ctl[key]!r} is not one of {allowed}")
+    agents = tuple(sorted((AgentStart(_uint(a["id"], "agent id"), _vec(a["position"]),
+                                      _vec(a["velocity"])) for a in d["agents"]),
+                          key=lambda a: a.id))
+    edges = tuple(Edge(_uint(e["from"], "edge"), _uint(e["to"], "edge"), _vec(e["c"]))
+                  for e in d["edges"])
+    return RunSpec(_finite(d["dt"], "dt"), _finite(d["duration"], "duration"),
+                   ControlParams(**ctl), agents, edges, _latency(d["latency"]))
+
+
+def _latency(d: dict[str, Any]) -> LatencyModel:
+    def link(x: dict) -> LinkModel:
+        return LinkModel(*(_finite(x[k], k) for k in ("delay", "jitter", "loss")))
+
+    links = {(_uint(x["from"], "link"), _uint(x["to"], "link")): link(x) for x in d["links"]}
+    return LatencyModel(**{ch: link(d[ch]) for ch in CHANNELS}, links=links,
+                        seed=_int(d["seed"], "latency seed"))
+
+
+def _finite(x: Any, what: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+        raise ProtocolError(f"params: {what} must be a finite number, got {x!r}")
+    return float(x)
+
+
+def _int(x: Any, what: str) -> int:
+    if isinstance(x, bool) or not isinstance(x, int):
+        raise ProtocolError(f"params: {what} must be an integer, got {x!r}")
+    return x
+
+
+def _uint(x: Any, what: str) -> int:
+    if _int(x, what) < 0:
+        raise ProtocolError(f"params: {what} must be >= 0, got {x!r}")
+    return x
+
+
+def _str(x: Any, what: str) -> str:
+    if not isinstance(x, str):
+        raise ProtocolError(f"params: {what} must be a string, got {x!r}")
+    return x
+
+
+def _bool(x: Any, what: str) -> bool:
+    if not isinstance(x, bool):
+        raise ProtocolError(f"params: {what} must be true or false, got {x!r}")
+    return x
+
+
+def _vec(x: Any) -> tuple[float, float]:
+    if not isinstance(x, list) or len(x) != 2:
+        raise ProtocolError(f"params: expected [x, y], got {x!r}")
+    return (_finite(x[0], "coordinate"), _finite(x[1], "coordinate"))

@@ -98,7 +98,7 @@ def role_echo(endpoint: str) -> int:
     """A listening peer that sends every ping back; "S" makes it report its CPU and exit."""
     import zenoh
 
-    from agent.bus import make_config
+    from agent.zenoh_bus import make_config
 
     session = zenoh.open(make_config("peer", listen=[endpoint]))
     pub = session.declare_publisher("bench/rtt/pong", express=True)
@@ -134,7 +134,7 @@ def role_ping(endpoint: str, count: int, warmup: int) -> int:
     """A client that pings the echo ``count`` times and prints the statistics as JSON."""
     import zenoh
 
-    from agent.bus import make_config
+    from agent.zenoh_bus import make_config
 
     session = zenoh.open(make_config("client", connect=[endpoint]))
     replies: queue.SimpleQueue = queue.SimpleQueue()
@@ -189,7 +189,7 @@ def role_sink(endpoint: str, count: int) -> int:
     the world receives commands) and prints the CPU per message it spent receiving them."""
     import zenoh
 
-    from agent.bus import make_config
+    from agent.zenoh_bus import make_config
 
     session = zenoh.open(make_config("peer", listen=[endpoint]))
     inbox: queue.Queue = queue.Queue()
@@ -213,7 +213,7 @@ def role_source(endpoint: str, count: int, express: bool) -> int:
     import zenoh
     from zenoh import CongestionControl
 
-    from agent.bus import make_config
+    from agent.zenoh_bus import make_config
 
     session = zenoh.open(make_config("client", connect=[endpoint]))
     pub = session.declare_publisher("bench/tput", express=express,
@@ -234,7 +234,7 @@ def role_source(endpoint: str, count: int, express: bool) -> int:
 
 
 def measure_throughput(count: int, express: bool, env: dict) -> dict:
-    from agent.bus import free_port, loopback
+    from agent.zenoh_bus import free_port, loopback
 
     endpoint = loopback(free_port())
     me = [sys.executable, str(Path(__file__).resolve())]
@@ -261,44 +261,41 @@ def measure_throughput(count: int, express: bool, env: dict) -> dict:
 
 def agent_work(config: Path, overrides: list[str], steps: int = 200) -> float | str:
     """Microseconds of Python work per agent-step in the agent's own code, without Zenoh
-    (best of 3):
-    an ``AgentNode`` of the scenario's first agent handles, in-process, one sense and N
-    beacons per step (what its main loop takes off its queue) and sends its command to a stub.
-    Returns a reason string if the node's internals are not what this expects."""
+    (best of 3): an ``AgentNode`` of the scenario's first agent, on an in-memory bus, is
+    handed one sense and N - 1 beacons per step (what its loop takes off its channels) and
+    sends its beacon and command. Returns a reason string if the node is not what this
+    expects."""
     try:
+        from agent.memory_bus import MemoryNetwork
         from agent.node import AgentNode
         from agent.protocol import BeaconMsg, Keys, Sense
         from world import scenario
-
-        class Stub:
-            sent = 0
-
-            def put(self, data: bytes) -> None:
-                Stub.sent += 1
 
         sc = scenario.load(config, overrides)
         keys, me = Keys("bench"), sc.ids[0]
         z, v = sc.initial_state()
         zl, vl = z.tolist(), v.tolist()
-        events = []
+        script = []
         for k in range(steps):
-            events.append(("sense", keys.sense(me),
-                           Sense(me, k, k * sc.dt, tuple(zl[0]), tuple(vl[0])).encode()))
-            for i, a in enumerate(sc.ids):
-                events.append(("beacon", keys.beacon(a),
-                               BeaconMsg(a, k, k, tuple(zl[i]), tuple(vl[i])).encode()))
+            beacons = [(keys.beacon(a), BeaconMsg(a, k, k, tuple(zl[i]), tuple(vl[i])).encode())
+                       for i, a in enumerate(sc.ids) if a != me]
+            script.append((Sense(me, k, k * sc.dt, tuple(zl[0]), tuple(vl[0])).encode(),
+                           beacons))
         best = float("inf")
         for _ in range(3):  # best of 3, a fresh node each time
-            node = AgentNode(None, keys, me, dict(sc.resolved), {"mode": "lockstep"},
+            net = MemoryNetwork()
+            node = AgentNode(net.bus("agent"), keys, me, sc.run_spec(), "lockstep",
                              lambda line: None)
-            node.beacon_pub, node.cmd_pub = Stub(), Stub()
-            Stub.sent = 0
+            node.declare()
             t0 = time.perf_counter()
-            for ev in events:
-                node.handle(ev)
+            for sense, beacons in script:
+                node.on_sense(sense)
+                for key, payload in beacons:
+                    node.on_beacon(key, payload)
             best = min(best, time.perf_counter() - t0)
-            if Stub.sent != 2 * steps:
-                return f"n/a (the stub node sent {Stub.sent} messages, expected {2 * steps})"
+            sent = sum(1 for _, key, _ in net.sent if key.startswith(keys.cmd("")))
+            if sent != steps:
+                return f"n/a (the node sent {sent} commands, expected {steps})"
         return 1e6 * best / steps
     except Exception as exc:  # the node's internals changed: say so, do not fail the bench
         return f"n/a ({type(exc).__name__}: {exc})"
@@ -322,7 +319,7 @@ def measure_floor(n: int, steps: int, repeat: int, env: dict,
 
 
 def measure_rtt(count: int, warmup: int, env: dict) -> dict:
-    from agent.bus import free_port, loopback
+    from agent.zenoh_bus import free_port, loopback
 
     endpoint = loopback(free_port())
     me = [sys.executable, str(Path(__file__).resolve())]

@@ -29,13 +29,13 @@ sys.path.insert(0, str(ROOT))
 import zenoh  # noqa: E402
 
 from agent import protocol  # noqa: E402
-from agent.bus import free_port, loopback, make_config  # noqa: E402
 from agent.protocol import BeaconMsg, CommandMsg, Keys, Sense, Status, world_state  # noqa: E402
+from agent.zenoh_bus import free_port, loopback, make_config  # noqa: E402
 from world import scenario  # noqa: E402
 
 COUNTER = r"""
 import sys, time, json, zenoh
-from agent.bus import make_config
+from agent.zenoh_bus import make_config
 conf = make_config("client", connect=[sys.argv[1]])
 n = 0
 done = False

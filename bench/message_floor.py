@@ -65,7 +65,7 @@ def role_world(endpoint: str, n: int, steps: int, warmup: int) -> int:
     from zenoh import CongestionControl
     from zenoh.handlers import FifoChannel
 
-    from agent.bus import make_config
+    from agent.zenoh_bus import make_config
 
     size = payload_sizes()
     session = zenoh.open(make_config("peer", listen=[endpoint]))
@@ -112,7 +112,7 @@ def role_agent(endpoint: str, me: int, n: int, steps: int, warmup: int,
     from zenoh import CongestionControl, Locality
     from zenoh.handlers import FifoChannel
 
-    from agent.bus import make_config
+    from agent.zenoh_bus import make_config
 
     size = payload_sizes()
     session = zenoh.open(make_config("client", connect=[endpoint]))
@@ -190,7 +190,7 @@ def measure(n: int, steps: int, warmup: int = 100, env: dict | None = None,
             timeout: float = 300.0, peers: int | None = None) -> dict:
     """Run the pattern once. Returns wall_s, steps, rtf (dt = 0.01 s), world and agents' CPU
     per step in ms."""
-    from agent.bus import free_port, loopback
+    from agent.zenoh_bus import free_port, loopback
 
     endpoint = loopback(free_port())
     me = [sys.executable, str(Path(__file__).resolve())]

@@ -15,6 +15,15 @@ TWO = CONFIGS / "paper_two_agents.toml"
 TEN = CONFIGS / "paper_ten_agents.toml"
 
 
+FAST_TIMEOUT = 30  # [s] for a test of the quick lane (pytest -m "not slow")
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if item.get_closest_marker("slow") is None and item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(FAST_TIMEOUT))
+
+
 def run_formation(*args: str, timeout: float = 300, **kw) -> subprocess.CompletedProcess:
     """Run ``python -m tools`` (the ``formation`` command) in a child process."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}

@@ -8,12 +8,16 @@ from __future__ import annotations
 import os
 import sys
 
+import pytest
+
 from .conftest import ROOT
 from .procs import children
 
 sys.path.insert(0, str(ROOT / "bench"))
 
 import message_floor  # noqa: E402
+
+pytestmark = pytest.mark.slow  # real processes and real Zenoh sessions
 
 
 def test_who_hears_whom():

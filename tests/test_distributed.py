@@ -21,6 +21,8 @@ from world.trajectory import Trajectory
 from . import procs
 from .conftest import TEN, TWO, run_formation
 
+pytestmark = pytest.mark.slow  # real processes and real Zenoh sessions
+
 LATENCY = [
     "latency.seed=7",
     "latency.sense.delay=0.02", "latency.sense.jitter=0.01", "latency.sense.loss=0.05",
@@ -165,7 +167,7 @@ def test_ctrl_c_of_the_launcher_stops_everything():
 
 
 def test_agents_exit_by_themselves_when_the_world_dies(tmp_path):
-    from agent.bus import free_port, loopback
+    from agent.zenoh_bus import free_port, loopback
 
     endpoint = loopback(free_port())
     run = "orphans"
@@ -249,7 +251,7 @@ def test_garbage_on_the_run_keys_changes_nothing(tmp_path):
 
 
 def test_zenoh_config_files_for_world_and_agents(tmp_path):
-    from agent.bus import free_port, loopback
+    from agent.zenoh_bus import free_port, loopback
 
     endpoint = loopback(free_port())
     world_conf = tmp_path / "world.json5"

@@ -7,7 +7,7 @@ from collections import Counter
 
 import pytest
 
-from world.latency import CHANNELS, WORLD, LatencyModel, LinkModel, _mix
+from agent.latency import CHANNELS, WORLD, LatencyModel, LinkModel, _mix
 
 from .conftest import TWO
 
@@ -193,8 +193,8 @@ def test_jitter_independent_of_loss():
 
 
 def test_simulator_counts_the_losses_the_model_predicts():
+    from agent.latency import lost_counts
     from world import scenario, simulator
-    from world.latency import lost_counts
 
     sc = scenario.load(TWO,
                        ["scenario.duration=3", "latency.peer.loss=0.2", "latency.sense.loss=0.1",

@@ -19,6 +19,8 @@ from tools.scene import FRAME
 
 from .conftest import CONFIGS, TEN, TWO, run_formation
 
+pytestmark = pytest.mark.slow  # real processes and real Zenoh sessions
+
 LAYOUT = CONFIGS / "foxglove_layout.json"
 LAYOUT_RUN = "paper_two_agents"  # the run id its topics are written with
 

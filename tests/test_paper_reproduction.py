@@ -10,6 +10,8 @@ from world.scenario import target_shape
 
 from .conftest import TEN, TWO
 
+pytestmark = pytest.mark.slow  # full paper scenarios, seconds each
+
 
 def run(path, method):
     sc = scenario.load(path, method=method)

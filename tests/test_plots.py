@@ -13,6 +13,8 @@ from tools.plots import DPI, FIGSIZE, write_figures
 from world import scenario as scenario_mod
 from world.simulator import simulate
 
+pytestmark = pytest.mark.slow  # full paper scenarios, seconds each
+
 ROOT = Path(__file__).resolve().parents[1]
 EXPECTED = ["trajectories.png", "relative_plane.png", "s_sdot.png", "position_errors.png",
             "control_inputs.png", "distances.png"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import struct
 
@@ -113,10 +114,66 @@ def test_keys_are_under_the_run():
             Keys(bad)
 
 
-def test_params_round_trip_and_version_check():
-    data = protocol.encode_params({"scenario": {"dt": 0.1}}, {"mode": "lockstep"})
-    assert protocol.decode_params(data) == ({"scenario": {"dt": 0.1}}, {"mode": "lockstep"})
+@pytest.mark.parametrize("msg, size", MESSAGES, ids=lambda m: type(m).__name__)
+def test_json_form_round_trips_to_the_same_bytes(msg, size):
+    """The log's JSON form of every message (what ``formation replay`` turns back into wire
+    bytes) is exact, and it validates against the schema the log carries for its kind."""
+    import json
+
+    import jsonschema
+
+    data = msg.encode()
+    as_json = json.loads(protocol.dumps(msg.to_json()))
+    jsonschema.validate(as_json, protocol.SCHEMAS[msg.NAME])
+    back = protocol.from_json(msg.NAME, as_json)
+    assert back == msg and back.encode() == data
+    assert protocol.decode(data) == msg
+
+
+def test_json_forms_that_are_not_messages_are_refused():
     with pytest.raises(ProtocolError):
-        protocol.decode_params(b'{"version": 99, "scenario": {}, "run": {}}')
+        protocol.from_json("formation.Sense", {"agent": 1})
     with pytest.raises(ProtocolError):
-        protocol.decode_params(b"garbage")
+        protocol.from_json("formation.Nothing", {})
+    with pytest.raises(ProtocolError):
+        protocol.decode(b"FL\x01\x09")
+
+
+def test_params_carry_the_run_spec_exactly():
+    from world import scenario
+
+    from .conftest import TEN
+
+    sc = scenario.load(TEN, ["latency.peer.delay=0.05", "latency.seed=7",
+                             "controller.epsilon=auto"])
+    data = protocol.encode_params(sc.run_spec(), sc.resolved, {"mode": "lockstep"})
+    got = protocol.decode_params(data)
+    assert got.spec == sc.run_spec() and got.run == {"mode": "lockstep"}
+    assert got.scenario == json.loads(json.dumps(dict(sc.resolved)))
+    assert got.spec.control.epsilon == sc.control.epsilon  # "auto" crosses as its number
+
+
+def test_params_that_are_not_a_run_are_refused():
+    from world import scenario
+
+    from .conftest import TWO
+
+    sc = scenario.load(TWO)
+    good = json.loads(protocol.encode_params(sc.run_spec(), sc.resolved, {}))
+    bad = [b"garbage", b"[]", json.dumps({**good, "version": 99}).encode()]
+    for path, value in ((("spec", "dt"), "0.01"), (("spec", "dt"), float("nan")),
+                        (("spec", "control", "method"), "magic"),
+                        (("spec", "agents"), [{"id": -1, "position": [0, 0],
+                                               "velocity": [0, 0]}]),
+                        (("spec", "latency", "seed"), 1.5), (("run",), [])):
+        d = json.loads(json.dumps(good))
+        target = d
+        for part in path[:-1]:
+            target = target[part]
+        target[path[-1]] = value
+        bad.append(json.dumps(d).encode())
+    del good["spec"]["control"]["D"]
+    bad.append(json.dumps(good).encode())
+    for payload in bad:
+        with pytest.raises(ProtocolError):
+            protocol.decode_params(payload)

@@ -20,6 +20,8 @@ from mcap_protobuf.decoder import DecoderFactory
 from . import procs
 from .conftest import TEN, TWO, run_formation
 
+pytestmark = pytest.mark.slow  # real processes and real Zenoh sessions
+
 METRIC_KEYS = ["min_distance", "min_distance_time", "min_distance_pair", "collisions",
                "converged", "convergence_time", "final_formation_error", "shape_error",
                "max_abs_u", "max_abs_u_xy", "max_norm_u", "max_speed", "rvf_switches",

@@ -25,11 +25,13 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from agent.bus import free_port, loopback, make_config
+from agent.zenoh_bus import free_port, loopback, make_config
 from tools import logread
 
 from . import procs
 from .conftest import TWO
+
+pytestmark = pytest.mark.slow  # real processes and real Zenoh sessions
 
 SPEED = "20"
 
@@ -242,10 +244,10 @@ def test_connect_mode_loop_params_and_ctrl_c(sim_log):
         state = "formation/paper_two_agents/state"
         procs.wait_for(lambda: got.count(state) > 2 * 301, 120, "two passes of the log")
         replies = list(peer.get(Keys("paper_two_agents").params, timeout=10.0))
-        scenario, info = decode_params(replies[0].ok.payload.to_bytes())
-        assert info["replay"] is True and info["mode"] == "simulate"
-        assert scenario["scenario"]["name"] == "paper_two_agents"
-        assert scenario["scenario"]["duration"] == 3.0
+        params = decode_params(replies[0].ok.payload.to_bytes())
+        assert params.run["replay"] is True and params.run["mode"] == "simulate"
+        assert params.scenario["scenario"]["name"] == "paper_two_agents"
+        assert params.scenario["scenario"]["duration"] == 3.0 == params.spec.duration
         os.kill(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=30)
     finally:

@@ -16,6 +16,8 @@ from world import metrics, scenario, simulator
 from . import procs
 from .conftest import TEN, TWO
 
+pytestmark = pytest.mark.slow  # real processes and real Zenoh sessions
+
 
 def read_rows(path):
     with open(path, newline="") as f:

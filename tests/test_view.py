@@ -17,12 +17,15 @@ import socket
 import struct
 import time
 
+import pytest
 import websockets
 
-from agent.bus import free_port, loopback
+from agent.zenoh_bus import free_port, loopback
 from tools.log_schema import SCHEMAS
 
 from . import procs
+
+pytestmark = pytest.mark.slow  # real processes and real Zenoh sessions
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 RUN = "paper_two_agents"
@@ -146,15 +149,16 @@ def test_viewer_follows_restarts_and_switches_runs(sim_log, monkeypatch):
     jumps back, the next run once the first is done."""
     import foxglove
 
-    from agent.protocol import Status
+    from agent.protocol import Params, Status
     from tools import logread, view
 
-    scenario = json.loads(logread.open_log(sim_log).meta["scenario"])
+    log = logread.open_log(sim_log)
+    scenario = json.loads(log.meta["scenario"])
     asked = []
 
-    def fake_fetch(session, keys, wait):
+    def fake_fetch(bus, keys, wait):
         asked.append(keys.run)
-        return scenario, {"mode": "simulate", "replay": True}
+        return Params(log.scenario.run_spec(), scenario, {"mode": "simulate", "replay": True})
 
     monkeypatch.setattr(view, "fetch_params", fake_fetch)
     server = FakeServer()

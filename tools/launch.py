@@ -24,12 +24,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from agent.bus import free_port, loopback
+from agent.errors import FormationError
+from agent.zenoh_bus import free_port, loopback
 
 STOP_GRACE = 3.0  # [s] between SIGTERM and SIGKILL
 
 
-class LaunchFailed(RuntimeError):
+class LaunchFailed(FormationError, RuntimeError):
     """The run did not complete; str() says which process and why."""
 
 
@@ -175,14 +176,28 @@ def launch(config: str, *, ids: Sequence[int], name: str, overrides: Sequence[st
     """Run a scenario as N + 1 processes (N + 2 with the recorder); return the summary."""
     job = Launch(config, overrides, method, mode, save, show_progress, start_timeout,
                  record, overwrite, listen)
-    recorder = None
-    progress = _Progress(enabled=show_progress)
+    sup = _Supervisor(job, ids, _Progress(enabled=show_progress))
     try:
-        world, endpoint = job.start_world(name)
+        return sup.run(name)
+    finally:
+        sup.progress.clear()
+        job.close()
+
+
+class _Supervisor:
+    """Follows the world's JSON lines, starts the others when the world is ready for them,
+    and watches every child."""
+
+    def __init__(self, job: Launch, ids: Sequence[int], progress: _Progress) -> None:
+        self.job, self.ids, self.progress = job, ids, progress
+        self.recorder: Child | None = None
+        self.summary: dict | None = None
+        self.reported_dead: set[int] = set()
+
+    def run(self, name: str) -> dict:
+        world, self.endpoint = self.job.start_world(name)
         lines: queue.Queue = queue.Queue()
         threading.Thread(target=_reader, args=(world.proc.stdout, lines), daemon=True).start()
-        summary = None
-        reported_dead: set[int] = set()
         while True:
             try:
                 line = lines.get(timeout=0.1)
@@ -192,61 +207,72 @@ def launch(config: str, *, ids: Sequence[int], name: str, overrides: Sequence[st
                 world.proc.wait()
                 break
             if line:
-                try:
-                    ev = json.loads(line)
-                except ValueError:
-                    continue
-                if ev.get("event") == "progress":
-                    progress.show(ev)
-                elif ev.get("event") == "listening":
-                    # only now: they connect to the world; agents after the recorder is
-                    # ready, so that the log holds everything, their hellos included
-                    recorder = job.start_recorder(endpoint)
-                    if recorder is None:
-                        job.start_agents(ids, endpoint)
-                elif ev.get("event") == "recorder_ready" and recorder is not None:
-                    job.start_agents(ids, endpoint)
-                elif ev.get("event") == "done":
-                    summary = ev["summary"]
-                elif ev.get("event") == "error":
-                    progress.clear()
-            if recorder is not None and recorder.proc.poll() not in (None, 0):
-                progress.clear()
-                raise LaunchFailed(recorder.describe_exit())
-            for c in job.children:
-                if c.agent is None or c.proc.poll() is None or c.proc.returncode == 0:
-                    continue
-                if mode == "lockstep":
-                    progress.clear()
-                    raise LaunchFailed(c.describe_exit())
-                if c.agent not in reported_dead:
-                    reported_dead.add(c.agent)
-                    progress.clear()
-                    print(f"formation: warning: {c.describe_exit()}; the world integrates it "
-                          "with zero input from now on", file=sys.stderr)
-        progress.clear()
-        if world.proc.returncode != 0 or summary is None:
+                self.on_line(line)
+            self.check_children()
+        self.progress.clear()
+        return self.finish(world)
+
+    def on_line(self, line: str) -> None:
+        try:
+            ev = json.loads(line)
+        except ValueError:
+            return
+        kind = ev.get("event")
+        if kind == "progress":
+            self.progress.show(ev)
+        elif kind == "listening":
+            # only now: they connect to the world; agents after the recorder is ready, so
+            # that the log holds everything, their hellos included
+            self.recorder = self.job.start_recorder(self.endpoint)
+            if self.recorder is None:
+                self.job.start_agents(self.ids, self.endpoint)
+        elif kind == "recorder_ready" and self.recorder is not None:
+            self.job.start_agents(self.ids, self.endpoint)
+        elif kind == "done":
+            self.summary = ev["summary"]
+        elif kind == "error":
+            self.progress.clear()
+
+    def check_children(self) -> None:
+        """A dead recorder ends the run, so does a dead agent in lockstep; in realtime an
+        agent's death is reported once and the run goes on."""
+        if self.recorder is not None and self.recorder.proc.poll() not in (None, 0):
+            self.progress.clear()
+            raise LaunchFailed(self.recorder.describe_exit())
+        for c in self.job.children:
+            if c.agent is None or c.proc.poll() is None or c.proc.returncode == 0:
+                continue
+            if self.job.mode == "lockstep":
+                self.progress.clear()
+                raise LaunchFailed(c.describe_exit())
+            if c.agent not in self.reported_dead:
+                self.reported_dead.add(c.agent)
+                self.progress.clear()
+                print(f"formation: warning: {c.describe_exit()}; the world integrates it "
+                      "with zero input from now on", file=sys.stderr)
+
+    def finish(self, world: Child) -> dict:
+        children = self.job.children
+        if world.proc.returncode != 0 or self.summary is None:
             # an agent's death is the usual cause: name it rather than the world
-            for c in job.children:
+            for c in children:
                 if c.agent is not None and c.proc.poll() is not None and c.proc.returncode != 0:
                     raise LaunchFailed(c.describe_exit())
             raise LaunchFailed(world.describe_exit())
         # The agents exit on the world's "done"; give them a moment before stopping them.
         deadline = time.monotonic() + 5.0
-        for c in job.children:
+        for c in children:
             try:
                 c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 pass
-        if recorder is not None:
-            summary["log"] = _recorder_result(recorder)
+        summary = self.summary
+        if self.recorder is not None:
+            summary["log"] = _recorder_result(self.recorder)
         summary["processes"] = {"world": world.proc.pid,
-                                "agents": {str(c.agent): c.proc.pid for c in job.children
+                                "agents": {str(c.agent): c.proc.pid for c in children
                                            if c.agent is not None}}
         return summary
-    finally:
-        progress.clear()
-        job.close()
 
 
 def _recorder_result(recorder: Child) -> dict:
@@ -267,25 +293,29 @@ def _recorder_result(recorder: Child) -> dict:
 
 
 class _Progress:
-    """One status line on stderr, redrawn in place, when stderr is a terminal."""
+    """The run's progress on stderr (a tqdm bar over sim steps, with the real-time factor and
+    the closest approach so far), when stderr is a terminal."""
 
     def __init__(self, enabled: bool) -> None:
-        self.enabled = enabled and sys.stderr.isatty()
-        self.drawn = False
+        self.enabled = enabled
+        self.bar = None
 
     def show(self, ev: dict) -> None:
         if not self.enabled:
             return
+        if self.bar is None:
+            from tools.progress import bar
+
+            self.bar = bar(ev["steps"], "run", "step")
         dmin = ev.get("min_distance")
-        text = (f"t = {ev['t']:7.2f} s  step {ev['step']}/{ev['steps']}  "
-                f"{ev['rtf']:5.1f}x real time  min distance "
-                + ("-" if dmin is None else f"{dmin:.3f} m"))
+        post = {"rtf": f"{ev['rtf']:.2f}x",
+                "min distance": "-" if dmin is None else f"{dmin:.3f} m"}
         if "missed_deadline" in ev:
-            text += f"  missed deadlines {ev['missed_deadline']}"
-        print("\r" + text + "\x1b[K", end="", file=sys.stderr, flush=True)
-        self.drawn = True
+            post["missed deadlines"] = ev["missed_deadline"]
+        self.bar.set_postfix(post, refresh=False)
+        self.bar.update(ev["step"] - self.bar.n)
 
     def clear(self) -> None:
-        if self.drawn:
-            print("\r\x1b[K", end="", file=sys.stderr, flush=True)
-            self.drawn = False
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None

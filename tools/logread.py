@@ -11,14 +11,15 @@ import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from tools import log_schema
+from agent import protocol
+from agent.errors import FormationError
+from agent.latency import lost_counts
 from tools.recorder import META_NAME, UNDECODED_PREFIX
-from world.latency import lost_counts
 from world.scenario import Scenario, ScenarioError, from_dict
 from world.trajectory import Trajectory
 
 
-class LogError(ValueError):
+class LogError(FormationError, ValueError):
     """A file that is not a readable formation-lab log; str() is one line."""
 
 
@@ -69,7 +70,7 @@ def wire_messages(path: str | Path) -> Iterator[tuple[str, bytes, int]]:
             if topic.startswith(UNDECODED_PREFIX):
                 yield topic[len(UNDECODED_PREFIX):], message.data, message.log_time
             elif topic.startswith("formation/") and schema is not None:
-                msg = log_schema.from_json(schema.name, json.loads(message.data))
+                msg = protocol.from_json(schema.name, json.loads(message.data))
                 yield topic, msg.encode(), message.log_time
 
 
@@ -97,18 +98,11 @@ def trajectory(log: Log) -> Trajectory:
                     if k < steps:
                         traj.u[k, i] = (a["u"]["x"], a["u"]["y"])
             elif schema.name == "formation.Command":
-                d = json.loads(message.data)
-                k, i = d["step"], index.get(d["agent"])
-                if i is None or not 0 <= k < steps:
+                cmd = protocol.CommandMsg.from_json(json.loads(message.data))
+                i = index.get(cmd.agent)
+                if i is None or not 0 <= cmd.step < steps:
                     continue
-                traj.gamma[k, i] = (d["gamma"]["x"], d["gamma"]["y"])
-                traj.beta[k, i] = (d["beta"]["x"], d["beta"]["y"])
-                traj.amax[k, i] = d["amax"]
-                row = np.zeros(len(ids), dtype=bool)
-                for j in d["active"]:
-                    if j in index:
-                        row[index[j]] = True
-                traj.active[k, i] = row
+                traj.record_command(cmd.step, i, cmd.gamma, cmd.beta, cmd.amax, cmd.active)
     missing = np.flatnonzero(~seen)
     if missing.size:
         raise LogError(f"{log.path}: the world's state is missing for {missing.size} of "

@@ -2,90 +2,67 @@
 
 from __future__ import annotations
 
-import queue
+import json
 import sys
 import time
 from pathlib import Path
 
-import zenoh
-
-from agent.bus import open_session, undeclare_all
-from agent.node import fetch_params
+from agent.bus import Bus
+from agent.discovery import NoWorld, fetch_params
+from agent.errors import FormationError
 from agent.protocol import Keys, ProtocolError, Status
 from tools.recorder import LogWriter
 
 
-class RecorderError(RuntimeError):
-    pass
+class RecorderError(FormationError, RuntimeError):
+    """The recorder cannot record the run; str() is one line."""
 
 
-def run_recorder(run: str, conf: zenoh.Config, out: str | Path, *,
-                 scenario_file: str | None = None, overwrite: bool = False,
-                 wait: float = 30.0) -> dict:
+def run_recorder(run: str, bus: Bus, out: str | Path, *, scenario_file: str | None = None,
+                 overwrite: bool = False, wait: float = 30.0) -> dict:
     """Record run ``run`` until the world says it is done (or leaves); returns the counts."""
     from world import scenario as scenario_mod
 
     keys = Keys(run)
-    session = open_session(conf, wait)
-    writer = None
-    declared: list = []
     try:
+        params = fetch_params(bus, keys, wait)
+        sc = scenario_mod.from_dict(params.scenario, where="scenario from the world")
+    except (NoWorld, scenario_mod.ScenarioError) as exc:
+        raise RecorderError(str(exc)) from exc
+    writer = LogWriter(out, sc, run=run, mode=params.run.get("mode", "?"),
+                       scenario_file=scenario_file, overwrite=overwrite)
+    try:
+        channel = bus.channel(keys.everything)
+        bus.watch(keys.world_alive, "world")
+        bus.token(keys.recorder_ready)
         try:
-            data, info = fetch_params(session, keys, wait)
-        except Exception as exc:
-            raise RecorderError(str(exc)) from None
-        try:
-            sc = scenario_mod.from_dict(data, where="scenario from the world")
-        except scenario_mod.ScenarioError as exc:
-            raise RecorderError(str(exc)) from None
-        writer = LogWriter(out, sc, run=run, mode=info.get("mode", "?"),
-                           scenario_file=scenario_file, overwrite=overwrite)
-        events: queue.Queue = queue.Queue()
-        declared.append(session.declare_subscriber(
-            keys.everything,
-            lambda s: events.put((str(s.key_expr), s.payload.to_bytes(), time.time_ns()))))
-        declared.append(session.liveliness().declare_subscriber(
-            keys.world_alive,
-            lambda s: events.put(("", b"", -1 if s.kind == zenoh.SampleKind.DELETE else 0)),
-            history=True))
-        declared.append(session.liveliness().declare_token(keys.recorder_ready))
-        try:
-            _record(writer, events, keys, sc.steps)
+            _record(bus, channel, writer, keys, sc.steps)
         except KeyboardInterrupt:
             # Ctrl-C or SIGTERM: keep what has already arrived, then finish the file.
-            while True:
-                try:
-                    key, payload, recv = events.get_nowait()
-                except queue.Empty:
-                    break
-                if key:
-                    writer.wire(key, payload, recv)
+            while (got := bus.try_recv(channel)) is not None:
+                writer.wire(*got)
             raise
         return writer.close()
     finally:
-        if writer is not None and not writer.closed:
+        if not writer.closed:
             writer.close()  # Ctrl-C, SIGTERM, an error: the file is still finished properly
-        undeclare_all(declared)
-        session.close()
 
 
-def _record(writer: LogWriter, events: queue.Queue, keys: Keys, steps: int) -> None:
+def _record(bus: Bus, channel, writer: LogWriter, keys: Keys, steps: int) -> None:
     """Write what arrives until the world is done (and its last state is in) or gone."""
     done_at = None
     final_seen = False
     while True:
-        if done_at is not None and (final_seen or time.monotonic() - done_at > 2.0) \
-                and events.empty():
-            break
-        try:
-            key, payload, recv = events.get(timeout=0.5)
-        except queue.Empty:
-            continue
-        if key == "":
-            if recv < 0 and done_at is None:  # the world left
+        got = bus.recv(channel, timeout=0.5)
+        for ev in bus.events():
+            if ev.tag == "world" and not ev.data and done_at is None:  # the world left
                 done_at = time.monotonic()
+        if got is None:
+            if done_at is not None and (final_seen or time.monotonic() - done_at > 2.0):
+                return
             continue
-        writer.wire(key, payload, recv)
+        key, payload = got
+        writer.wire(key, payload)
         if key == keys.status:
             try:
                 st = Status.decode(payload)
@@ -96,11 +73,13 @@ def _record(writer: LogWriter, events: queue.Queue, keys: Keys, steps: int) -> N
         elif key == keys.state and writer.pending is not None \
                 and writer.pending.step >= steps:
             final_seen = True
+        if done_at is not None and final_seen:
+            while (rest := bus.try_recv(channel)) is not None:
+                writer.wire(*rest)
+            return
 
 
 def main_line(stats: dict) -> None:
-    import json
-
     print(json.dumps({"event": "recorded", **stats}), flush=True)
     print(f"recorder: wrote {stats['messages']} messages ({stats['bytes']} bytes) to "
           f"{stats['path']}", file=sys.stderr)

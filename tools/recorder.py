@@ -7,7 +7,7 @@ reference simulator's tap, so both kinds of run give the same channels.
 
 Channels:
 - one per wire key (``formation/<run>/sense/3`` ...), JSON with a JSON Schema
-  (tools/log_schema.py); log_time is the message's sim time, publish_time the wall-clock time
+  (agent/protocol.py); log_time is the message's sim time, publish_time the wall-clock time
   it was received;
 - ``/scene``: foxglove.SceneUpdate (protobuf, foxglove-sdk), every ``scene_period`` of sim
   time;
@@ -30,6 +30,8 @@ from typing import Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from agent import protocol
+from agent.errors import FormationError
 from agent.protocol import CommandMsg, ProtocolError, Status, WorldState
 from tools import log_schema
 from tools.scene import SceneBuilder
@@ -43,7 +45,9 @@ META_NAME = "formation-lab"
 CHUNK_SIM_SECONDS = 1.0
 
 
-class LogExists(FileExistsError):
+class LogExists(FormationError, FileExistsError):
+    """A log is already at the path (nothing is overwritten unless asked)."""
+
     pass
 
 
@@ -82,17 +86,16 @@ class Transcriber:
         """One message as it came off Zenoh on ``key``."""
         recv_ns = time.time_ns() if recv_ns is None else recv_ns
         try:
-            msg = log_schema.decode(payload)
+            msg = protocol.decode(payload)
         except ProtocolError:
             self.undecoded += 1
             self._write(UNDECODED_PREFIX + key, None, "application/octet-stream", payload,
                         self.now, recv_ns)
             return
-        t = self._sim_time(msg)
+        t = sim_time(msg, self.sc.dt)
         if t is not None:
             self.now = max(self.now, t)
-        schema = log_schema.KIND_SCHEMA[payload[3]]
-        self._write(key, schema, "json", log_schema.dumps(log_schema.to_json(msg)),
+        self._write(key, msg.NAME, "json", protocol.dumps(msg.to_json()),
                     self.now if t is None else t, recv_ns)
         if isinstance(msg, CommandMsg):
             self.cmds.setdefault(msg.step, {})[msg.agent] = msg
@@ -109,13 +112,6 @@ class Transcriber:
         if self.pending is not None:
             self._derived(self.pending, time.time_ns())
             self.pending = None
-
-    def _sim_time(self, msg) -> float | None:
-        if hasattr(msg, "t"):
-            return msg.t
-        if isinstance(msg, Status) or not hasattr(msg, "step"):
-            return None
-        return msg.step * self.sc.dt
 
     def _derived(self, st: WorldState, recv_ns: int) -> None:
         """Diagnostics (every step) and the scene (every few steps) for one world state."""
@@ -137,10 +133,21 @@ class Transcriber:
                 "active_pairs": [list(p) for p in pairs], "n_active_pairs": len(pairs),
                 "amax_agents": amax, "amax_acted": bool(amax)}
         self._write(DIAGNOSTICS_TOPIC, "formation.Diagnostics", "json",
-                    log_schema.dumps(diag), st.t, recv_ns)
+                    protocol.dumps(diag), st.t, recv_ns)
         if st.step % self.scene_every == 0 or st.step >= self.sc.steps:
             scene = self.scene.update(st.t, z.tolist(), pairs).encode()
             self._write(SCENE_TOPIC, "foxglove.SceneUpdate", "protobuf", scene, st.t, recv_ns)
+
+
+def sim_time(msg: protocol.Message, dt: float) -> float | None:
+    """The sim time a message is about: its t, or its step times dt; None for a status."""
+    if isinstance(msg, Status):
+        return None
+    t = getattr(msg, "t", None)
+    if t is not None:
+        return t
+    step = getattr(msg, "step", None)
+    return None if step is None else step * dt
 
 
 def scene_schema():

@@ -24,19 +24,21 @@ from pathlib import Path
 import zenoh
 from mcap.exceptions import McapError
 
-from agent.bus import open_session, undeclare_all
+from agent.bus import Bus, Publisher
+from agent.errors import FormationError
 from agent.protocol import Keys, ProtocolError, encode_params
+from agent.zenoh_bus import ZenohBus
 from tools import logread
 
 WAIT_SUBSCRIBER = 30.0  # [s] --wait-subscriber gives up after this long
 
 
-class ReplayError(RuntimeError):
+class ReplayError(FormationError, RuntimeError):
     """The replay could not go on; str() is one line."""
 
 
 class Replay:
-    def __init__(self, path: str | Path, session: zenoh.Session, *, speed: float = 1.0,
+    def __init__(self, path: str | Path, bus: Bus, *, speed: float = 1.0,
                  progress: Callable[[float, float | None, int], None] | None = None) -> None:
         self.path = Path(path)
         self.log = logread.open_log(self.path)  # LogError if it is not a formation-lab log
@@ -45,34 +47,27 @@ class Replay:
             self.keys = Keys(self.run)
         except ProtocolError as exc:
             raise logread.LogError(f"{self.path}: run id in its metadata: {exc}") from None
-        self.session = session
+        self.bus = bus
         self.speed = speed
         self.progress = progress
-        self.publishers: dict[str, zenoh.Publisher] = {}
-        self.declared: list = []
+        self.publishers: dict[str, Publisher] = {}
         self.published = 0
         self.end_time = _end_time(self.path)
-        self.params = encode_params(json.loads(self.log.meta["scenario"]),
+        self.params = encode_params(self.log.scenario.run_spec(),
+                                    json.loads(self.log.meta["scenario"]),
                                     {"mode": self.log.meta.get("mode", "?"), "replay": True,
                                      "log": str(self.path)})
 
-    # --- Zenoh ----------------------------------------------------------------------------
+    # --- the bus --------------------------------------------------------------------------
 
     def declare(self) -> None:
-        self.declared.append(self.session.declare_queryable(
-            self.keys.params, lambda q: q.reply(self.keys.params, self.params)))
+        self.bus.serve(self.keys.params, self.params)
 
-    def publisher(self, key: str) -> zenoh.Publisher:
+    def publisher(self, key: str) -> Publisher:
         pub = self.publishers.get(key)
         if pub is None:
-            pub = self.publishers[key] = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK)
+            pub = self.publishers[key] = self.bus.publisher(key)
         return pub
-
-    def close(self) -> None:
-        undeclare_all([*self.declared, *self.publishers.values()])
-        self.publishers.clear()
-        self.declared.clear()
 
     def wait_subscriber(self, timeout: float = WAIT_SUBSCRIBER) -> None:
         """Block until a subscriber matches the log's first key (bounded)."""
@@ -85,7 +80,7 @@ class Replay:
             return
         pub = self.publisher(first[0])
         deadline = time.monotonic() + timeout
-        while not pub.matching_status.matching:
+        while not pub.has_subscribers():
             if time.monotonic() > deadline:
                 raise ReplayError(f"no subscriber to {first[0]} within {timeout:g} s")
             time.sleep(0.01)
@@ -140,28 +135,15 @@ def _end_time(path: Path) -> float | None:
     return summary.statistics.message_end_time / 1e9
 
 
-def terminal_progress() -> Callable[[float, float | None, int], None] | None:
-    """A progress line on stderr when it is a terminal, else None."""
-    if not sys.stderr.isatty():
-        return None
-
-    def show(t: float, end: float | None, lap: int) -> None:
-        total = f" / {end:.2f} s" if end is not None else " s"
-        print(f"\rreplay: t = {t:7.2f}{total}" + (f"  (pass {lap})" if lap > 1 else "")
-              + "\x1b[K", end="", file=sys.stderr, flush=True)
-
-    return show
-
-
 def run_replay(path: str | Path, conf: zenoh.Config, *, speed: float = 1.0, loop: bool = False,
                wait_subscriber: bool = False, where: str = "") -> dict:
     """Replay a log; returns counts. LogError for a bad log, ReplayError, BusError."""
+    from tools.progress import bar
+
     logread.open_log(path)  # a bad file is reported before any session is opened
-    progress = terminal_progress()
-    session = open_session(conf)
-    replay = None
+    bus = ZenohBus.open(conf)
     try:
-        replay = Replay(path, session, speed=speed, progress=progress)
+        replay = Replay(path, bus, speed=speed)
         replay.declare()
         print(f"replay: run '{replay.run}' from {replay.path} at {speed:g}x"
               + (", looping" if loop else "") + (f", {where}" if where else ""),
@@ -169,16 +151,23 @@ def run_replay(path: str | Path, conf: zenoh.Config, *, speed: float = 1.0, loop
         if wait_subscriber:
             replay.wait_subscriber()
         lap = 1
-        while True:
-            replay.play_once(lap)
-            if not loop:
-                break
-            lap += 1
-        if progress is not None:
-            print(file=sys.stderr)
+        with bar(replay.end_time, "replay", "s") as b:
+            shown = {"lap": 1}
+
+            def progress(t: float, end: float | None, lap: int) -> None:
+                if lap != shown["lap"]:
+                    shown["lap"] = lap
+                    b.reset(total=end)
+                    b.set_description(f"replay (pass {lap})", refresh=False)
+                b.update(t - b.n)
+
+            replay.progress = progress
+            while True:
+                replay.play_once(lap)
+                if not loop:
+                    break
+                lap += 1
         return {"run": replay.run, "messages": replay.published, "keys": len(replay.publishers),
                 "passes": lap}
     finally:
-        if replay is not None:
-            replay.close()
-        session.close()
+        bus.close()

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from agent.errors import FormationError
 from world.audit import columns as audit_columns
 
 RESULTS = "results.csv"
@@ -33,7 +34,7 @@ METRICS = ("min_distance", "min_distance_time", "min_distance_pair", "collisions
            "agents", "epsilon", "messages_lost", "warnings")
 
 
-class SweepError(ValueError):
+class SweepError(FormationError, ValueError):
     """A bad --vary or output directory; str() is one line."""
 
 

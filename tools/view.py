@@ -21,7 +21,6 @@ messages are counted, not shown.
 from __future__ import annotations
 
 import json
-import queue
 import sys
 import time
 from collections.abc import Callable
@@ -30,11 +29,14 @@ import foxglove
 import zenoh
 from foxglove.websocket import Capability
 
-from agent.bus import undeclare_all
-from agent.node import fetch_params
+from agent import protocol
+from agent.bus import Bus, BusError
+from agent.discovery import fetch_params
+from agent.errors import FormationError
 from agent.protocol import ROOT, Keys, ProtocolError, Status
+from agent.zenoh_bus import ZenohBus
 from tools import log_schema
-from tools.recorder import Transcriber, scene_schema
+from tools.recorder import Transcriber, scene_schema, sim_time
 from world import scenario as scenario_mod
 
 SILENT_SWITCH = 5.0  # [s] a run silent this long may be replaced by another
@@ -42,7 +44,7 @@ RETRY_PARAMS = 5.0  # [s] between two params queries for a run that did not answ
 BACKWARDS = 1.0  # [s] of sim time: a message this far behind means the run started over
 
 
-class ViewError(RuntimeError):
+class ViewError(FormationError, RuntimeError):
     """The viewer cannot start (its port is taken); str() is one line."""
 
 
@@ -91,26 +93,16 @@ def run_of(key: str) -> str | None:
     return parts[1]
 
 
-def _sim_time(msg, dt: float) -> float | None:
-    if hasattr(msg, "t"):
-        return msg.t
-    if isinstance(msg, Status) or not hasattr(msg, "step"):
-        return None
-    return msg.step * dt
-
-
 class Viewer:
     """Zenoh messages in, Foxglove channels out."""
 
-    def __init__(self, session: zenoh.Session, server, context: foxglove.Context, *,
+    def __init__(self, bus: Bus, server, context: foxglove.Context, *,
                  run: str | None = None, wait: float = 10.0,
                  log: Callable[[str], None] | None = None) -> None:
-        self.session, self.server, self.ctx = session, server, context
+        self.bus, self.server, self.ctx = bus, server, context
         self.fixed = run
         self.wait = wait
         self.log = log or (lambda text: print(f"view: {text}", file=sys.stderr, flush=True))
-        self.events: queue.Queue = queue.Queue()
-        self.declared: list = []
         self.run: str | None = None
         self.mode = ""
         self.sc = None
@@ -126,22 +118,18 @@ class Viewer:
 
     def declare(self) -> str:
         key = Keys(self.fixed).everything if self.fixed else f"{ROOT}/**"
-        self.declared.append(self.session.declare_subscriber(
-            key, lambda s: self.events.put((str(s.key_expr), s.payload.to_bytes(),
-                                            time.time_ns()))))
+        self.channel = self.bus.channel(key)
         return key
 
     def close(self) -> None:
-        undeclare_all(self.declared)
         if self.sink is not None:
             self.sink.close()
 
     def poll(self, timeout: float = 0.5) -> None:
-        try:
-            key, payload, recv = self.events.get(timeout=timeout)
-        except queue.Empty:
-            return
-        self.handle(key, payload, recv)
+        got = self.bus.recv(self.channel, timeout)
+        while got is not None:
+            self.handle(*got, time.time_ns())
+            got = self.bus.try_recv(self.channel)
 
     # --- runs -----------------------------------------------------------------------------
 
@@ -151,9 +139,10 @@ class Viewer:
         if tried is not None and time.monotonic() - tried < RETRY_PARAMS:
             return False
         try:
-            data, info = fetch_params(self.session, Keys(run), self.wait)
-            sc = scenario_mod.from_dict(data, where=f"scenario of run '{run}'")
-        except Exception as exc:  # AgentError, ScenarioError: one line, then retry later
+            params = fetch_params(self.bus, Keys(run), self.wait)
+            sc = scenario_mod.from_dict(params.scenario, where=f"scenario of run '{run}'")
+            info = params.run
+        except FormationError as exc:  # NoWorld, ScenarioError: one line, then retry later
             self.failed[run] = time.monotonic()
             self.log(f"run '{run}': {exc}; its messages are ignored for now")
             return False
@@ -204,11 +193,11 @@ class Viewer:
         self.last_heard = now
         assert self.tr is not None and self.sc is not None
         try:
-            msg = log_schema.decode(payload)
+            msg = protocol.decode(payload)
         except ProtocolError:
             msg = None
         if msg is not None:
-            t = _sim_time(msg, self.sc.dt)
+            t = sim_time(msg, self.sc.dt)
             if t is not None and t < self.tr.now - BACKWARDS:
                 self.log(f"run '{run}' started over")
                 self._fresh()
@@ -234,14 +223,12 @@ def start_server(port: int, context: foxglove.Context):
                         f"{str(exc).removeprefix('FoxgloveError: ')}") from None
 
 
-def _connect(conf: zenoh.Config, where: str) -> zenoh.Session:
-    """A Zenoh session; a client waits (until interrupted) for its router or peer to be up."""
-    from agent.bus import BusError, open_session
-
+def _connect(conf: zenoh.Config, where: str) -> ZenohBus:
+    """A bus; a client waits (until interrupted) for its router or peer to be up."""
     said = False
     while True:
         try:
-            return open_session(conf)
+            return ZenohBus.open(conf)
         except BusError:
             if not said:
                 target = where or "the configured endpoints"
@@ -256,13 +243,13 @@ def run_view(conf: zenoh.Config, *, port: int, run: str | None = None, where: st
     """Serve until interrupted (KeyboardInterrupt propagates, after everything is closed)."""
     context = foxglove.Context()
     server = start_server(port, context)
-    session = None
+    bus = None
     viewer = None
     try:
         print(f"view: Foxglove WebSocket server on ws://127.0.0.1:{server.port}",
               file=sys.stderr, flush=True)
-        session = _connect(conf, where)
-        viewer = Viewer(session, server, context, run=run, wait=wait)
+        bus = _connect(conf, where)
+        viewer = Viewer(bus, server, context, run=run, wait=wait)
         key = viewer.declare()
         print(f"view: subscribed to {key}" + (f" via {where}" if where else ""),
               file=sys.stderr, flush=True)
@@ -271,6 +258,6 @@ def run_view(conf: zenoh.Config, *, port: int, run: str | None = None, where: st
     finally:
         if viewer is not None:
             viewer.close()
-        if session is not None:
-            session.close()
+        if bus is not None:
+            bus.close()
         server.stop()

@@ -2,6 +2,6 @@
 
 import sys
 
-from tools.cli import main
+from world.main import main
 
-sys.exit(main(["world", *sys.argv[1:]]))
+sys.exit(main())

@@ -31,36 +31,7 @@ def audit(traj: Trajectory, sc: Scenario, min_distance: float | None) -> dict[st
                        "count": count, "detail": detail})
 
     if p.method == "rvf" and traj.steps:
-        rho = traj.active.sum(axis=2)  # (K, n): agents within D, in each agent's own view
-        below3 = np.zeros_like(rho, dtype=bool)
-        for r in np.unique(rho[rho > 0]):
-            b = bounds.theorem3(p.D, p.d, p.M1, p.M2, int(r), p.alpha)
-            if p.epsilon <= b:
-                below3 |= rho == r
-        if below3.any():
-            k, i = map(int, np.argwhere(below3)[0])
-            r = int(rho[k, i])
-            flag("eps_below_theorem3",
-                 f"epsilon = {p.epsilon:g} is not above Theorem 3's bound "
-                 f"{bounds.theorem3(p.D, p.d, p.M1, p.M2, r, p.alpha):.4g} for the rho = {r} "
-                 f"agent {traj.ids[i]} met at t = {t[k]:g} s (rho met: "
-                 f"{', '.join(map(str, sorted(set(int(x) for x in rho[below3]))))})",
-                 k, int(below3.sum()))
-        t2 = bounds.theorem2(p.D, p.d, p.M1, p.M2, p.alpha)
-        single = rho == 1
-        if p.epsilon <= t2 and single.any():
-            k, i = map(int, np.argwhere(single)[0])
-            flag("eps_below_theorem2",
-                 f"epsilon = {p.epsilon:g} is not above Theorem 2's bound {t2:.4g} and agent "
-                 f"{traj.ids[i]} met a single agent (rho = 1) at t = {t[k]:g} s",
-                 k, int(single.sum()))
-        both = traj.amax & traj.active.any(axis=2)
-        if both.any():
-            k, i = map(int, np.argwhere(both)[0])
-            flag("amax_during_rvf",
-                 f"the a_max bound scaled the command of agent {traj.ids[i]} while its RVF was "
-                 f"on (first at t = {t[k]:g} s, {int(both.sum())} agent-steps); the proofs "
-                 "assume u = gamma + beta", k, int(both.sum()))
+        _rvf_checks(traj, p, t, flag)
     fast = np.abs(traj.v) > p.M1bar  # (K+1, n, 2), by component as in Proposition 1
     if fast.any():
         k, i, _ = map(int, np.argwhere(fast)[0])
@@ -75,17 +46,52 @@ def audit(traj: Trajectory, sc: Scenario, min_distance: float | None) -> dict[st
         for n in (1, 2, 3):
             if w.startswith(f"Assumption {n}:"):
                 flag(f"assumption{n}", w.split(":", 1)[1].strip())
+    return {"verdict": _verdict(p.method, broken, min_distance is None or min_distance > p.d),
+            "broken": broken}
 
-    d_kept = min_distance is None or min_distance > p.d
-    if p.method != "rvf":
-        verdict = ("kept d" if d_kept else "violated d") + \
-            f" with no guarantee (the theorems cover the RVF, this run used {p.method})"
-    elif not broken:
-        verdict = "kept d within the guarantee" if d_kept else \
+
+def _rvf_checks(traj: Trajectory, p, t: np.ndarray, flag) -> None:
+    """Epsilon against Theorems 3 and 2 for the rho each agent met, and the a_max bound."""
+    rho = traj.active.sum(axis=2)  # (K, n): agents within D, in each agent's own view
+    below3 = np.zeros_like(rho, dtype=bool)
+    for r in np.unique(rho[rho > 0]):
+        b = bounds.theorem3(p.D, p.d, p.M1, p.M2, int(r), p.alpha)
+        if p.epsilon <= b:
+            below3 |= rho == r
+    if below3.any():
+        k, i = map(int, np.argwhere(below3)[0])
+        r = int(rho[k, i])
+        flag("eps_below_theorem3",
+             f"epsilon = {p.epsilon:g} is not above Theorem 3's bound "
+             f"{bounds.theorem3(p.D, p.d, p.M1, p.M2, r, p.alpha):.4g} for the rho = {r} "
+             f"agent {traj.ids[i]} met at t = {t[k]:g} s (rho met: "
+             f"{', '.join(map(str, sorted(set(int(x) for x in rho[below3]))))})",
+             k, int(below3.sum()))
+    t2 = bounds.theorem2(p.D, p.d, p.M1, p.M2, p.alpha)
+    single = rho == 1
+    if p.epsilon <= t2 and single.any():
+        k, i = map(int, np.argwhere(single)[0])
+        flag("eps_below_theorem2",
+             f"epsilon = {p.epsilon:g} is not above Theorem 2's bound {t2:.4g} and agent "
+             f"{traj.ids[i]} met a single agent (rho = 1) at t = {t[k]:g} s",
+             k, int(single.sum()))
+    both = traj.amax & traj.active.any(axis=2)
+    if both.any():
+        k, i = map(int, np.argwhere(both)[0])
+        flag("amax_during_rvf",
+             f"the a_max bound scaled the command of agent {traj.ids[i]} while its RVF was "
+             f"on (first at t = {t[k]:g} s, {int(both.sum())} agent-steps); the proofs "
+             "assume u = gamma + beta", k, int(both.sum()))
+
+
+def _verdict(method: str, broken: list, d_kept: bool) -> str:
+    if method != "rvf":
+        return ("kept d" if d_kept else "violated d") + \
+            f" with no guarantee (the theorems cover the RVF, this run used {method})"
+    if not broken:
+        return "kept d within the guarantee" if d_kept else \
             "violated d within the guarantee: this contradicts Theorem 3; please report it"
-    else:
-        verdict = ("kept d" if d_kept else "violated d") + " outside the guarantee"
-    return {"verdict": verdict, "broken": broken}
+    return ("kept d" if d_kept else "violated d") + " outside the guarantee"
 
 
 def columns(a: dict[str, Any]) -> dict[str, Any]:

@@ -13,20 +13,23 @@ import math
 import tomllib
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from agent import bounds
+from agent.errors import FormationError
+from agent.latency import CHANNELS, LatencyModel, LinkModel
 from agent.params import METHODS, SWITCHES, ControlParams
 from agent.saturation import KINDS
-from world.latency import CHANNELS, LatencyModel, LinkModel
+from agent.spec import AgentStart, Edge, RunSpec
 
 Vec = tuple[float, float]
 
 
-class ScenarioError(ValueError):
+class ScenarioError(FormationError, ValueError):
     """A scenario or an override that cannot be run; str() is the one-line message."""
 
 
@@ -129,11 +132,13 @@ def _fraction(x: Any) -> float:
     return _number(lambda v: 0 < v < 1, "a number in (0, 1)")(x)
 
 
+_LAW = ControlParams()  # the control law's defaults, written once in agent/params.py
+
 SECTIONS: dict[str, dict[str, Field]] = {
     "scenario": {
         "name": Field(_string, None, "a short name; defaults to the file's stem"),
         "description": Field(_string, ""),
-        "method": Field(_choice(METHODS), "rvf", "collision avoidance: rvf, rpa or none"),
+        "method": Field(_choice(METHODS), _LAW.method, "collision avoidance: rvf, rpa or none"),
         "dt": Field(_positive, 0.01, "control period [s]"),
         "duration": Field(_positive, REQUIRED, "simulated time [s]"),
         "seed": Field(_integer, 0),
@@ -144,20 +149,22 @@ SECTIONS: dict[str, dict[str, Field]] = {
         "d": Field(_positive, REQUIRED, "safety distance [m]"),
         "M1": Field(_positive, REQUIRED, "bound of sigma_1"),
         "M2": Field(_positive, REQUIRED, "bound of sigma_2"),
-        "eta": Field(_positive, 1.0, "[1/s], eq. (10)"),
+        "eta": Field(_positive, _LAW.eta, "[1/s], eq. (10)"),
         "epsilon": Field(_epsilon, REQUIRED, 'RVF gain, a number or "auto"'),
         "epsilon_margin": Field(
             _number(lambda v: v >= 1, "a number >= 1"), 1.05,
             'epsilon = margin x Theorem 2 bound when epsilon = "auto"'),
-        "alpha": Field(_non_negative, 0.0, "M1bar = M1 + alpha"),
-        "a_max": Field(_positive, 2.0, "norm bound of u [m/s^2]"),
-        "a_max_enabled": Field(_boolean, True),
-        "rpa_gain": Field(_positive, 1.0, "k of the repulsive potential"),
-        "saturation": Field(_choice(KINDS), "hard"),
-        "saturation_linear_fraction": Field(_fraction, 0.8, "L / M of the smooth saturation"),
-        "switch": Field(_choice(SWITCHES), "step",
+        "alpha": Field(_non_negative, _LAW.alpha, "M1bar = M1 + alpha"),
+        "a_max": Field(_positive, _LAW.a_max, "norm bound of u [m/s^2]"),
+        "a_max_enabled": Field(_boolean, _LAW.a_max_enabled),
+        "rpa_gain": Field(_positive, _LAW.rpa_gain, "k of the repulsive potential"),
+        "saturation": Field(_choice(KINDS), _LAW.saturation),
+        "saturation_linear_fraction": Field(_fraction, _LAW.saturation_linear_fraction,
+                                            "L / M of the smooth saturation"),
+        "switch": Field(_choice(SWITCHES), _LAW.switch,
                         "RVF on/off: step (eq. 13) or smooth over a band inside D"),
-        "switch_band": Field(_positive, 0.2, "[m] width of the smooth switch, below D"),
+        "switch_band": Field(_positive, _LAW.switch_band,
+                             "[m] width of the smooth switch, below D"),
     },
     "metrics": {
         "convergence_tol": Field(_positive, 0.01, "max |ztilde| component for convergence [m]"),
@@ -199,60 +206,20 @@ TOP_LEVEL = (*SECTIONS, "latency", "agents", "edges")
 
 
 @dataclass(frozen=True)
-class AgentSpec:
-    id: int
-    position: Vec
-    velocity: Vec
+class Scenario(RunSpec):
+    """A scenario file, validated: the run's spec (what every process of the run agrees on)
+    plus what only the world and the tools need."""
 
-
-@dataclass(frozen=True)
-class Edge:
-    """Edge (R_j, R_i) of the formation graph: agent ``dst`` = i listens to ``src`` = j."""
-
-    src: int
-    dst: int
-    c: Vec
-
-
-@dataclass(frozen=True)
-class Scenario:
     name: str
     path: str
     description: str
-    dt: float
-    duration: float
     seed: int
     agent_radius: float
-    control: ControlParams
     epsilon_setting: float | str  # as written: a number or "auto"
     epsilon_margin: float
     convergence_tol: float
-    agents: tuple[AgentSpec, ...]  # sorted by id
-    edges: tuple[Edge, ...]
-    latency: LatencyModel
     resolved: Mapping[str, Any] = field(repr=False)  # every key with its value, as TOML data
     warnings: tuple[str, ...] = ()
-
-    @property
-    def n(self) -> int:
-        return len(self.agents)
-
-    @property
-    def ids(self) -> tuple[int, ...]:
-        return tuple(a.id for a in self.agents)
-
-    @property
-    def steps(self) -> int:
-        return int(round(self.duration / self.dt))
-
-    def neighbours_of(self, agent_id: int) -> tuple[tuple[int, Vec], ...]:
-        """(j, c_ji) for every j in N_i, sorted by j so every process sums in one order."""
-        return tuple(sorted((e.src, e.c) for e in self.edges if e.dst == agent_id))
-
-    def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
-        z = np.array([a.position for a in self.agents], dtype=float)
-        v = np.array([a.velocity for a in self.agents], dtype=float)
-        return z, v
 
 
 # --------------------------------------------------------------------------------------------
@@ -376,7 +343,33 @@ def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
     sec = {name: _check_table(data.get(name, {}), fields, where, name)
            for name, fields in SECTIONS.items()}
     s, c = sec["scenario"], sec["controller"]
+    _check_consistency(s, c, where)
+    agents = _check_agents(data.get("agents"), where)
+    ids = {a.id for a in agents}
+    edges = _check_edges(data.get("edges", []), where, ids)
+    latency = _check_latency(data.get("latency", {}), where, ids)
+    name = s["name"] or default_name
+    resolved = {
+        "scenario": {**s, "name": name},
+        "controller": dict(c),
+        "metrics": dict(sec["metrics"]),
+        "agents": [{"id": a.id, "position": list(a.position), "velocity": list(a.velocity)}
+                   for a in agents],
+        "edges": [{"from": e.src, "to": e.dst, "c": list(e.c)} for e in edges],
+        "latency": latency.to_dict(),
+    }
+    scenario = Scenario(
+        dt=s["dt"], duration=s["duration"], control=_control_params(s, c),
+        agents=agents, edges=edges, latency=latency,
+        name=name, path=where, description=s["description"], seed=s["seed"],
+        agent_radius=s["agent_radius"], epsilon_setting=c["epsilon"],
+        epsilon_margin=c["epsilon_margin"], convergence_tol=sec["metrics"]["convergence_tol"],
+        resolved=resolved)
+    return _with_warnings(scenario)
 
+
+def _check_consistency(s: dict, c: dict, where: str) -> None:
+    """What each key allows alone is checked; these are the rules between keys."""
     if c["d"] >= c["D"]:
         raise ScenarioError(
             f"{where}: controller.d: the safety distance d = {c['d']} must be below the "
@@ -393,7 +386,8 @@ def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
         raise ScenarioError(
             f"{where}: scenario.dt: dt = {s['dt']} must not exceed duration = {s['duration']}")
 
-    agents_raw = data.get("agents")
+
+def _check_agents(agents_raw: Any, where: str) -> tuple[AgentStart, ...]:
     if agents_raw is None:
         raise ScenarioError(f"{where}: agents: missing; add [[agents]] tables with id and "
                             "position")
@@ -407,10 +401,11 @@ def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
             raise ScenarioError(
                 f"{where}: agents[{k}].id: agent id {a['id']} is used twice; ids must be unique")
         seen.add(a["id"])
-        agents.append(AgentSpec(a["id"], a["position"], _vec2(list(a["velocity"]))))
-    agents.sort(key=lambda a: a.id)
+        agents.append(AgentStart(a["id"], a["position"], _vec2(list(a["velocity"]))))
+    return tuple(sorted(agents, key=lambda a: a.id))
 
-    edges_raw = data.get("edges", [])
+
+def _check_edges(edges_raw: Any, where: str, ids: set[int]) -> tuple[Edge, ...]:
     if not isinstance(edges_raw, list):
         raise ScenarioError(f"{where}: edges: must be an array of [[edges]] tables")
     edges = []
@@ -418,10 +413,10 @@ def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
     for k, raw in enumerate(edges_raw):
         e = _check_table(raw, EDGE_KEYS, where, f"edges[{k}]")
         for end in ("from", "to"):
-            if e[end] not in seen:
+            if e[end] not in ids:
                 raise ScenarioError(
                     f"{where}: edges[{k}].{end}: no agent has id {e[end]}; ids are "
-                    + ", ".join(str(i) for i in sorted(seen)))
+                    + ", ".join(str(i) for i in sorted(ids)))
         if e["from"] == e["to"]:
             raise ScenarioError(f"{where}: edges[{k}]: an edge joins two different agents, "
                                 f"got from = to = {e['from']}")
@@ -430,39 +425,19 @@ def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
                                 "given twice")
         pairs.add((e["from"], e["to"]))
         edges.append(Edge(e["from"], e["to"], e["c"]))
+    return tuple(edges)
 
-    latency = _check_latency(data.get("latency", {}), where, seen)
 
-    eps_setting = c["epsilon"]
-    if eps_setting == "auto":
+def _control_params(s: dict, c: dict) -> ControlParams:
+    """The control law's parameters, with "auto" epsilon resolved to margin x Theorem 2."""
+    if c["epsilon"] == "auto":
         epsilon = c["epsilon_margin"] * bounds.theorem2(c["D"], c["d"], c["M1"], c["M2"],
                                                         c["alpha"])
     else:
-        epsilon = eps_setting
-    params = ControlParams(
-        method=s["method"], D=c["D"], d=c["d"], M1=c["M1"], M2=c["M2"], eta=c["eta"],
-        epsilon=epsilon, alpha=c["alpha"], a_max=c["a_max"], a_max_enabled=c["a_max_enabled"],
-        rpa_gain=c["rpa_gain"], saturation=c["saturation"],
-        saturation_linear_fraction=c["saturation_linear_fraction"], switch=c["switch"],
-        switch_band=c["switch_band"])
-
-    name = s["name"] or default_name
-    resolved = {
-        "scenario": {**s, "name": name},
-        "controller": dict(c),
-        "metrics": dict(sec["metrics"]),
-        "agents": [{"id": a.id, "position": list(a.position), "velocity": list(a.velocity)}
-                   for a in agents],
-        "edges": [{"from": e.src, "to": e.dst, "c": list(e.c)} for e in edges],
-        "latency": latency.to_dict(),
-    }
-    scenario = Scenario(
-        name=name, path=where, description=s["description"], dt=s["dt"],
-        duration=s["duration"], seed=s["seed"], agent_radius=s["agent_radius"],
-        control=params, epsilon_setting=eps_setting, epsilon_margin=c["epsilon_margin"],
-        convergence_tol=sec["metrics"]["convergence_tol"], agents=tuple(agents),
-        edges=tuple(edges), latency=latency, resolved=resolved)
-    return _with_warnings(scenario)
+        epsilon = c["epsilon"]
+    law = {f.name: c[f.name] for f in dataclass_fields(ControlParams)
+           if f.name not in ("method", "epsilon")}
+    return ControlParams(method=s["method"], epsilon=epsilon, **law)
 
 
 def _check_latency(raw: Any, where: str, ids: set[int]) -> LatencyModel:

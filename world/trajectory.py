@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -37,6 +39,25 @@ class Trajectory:
             u=np.zeros((steps, n, 2)), gamma=np.zeros((steps, n, 2)),
             beta=np.zeros((steps, n, 2)),
             active=np.zeros((steps, n, n), dtype=bool), amax=np.zeros((steps, n), dtype=bool))
+
+    @cached_property
+    def index(self) -> dict[int, int]:
+        """Agent id -> its position in the arrays."""
+        return {a: k for k, a in enumerate(self.ids)}
+
+    def record_command(self, k: int, i: int, gamma: tuple[float, float],
+                       beta: tuple[float, float], amax: bool, active: Iterable[int]) -> None:
+        """What agent index i's command for step k was made of; ``active`` names the agents
+        whose delta_ij was on (ids the run does not have are ignored)."""
+        self.gamma[k, i] = gamma
+        self.beta[k, i] = beta
+        self.amax[k, i] = amax
+        row = self.active[k, i]
+        row[:] = False
+        for j in active:
+            col = self.index.get(j)
+            if col is not None:
+                row[col] = True
 
     @property
     def steps(self) -> int:

@@ -1,0 +1,57 @@
+"""``formation agent`` and ``python -m agent``: one agent process of a distributed run."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from agent import options
+
+HELP = "run one agent process of a distributed run"
+MODES = ("lockstep", "realtime")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run", required=True, help="the run id the world was started with")
+    p.add_argument("--id", type=options.agent_id, required=True, help="this agent's id")
+    options.add_client_args(p, wait=30.0, waits_for="the world to answer")
+
+
+def run(args: argparse.Namespace) -> int:
+    from agent.bus import BusError
+    from agent.discovery import NoWorld, fetch_params
+    from agent.node import AgentError, AgentNode, Timing
+    from agent.protocol import Keys
+    from agent.zenoh_bus import ZenohBus
+
+    conf = options.client_setup(args)
+    keys = Keys(args.run)
+    bus = None
+    try:
+        bus = ZenohBus.open(conf, args.wait)
+        params = fetch_params(bus, keys, args.wait)
+        mode = params.run.get("mode", "lockstep")
+        if mode not in MODES:
+            raise AgentError(f"the world of run '{args.run}' runs in mode {mode!r}, which this "
+                             f"agent does not know (it knows {', '.join(MODES)})")
+        node = AgentNode(bus, keys, args.id, params.spec, mode, _log,
+                         Timing(start_wait=max(args.wait, 60.0)))
+        return node.run()
+    except (AgentError, BusError, NoWorld) as exc:
+        print(f"agent {args.id}: error: {exc}", file=sys.stderr, flush=True)
+        return options.EXIT_FAILED
+    finally:
+        if bus is not None:
+            bus.close()
+
+
+def _log(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = options.Parser(prog="python -m agent", description=HELP)
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    return options.run_command(lambda: run(args), "agent")

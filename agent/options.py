@@ -1,0 +1,144 @@
+"""Command-line pieces every formation-lab command shares: one-line errors with exit status 2,
+checked number types, the Zenoh options, and SIGTERM handled like Ctrl-C.
+
+They live on the lowest floor so that ``python -m agent`` and ``python -m world`` need
+nothing from ``tools``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+from collections.abc import Callable, Sequence
+from typing import Any, NoReturn
+
+from agent.errors import FormationError
+
+EXIT_USAGE = 2
+EXIT_FAILED = 1
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class UsageError(FormationError):
+    """A mistake of the user's on the command line; str() is the one line to print."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, with its errors as one line and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def number_type(parse: Callable[[str], Any], ok: Callable[[Any], bool], what: str):
+    """An argparse type: ``parse`` the text (int or float), which must satisfy ``ok``."""
+
+    def check(text: str):
+        try:
+            x = parse(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not (math.isfinite(x) and ok(x)):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return x
+
+    return check
+
+
+positive_float = number_type(float, lambda x: x > 0, "a number > 0")
+non_negative_float = number_type(float, lambda x: x >= 0, "a number >= 0")
+agent_id = number_type(int, lambda x: x >= 0, "an agent id (integer >= 0)")
+at_least_one = number_type(int, lambda x: x >= 1, "an integer >= 1")
+tcp_port = number_type(int, lambda x: 0 <= x <= 65535, "a TCP port (0-65535)")
+
+
+def add_zenoh_args(p: argparse.ArgumentParser, *, listen_default: bool) -> None:
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to, e.g. tcp/192.0.2.1:7447" + (
+                       "" if listen_default else f" (default {DEFAULT_ENDPOINT})"))
+    if listen_default:
+        p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                       help=f"Zenoh endpoint to listen on (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--zenoh-config", metavar="FILE",
+                   help="Zenoh configuration file (JSON5); endpoints given as options "
+                   "override its own")
+
+
+def add_client_args(p: argparse.ArgumentParser, *, wait: float, waits_for: str) -> None:
+    """What a process that joins a run takes: where to connect and how long to wait."""
+    add_zenoh_args(p, listen_default=False)
+    p.add_argument("--wait", type=positive_float, default=wait, metavar="S",
+                   help=f"how long to wait for {waits_for} (default {wait:g} s)")
+
+
+def add_json_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+
+def zenoh_config(args: argparse.Namespace, mode: str, *, listen: Sequence[str] = ()):
+    from agent.bus import BusError
+    from agent.zenoh_bus import make_config
+
+    try:
+        return make_config(mode, listen=listen, connect=args.connect,
+                           config_file=args.zenoh_config)
+    except BusError as exc:
+        raise UsageError(str(exc)) from exc
+
+
+def client_setup(args: argparse.Namespace):
+    """The Zenoh configuration of a process that connects (agent, recorder, viewer): to the
+    default endpoint unless told otherwise; its --run checked first. SIGTERM then unwinds like
+    Ctrl-C."""
+    check_run(getattr(args, "run", None))
+    if not args.connect and not args.zenoh_config:
+        args.connect = [DEFAULT_ENDPOINT]
+    conf = zenoh_config(args, "client")
+    terminate_on_sigterm()
+    return conf
+
+
+def listener_setup(args: argparse.Namespace):
+    """The configuration of a process others connect to (world, replay) and where it
+    listens."""
+    listen = args.listen or ([] if args.zenoh_config else [DEFAULT_ENDPOINT])
+    conf = zenoh_config(args, "peer", listen=listen)
+    terminate_on_sigterm()
+    where = ", ".join(listen) or f"the endpoints of {args.zenoh_config}"
+    return conf, where
+
+
+def terminate_on_sigterm() -> None:
+    """SIGTERM unwinds like Ctrl-C, so every ``finally`` closes its Zenoh session."""
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
+
+
+def check_run(run: str | None) -> None:
+    """A --run value that is a valid run id, or a UsageError."""
+    from agent.protocol import ProtocolError
+    from agent.protocol import check_run as valid
+
+    if run is not None:
+        try:
+            valid(run)
+        except ProtocolError as exc:
+            raise UsageError(f"--run: {exc}") from exc
+
+
+def run_command(action: Callable[[], int], prog: str) -> int:
+    """Run a command's action: a UsageError is one line and status 2, Ctrl-C status 130."""
+    import sys
+
+    try:
+        return action()
+    except UsageError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,267 @@
+"""The bus over real Zenoh sessions, with configurations that stay on this machine by default.
+
+Zenoh's own defaults listen on every interface and scout over multicast. Every configuration
+made here turns multicast scouting off and, unless the user gives endpoints or a config file
+of their own, uses tcp/127.0.0.1 only. The world is a peer that listens; agents (and every
+other tool) are clients that connect to it, and the world routes their messages.
+
+How ``ZenohBus`` receives. Data goes into Zenoh FIFO channels that the loop's own thread
+reads: the receiving Zenoh thread hands a sample straight to it. With a callback per
+subscriber, zenoh-python hands it first to a Python thread of its own and the callback then
+to the loop, which made ten-agent lockstep runs 1.2x slower (measured; docs/performance.md).
+The rare control events (``listen``, ``watch``) come by callbacks into a mailbox; one that
+arrives while the loop is blocked on a channel wakes it with a session-local sample whose
+payload only this process knows. zenoh-python's ``recv`` has no timeout, so a waker thread
+sends the same wake-up when a ``recv`` deadline passes; it sleeps until the nearest deadline
+and is only disturbed when a deadline comes sooner than the one it sleeps towards.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import re
+import socket
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import zenoh
+from zenoh import CongestionControl, Locality
+from zenoh.handlers import FifoChannel
+
+from agent.bus import BusError, Event
+
+# Room in each data channel. When one is full, Zenoh's receiving thread waits, and what comes
+# behind on the link with it. Loops empty their channels every step; the rest is room for
+# garbage from outside.
+CHANNEL_CAPACITY = 1 << 16
+
+
+def one_line(exc: BaseException) -> str:
+    """Zenoh's errors span lines and end with the Rust source location: keep the message."""
+    text = " ".join(part.strip() for part in str(exc).splitlines() if part.strip())
+    text = re.sub(r"\s+at /\S+\.rs:\d+\.?", "", text)
+    return re.sub(r"\s+", " ", text).strip()
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def loopback(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def make_config(mode: str, *, listen: Sequence[str] = (), connect: Sequence[str] = (),
+                config_file: str | Path | None = None) -> zenoh.Config:
+    """A Zenoh configuration: the user's file if given, then our settings on top of it."""
+    if config_file is not None:
+        try:
+            conf = zenoh.Config.from_file(str(config_file))
+        except Exception as exc:  # zenoh raises ZError with the parser's message
+            raise BusError(f"--zenoh-config {config_file}: {one_line(exc)}") from exc
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("mode", json.dumps(mode))
+    if listen or config_file is None:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect or config_file is None:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return conf
+
+
+def open_session(conf: zenoh.Config, wait: float = 0.0) -> zenoh.Session:
+    """Open a session; retry for up to ``wait`` seconds while nothing listens yet (a process
+    started by hand may come up before the world it connects to)."""
+    deadline = time.monotonic() + wait
+    while True:
+        try:
+            return zenoh.open(conf)
+        except Exception as exc:
+            if time.monotonic() >= deadline:
+                raise BusError(f"cannot open a Zenoh session: {one_line(exc)}") from exc
+        time.sleep(0.2)
+
+
+def undeclare_all(entities: list) -> None:
+    """Undeclare subscribers, publishers and tokens, newest first, whatever state the session
+    is in: what must not be skipped is closing the session afterwards."""
+    for entity in reversed(entities):
+        try:
+            entity.undeclare()
+        except Exception:  # already gone with its session
+            pass
+    entities.clear()
+
+
+class _Publisher:
+    def __init__(self, pub: zenoh.Publisher) -> None:
+        self._pub = pub
+        self.put = pub.put
+
+    def has_subscribers(self) -> bool:
+        return bool(self._pub.matching_status.matching)
+
+
+class _Channel:
+    def __init__(self, key: str, sub: zenoh.Subscriber) -> None:
+        self.key = key
+        self.sub = sub
+
+
+class ZenohBus:
+    """A ``Bus`` over one Zenoh session, which it owns and closes."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._declared: list = []
+        self._mailbox: collections.deque[Event] = collections.deque()
+        self._blocked: str | None = None  # the channel key the loop waits on, if it does
+        self._wake = b"wake:" + os.urandom(16)
+        self._cond = threading.Condition()
+        self._deadline: float | None = None  # of the current recv, for the waker
+        self._waker_until: float | None = None  # what the waker sleeps towards
+        self._waker: threading.Thread | None = None
+        self._closed = False
+
+    @classmethod
+    def open(cls, conf: zenoh.Config, wait: float = 0.0) -> ZenohBus:
+        return cls(open_session(conf, wait))
+
+    # --- declarations ---------------------------------------------------------------------
+
+    def publisher(self, key: str, *, express: bool = False,
+                  remote_only: bool = False) -> _Publisher:
+        pub = self.session.declare_publisher(
+            key, express=express, congestion_control=CongestionControl.BLOCK,
+            allowed_destination=Locality.REMOTE if remote_only else Locality.ANY)
+        self._declared.append(pub)
+        return _Publisher(pub)
+
+    def channel(self, key: str) -> _Channel:
+        sub = self.session.declare_subscriber(key, FifoChannel(CHANNEL_CAPACITY))
+        self._declared.append(sub)
+        return _Channel(key, sub)
+
+    def listen(self, key: str, tag: str) -> None:
+        def handler(sample: zenoh.Sample) -> None:
+            self._post(Event(tag, str(sample.key_expr), sample.payload.to_bytes()))
+
+        self._declared.append(self.session.declare_subscriber(key, handler))
+
+    def watch(self, key: str, tag: str) -> None:
+        def handler(sample: zenoh.Sample) -> None:
+            self._post(Event(tag, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+
+        self._declared.append(
+            self.session.liveliness().declare_subscriber(key, handler, history=True))
+
+    def token(self, key: str) -> object:
+        tok = self.session.liveliness().declare_token(key)
+        self._declared.append(tok)
+        return tok
+
+    def serve(self, key: str, payload: bytes) -> None:
+        self._declared.append(
+            self.session.declare_queryable(key, lambda query: query.reply(key, payload)))
+
+    def query(self, key: str, timeout: float) -> list[bytes | str]:
+        out: list[bytes | str] = []
+        for reply in self.session.get(key, timeout=timeout):
+            if reply.ok is not None:
+                out.append(reply.ok.payload.to_bytes())
+            else:
+                out.append(f"an error reply: {reply.err.payload.to_string()}")
+        return out
+
+    # --- receiving ------------------------------------------------------------------------
+
+    def try_recv(self, channel: _Channel) -> tuple[str, bytes] | None:
+        while (sample := channel.sub.try_recv()) is not None:
+            data = sample.payload.to_bytes()
+            if data != self._wake:
+                return str(sample.key_expr), data
+        return None
+
+    def recv(self, channel: _Channel, timeout: float | None = None) -> tuple[str, bytes] | None:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            self._blocked = channel.key
+            if self._mailbox:  # after setting _blocked, so that no event is missed
+                self._blocked = None
+                return None
+            self._arm(deadline)
+            sample = channel.sub.recv()
+            self._blocked = None
+            data = sample.payload.to_bytes()
+            if data != self._wake:
+                return str(sample.key_expr), data
+            if self._mailbox or (deadline is not None and time.monotonic() >= deadline):
+                return None
+
+    def events(self) -> list[Event]:
+        out = []
+        while self._mailbox:
+            out.append(self._mailbox.popleft())
+        return out
+
+    def _post(self, event: Event) -> None:
+        self._mailbox.append(event)
+        self._wake_blocked()
+
+    def _wake_blocked(self) -> None:
+        key = self._blocked  # read once: the loop may change it meanwhile
+        if key is not None:
+            try:
+                self.session.put(key, self._wake, allowed_destination=Locality.SESSION_LOCAL)
+            except Exception:  # the session is closing: nobody waits any more
+                pass
+
+    def _arm(self, deadline: float | None) -> None:
+        if deadline is None:
+            self._deadline = None  # the waker wakes at its old time, finds nothing, sleeps on
+            return
+        with self._cond:
+            self._deadline = deadline
+            if self._waker is None:
+                self._waker = threading.Thread(target=self._wake_loop, name="bus-waker",
+                                               daemon=True)
+                self._waker.start()
+            elif self._waker_until is None or deadline < self._waker_until:
+                self._cond.notify()
+
+    def _wake_loop(self) -> None:
+        with self._cond:
+            while not self._closed:
+                d = self._deadline
+                if d is None:
+                    self._waker_until = None
+                    self._cond.wait()
+                    continue
+                left = d - time.monotonic()
+                if left > 0:
+                    self._waker_until = d
+                    self._cond.wait(left)
+                    continue
+                self._deadline = None
+                self._wake_blocked()
+
+    # --- the end --------------------------------------------------------------------------
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+        undeclare_all(self._declared)
+        try:
+            self.session.close()
+        except Exception:  # closed already
+            pass

@@ -1,0 +1,86 @@
+"""The Zenoh implementation of the bus, on real sessions on loopback: what the loops rely on
+(an event ends a blocked wait, a deadline ends it, only the bus's own wake-up is not data)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from agent.zenoh_bus import ZenohBus, free_port, loopback, make_config
+
+from .loops import Loop
+
+
+@pytest.fixture
+def buses():
+    endpoint = loopback(free_port())
+    server = ZenohBus.open(make_config("peer", listen=[endpoint]))
+    client = ZenohBus.open(make_config("client", connect=[endpoint]), wait=5.0)
+    try:
+        yield server, client
+    finally:
+        client.close()
+        server.close()
+
+
+def _wait_matching(pub, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while not pub.has_subscribers():
+        assert time.monotonic() < deadline, "no subscriber matched"
+        time.sleep(0.01)
+
+
+def test_a_control_event_ends_a_wait_on_a_channel(buses):
+    """The loop blocks in a FIFO channel; a status that comes by a callback must still end
+    its wait (else an agent would hang when the world ends a run)."""
+    server, client = buses
+    ch = client.channel("t/sense/1")
+    client.listen("t/status", "status")
+    pub = server.publisher("t/status")
+    _wait_matching(pub)
+    loop = Loop(lambda: client.recv(ch))
+    time.sleep(0.2)  # let it block (if it returned already, the join below fails anyway)
+    assert loop.running
+    pub.put(b"error")
+    assert loop.join() is None
+    assert [(e.tag, e.data) for e in client.events()] == [("status", b"error")]
+
+
+def test_a_deadline_ends_a_wait_and_data_still_comes_through(buses):
+    server, client = buses
+    ch = client.channel("t/sense/1")
+    start = time.monotonic()
+    assert client.recv(ch, timeout=0.3) is None
+    assert time.monotonic() - start >= 0.3
+    pub = server.publisher("t/sense/1")
+    _wait_matching(pub)
+    threading.Timer(0.1, pub.put, args=(b"data",)).start()
+    assert client.recv(ch, timeout=5.0) == ("t/sense/1", b"data")
+
+
+def test_only_the_bus_s_own_wake_up_is_skipped(buses):
+    """Empty or wake-like payloads from elsewhere are data (so garbage is still counted)."""
+    server, client = buses
+    ch = client.channel("t/sense/1")
+    pub = server.publisher("t/sense/1")
+    _wait_matching(pub)
+    for payload in (b"", b"wake:", b"wake:" + b"\x00" * 16, b"last"):
+        pub.put(payload)
+    got = [client.recv(ch, timeout=5.0) for _ in range(4)]
+    assert [g[1] for g in got] == [b"", b"wake:", b"wake:" + b"\x00" * 16, b"last"]
+
+
+def test_tokens_are_watched_with_their_history_and_queries_answered(buses):
+    server, client = buses
+    server.token("t/alive/world")
+    server.serve("t/params", b"spec")
+    client.watch("t/alive/*", "alive")
+    deadline = time.monotonic() + 5
+    events = []
+    while not events and time.monotonic() < deadline:
+        time.sleep(0.01)
+        events = client.events()
+    assert [(e.key, e.data) for e in events] == [("t/alive/world", True)]
+    assert client.query("t/params", timeout=2.0) == [b"spec"]

@@ -1,0 +1,53 @@
+"""``formation launch``: a scenario as a world process and one process per agent."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from agent.options import EXIT_FAILED, UsageError, add_json_flag
+from world.options import add_scenario_args, load_scenario, warn
+
+HELP = "run a scenario as a world process and one process per agent over Zenoh"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_scenario_args(p)
+    add_json_flag(p)
+    p.add_argument("--listen", metavar="ENDPOINT",
+                   help="where the world listens, e.g. tcp/127.0.0.1:7447 for formation view "
+                   "to connect to (default: a free port on 127.0.0.1)")
+    rec = p.add_mutually_exclusive_group()
+    rec.add_argument("--record", metavar="PATH.mcap",
+                     help="where to write the MCAP log (default runs/<scenario>-<time>.mcap)")
+    rec.add_argument("--no-record", action="store_true", help="do not record the run")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing log at the --record path")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tools.launch import LaunchFailed, launch
+    from tools.recorder import default_log_path
+    from world.summary import format_summary
+
+    sc = load_scenario(args)  # a bad scenario is reported before any process starts
+    warn(sc)
+    record = None
+    if not args.no_record:
+        record = Path(args.record) if args.record else default_log_path(sc.name)
+        if record.exists() and not args.overwrite:
+            raise UsageError(f"--record {record}: a log is already there; choose another path "
+                             "or add --overwrite")
+    try:
+        summary = launch(args.config, ids=sc.ids, name=sc.name, overrides=args.overrides,
+                         method=args.method, mode=args.mode, save=args.save,
+                         start_timeout=args.start_timeout,
+                         record=str(record) if record else None, overwrite=args.overwrite,
+                         listen=args.listen)
+    except LaunchFailed as exc:
+        print(f"formation: error: the run failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    print(json.dumps(summary) if args.json else format_summary(summary))
+    return 0

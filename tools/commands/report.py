@@ -1,0 +1,37 @@
+"""``formation report``: a run's metrics and figures from its MCAP log alone."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from agent.options import UsageError, add_json_flag
+
+HELP = "metrics and figures of a run from its MCAP log alone"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", help="an MCAP log written by formation launch or simulate --record")
+    p.add_argument("--out", metavar="DIR", help="write the paper-style figures here")
+    add_json_flag(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tools import logread
+    from tools.commands.simulate import write_plots
+    from world import metrics
+    from world.summary import format_summary
+
+    try:
+        log = logread.open_log(args.log)
+        traj = logread.trajectory(log)
+    except logread.LogError as exc:
+        raise UsageError(str(exc)) from exc
+    summary = metrics.summarize(traj, log.scenario)
+    summary["log"] = {"path": str(log.path), "mode": log.meta.get("mode"),
+                      "run": log.meta.get("run"), "software_version":
+                      log.meta.get("software_version")}
+    if args.out:
+        summary["plots"] = write_plots(traj, log.scenario, args.out, "--out")
+    print(json.dumps(summary) if args.json else format_summary(summary))
+    return 0

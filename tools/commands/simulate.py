@@ -1,0 +1,73 @@
+"""``formation simulate``: a scenario on the reference simulator."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from agent.options import UsageError, add_json_flag
+from world.options import add_scenario_args, load_scenario, warn
+
+HELP = "run a scenario on the reference simulator"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_scenario_args(p, run_options=False)
+    p.add_argument("--plots", metavar="DIR", help="write the paper-style figures (PNG) here")
+    add_json_flag(p)
+    p.add_argument("--save", metavar="PATH.npz",
+                   help="write the whole trajectory (bit-exact arrays) to this file")
+    p.add_argument("--record", metavar="PATH.mcap",
+                   help="write an MCAP log with the channels of a distributed run")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing log at the --record path")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tools.progress import bar, counter
+    from world import metrics, simulator
+    from world.summary import format_summary
+
+    sc = load_scenario(args)
+    warn(sc)
+    writer = log_writer(args.record, sc, run=sc.name, mode="simulate",
+                        scenario_file=args.config, overwrite=args.overwrite) \
+        if args.record else None
+    try:
+        with bar(sc.steps, "simulating", "step") as b:
+            traj = simulator.simulate(sc, progress=counter(b),
+                                      tap=writer.wire if writer else None, run=sc.name)
+    finally:
+        if writer is not None:
+            log_stats = writer.close()
+    summary = metrics.summarize(traj, sc)
+    if writer is not None:
+        summary["log"] = log_stats
+    if args.save:
+        traj.save(args.save)
+    if args.plots:
+        summary["plots"] = write_plots(traj, sc, args.plots, "--plots")
+    print(json.dumps(summary) if args.json else format_summary(summary))
+    return 0
+
+
+def log_writer(path, sc, **kw):
+    """An MCAP log writer at ``path``, or a UsageError saying why not."""
+    from tools.recorder import LogExists, LogWriter
+
+    try:
+        return LogWriter(path, sc, **kw)
+    except LogExists as exc:
+        raise UsageError(f"--record {exc}; add --overwrite to replace it") from exc
+    except OSError as exc:
+        raise UsageError(f"--record {path}: cannot write: {exc.strerror}") from exc
+
+
+def write_plots(traj, sc, out: str, option: str) -> list[str]:
+    """The paper-style figures into ``out``; their paths."""
+    from tools import plots
+
+    try:
+        return [str(p) for p in plots.write_figures(traj, sc, out)]
+    except OSError as exc:
+        raise UsageError(f"{option} {out}: cannot write figures: {exc}") from exc

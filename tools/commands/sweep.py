@@ -1,0 +1,96 @@
+"""``formation sweep``: a grid of runs over scenario keys, methods and seeds, into one CSV."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from agent.options import UsageError, at_least_one
+from agent.params import METHODS
+from world.options import warn
+
+HELP = "run a grid of scenarios (over keys, methods and seeds) into one CSV, with plots"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="scenario file (TOML)")
+    p.add_argument("--vary", action="append", default=[], metavar="KEY=START:STOP:STEP",
+                   help="a scenario key and its values, START to STOP inclusive, e.g. "
+                   "latency.peer.delay=0:0.3:0.02 (repeatable: every combination is run)")
+    p.add_argument("--methods", default="rvf,rpa", help="comma-separated methods "
+                   "(default rvf,rpa)")
+    p.add_argument("--seeds", type=at_least_one, default=1, metavar="N",
+                   help="latency seeds 0..N-1 for each point (default 1)")
+    p.add_argument("--jobs", type=at_least_one, default=1, metavar="J", help="runs in parallel")
+    p.add_argument("--distributed", action="store_true",
+                   help="run every point as a real lockstep launch instead of simulating it")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="KEY=VALUE", help="override a scenario key for every point")
+    p.add_argument("--out", required=True, metavar="DIR", help="where results.csv and the "
+                   "plots go")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tools import sweep as sw
+    from tools.progress import bar
+    from tools.sweep_plots import write_sweep_figures
+
+    varies, methods = _check_grid(args)
+    sc = _check_keys(args, varies)
+    warn(sc)
+    total = len(sw.grid(varies, methods, args.seeds))
+    print(f"sweep: {total} runs ({' x '.join(str(len(v.values)) for v in varies)} values x "
+          f"{len(methods)} methods x {args.seeds} seeds) on "
+          f"{'real lockstep launches' if args.distributed else 'the reference simulator'}, "
+          f"{args.jobs} at a time, into {args.out}", file=sys.stderr)
+    with bar(None, "sweep", "run") as b:
+        def progress(done: int, todo: int, elapsed: float) -> None:
+            b.total = todo
+            b.update(done - b.n)
+
+        try:
+            result = sw.sweep(args.config, varies, methods=methods, seeds=args.seeds,
+                              jobs=args.jobs, distributed=args.distributed, out=Path(args.out),
+                              base_overrides=args.overrides, progress=progress)
+        except sw.SweepError as exc:
+            raise UsageError(str(exc)) from exc
+    figures = write_sweep_figures(Path(result["results"]), Path(args.out),
+                                  [v.key for v in varies], sc.control.d)
+    print(f"sweep: {result['ran']} runs done, {result['skipped']} already in "
+          f"{result['results']}, {len(result['failed'])} failed; {len(figures)} figures in "
+          f"{args.out}", file=sys.stderr)
+    for f in result["failed"]:
+        print(f"sweep: failed: {f}", file=sys.stderr)
+    return 1 if result["failed"] else 0
+
+
+def _check_grid(args: argparse.Namespace):
+    from tools import sweep as sw
+
+    if not args.vary:
+        raise UsageError("sweep: give at least one --vary KEY=START:STOP:STEP")
+    try:
+        varies = [sw.parse_vary(v) for v in args.vary]
+    except sw.SweepError as exc:
+        raise UsageError(str(exc)) from exc
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    for m in methods:
+        if m not in METHODS:
+            raise UsageError(f"--methods {args.methods}: unknown method {m!r}; choose from "
+                             + ", ".join(METHODS))
+    return varies, methods
+
+
+def _check_keys(args: argparse.Namespace, varies):
+    """Every varied key must be one a scenario has: checked on its first and last values."""
+    from world import scenario
+
+    sc = None
+    for v in varies:
+        for x in (v.values[0], v.values[-1]):
+            try:
+                sc = scenario.load(args.config, [*args.overrides, f"{v.key}={x!r}"])
+            except scenario.ScenarioError as exc:
+                raise UsageError(f"--vary {v.key}: {exc}") from exc
+    return sc

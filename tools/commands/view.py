@@ -1,0 +1,37 @@
+"""``formation view``: a live run (or a replay) in Foxglove, served on 127.0.0.1."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from agent import options
+
+HELP = ("show a live run (or a replay) in Foxglove: a Foxglove WebSocket server on "
+        "127.0.0.1")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--port", type=options.tcp_port, default=8765,
+                   help="WebSocket port on 127.0.0.1 (default 8765; 0 picks a free one)")
+    p.add_argument("--run", default=None,
+                   help="the run to show (default: the first one heard, then the next)")
+    options.add_client_args(p, wait=10.0, waits_for="a run's scenario (params) answer")
+
+
+def run(args: argparse.Namespace) -> int:
+    from agent.bus import BusError
+    from tools.view import ViewError, run_view
+
+    conf = options.client_setup(args)
+    try:
+        run_view(conf, port=args.port, run=args.run, wait=args.wait,
+                 where=", ".join(args.connect) or str(args.zenoh_config))
+    except ViewError as exc:
+        raise options.UsageError(str(exc)) from exc
+    except BusError as exc:
+        print(f"view: error: {exc}", file=sys.stderr, flush=True)
+        return options.EXIT_FAILED
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the way a viewer ends
+        print("view: stopped", file=sys.stderr)
+    return 0

@@ -1,0 +1,69 @@
+"""``formation world`` and ``python -m world``: the world process of a distributed run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+from agent import options
+from world.options import add_scenario_args, load_scenario, warn
+
+HELP = "run the world process of a distributed run"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_scenario_args(p)
+    p.add_argument("--run", default=None, help="run id (default: the scenario's name); "
+                   "agents join with the same --run")
+    options.add_zenoh_args(p, listen_default=True)
+    p.add_argument("--events", action="store_true",
+                   help="print progress and the summary as JSON lines (for the launcher)")
+    options.add_json_flag(p)
+    p.add_argument("--expect-recorder", action="store_true",
+                   help="also wait for a recorder (formation record) before starting")
+
+
+def run(args: argparse.Namespace) -> int:
+    from agent.bus import BusError
+    from agent.protocol import Keys
+    from agent.zenoh_bus import ZenohBus
+    from world.node import WorldNode, WorldTiming, serve_run
+    from world.summary import format_summary
+
+    sc = load_scenario(args)
+    warn(sc)
+    run_id = args.run or sc.name
+    options.check_run(run_id)
+    conf, where = options.listener_setup(args)
+    if not args.events:
+        print(f"world: run '{run_id}', {sc.n} agents, mode {args.mode}, listening on "
+              f"{where}; start each agent with: formation agent --run {run_id} --id ID "
+              "--connect ENDPOINT", file=sys.stderr)
+
+    def report(ev: dict) -> None:
+        if args.events:
+            print(json.dumps(ev), flush=True)
+
+    try:
+        bus = ZenohBus.open(conf)
+    except BusError as exc:
+        print(f"world: error: {exc}", file=sys.stderr)
+        return options.EXIT_FAILED
+    try:
+        node = WorldNode(bus, Keys(run_id), sc, args.mode, report, args.expect_recorder,
+                         WorldTiming(start_timeout=args.start_timeout))
+        rc, summary = serve_run(node, report, save=args.save)
+    finally:
+        bus.close()
+    if summary is not None and not args.events:
+        print(json.dumps(summary) if args.json else format_summary(summary))
+    return rc
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = options.Parser(prog="python -m world", description=HELP)
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    return options.run_command(lambda: run(args), "world")

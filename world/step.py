@@ -1,0 +1,56 @@
+"""The world's half of every step, one implementation for the reference simulator and the
+world process alike.
+
+Commands reach the world stamped with the step they were computed at; the actuate channel's
+latency (``agent.latency``) says at which step each is delivered, or that it is lost. At step
+k the world delivers what is due, holds for each agent the newest command delivered so far
+(by stamp; zero before the first), applies it over [k dt, (k+1) dt) with the exact
+zero-order hold of ``world.dynamics``, and keeps the record. The two runtimes differ only in
+where the commands come from.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from agent.delivery import Inbox
+from agent.latency import WORLD
+from agent.spec import RunSpec
+from world import dynamics
+from world.trajectory import Trajectory
+
+
+class Actuation:
+    def __init__(self, spec: RunSpec, traj: Trajectory) -> None:
+        self.lat, self.dt = spec.latency, spec.dt
+        self.index = traj.index
+        self.traj = traj
+        self.z, self.v = spec.initial_state()
+        traj.z[0], traj.v[0] = self.z, self.v
+        self.held = np.zeros((spec.n, 2))  # the command applied, per agent
+        self.held_stamp = [-1] * spec.n
+        self.inbox = Inbox()
+        self.lost = 0  # commands the actuate channel lost
+
+    def command(self, agent: int, stamp: int, u: tuple[float, float]) -> None:
+        """Agent ``agent``'s command computed at step ``stamp`` has reached the world."""
+        due = self.lat.delivery("actuate", agent, WORLD, stamp, self.dt)
+        if due is None:
+            self.lost += 1
+        else:
+            self.inbox.put(due, (self.index[agent], stamp, u))
+
+    def advance(self, k: int, idle: Iterable[int] = ()) -> None:
+        """Step k: deliver, hold, integrate to step k + 1. Agents at the indices ``idle`` get
+        zero input (realtime: agents that left)."""
+        for i, stamp, u in self.inbox.pop_due(k):
+            if stamp > self.held_stamp[i]:
+                self.held_stamp[i] = stamp
+                self.held[i] = u
+        for i in idle:
+            self.held[i] = 0.0
+        self.traj.u[k] = self.held
+        self.z, self.v = dynamics.step(self.z, self.v, self.held, self.dt)
+        self.traj.z[k + 1], self.traj.v[k + 1] = self.z, self.v

@@ -1,0 +1,82 @@
+"""The readable form of a run's summary (the dict of ``world.metrics.summarize``, with what
+the runtimes add): what ``formation simulate``, ``launch``, ``world`` and ``report`` print."""
+
+from __future__ import annotations
+
+import os.path
+from typing import Any
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    return "\n".join([*_outcome(s), *_run(s), *_notes(s)])
+
+
+def _outcome(s: dict[str, Any]) -> list[str]:
+    lines = [f"{s['scenario']}: method {s['method']}, {s['agents']} agents, {s['steps']} steps "
+             f"of {s['dt']:g} s ({s['duration']:g} s), epsilon {s['epsilon']:.4g}"]
+    if s["min_distance"] is not None:
+        a, b = s["min_distance_pair"]
+        lines.append(f"  min distance      {s['min_distance']:.4f} m, agents {a}-{b} at "
+                     f"t = {s['min_distance_time']:.2f} s")
+    if s["collisions"]:
+        lines.append(f"  collisions        {len(s['collisions'])} pair(s) came within d: "
+                     + ", ".join(f"{c['pair'][0]}-{c['pair'][1]} at {c['first_time']:.2f} s "
+                                 f"(min {c['min_distance']:.3f} m)" for c in s["collisions"]))
+    else:
+        lines.append("  collisions        none (every pair stayed farther than d)")
+    if s["converged"]:
+        conv = f"converged (< {s['convergence_tol']:g} m) at t = {s['convergence_time']:.2f} s"
+    else:
+        conv = f"not converged (tolerance {s['convergence_tol']:g} m)"
+    lines.append(f"  formation error   {s['final_formation_error']:.3g} m at the end; {conv}")
+    lines.append(f"  shape error       {s['shape_error']:.3g} m from the formation the c_ji "
+                 "describe")
+    ux, uy = s["max_abs_u_xy"]
+    lines.append(f"  max |u|           {s['max_abs_u']:.4f} (x {ux:.4f}, y {uy:.4f}); "
+                 f"max ||u|| {s['max_norm_u']:.4f}; a_max bound active "
+                 f"{s['amax_active_time']:.2f} s")
+    lines.append(f"  max speed         {s['max_speed']:.4f} m/s")
+    lines.append(f"  on/off switches   {s['rvf_switches']} (delta_ij, each agent's view); "
+                 f"{s['rvf_jumps']} jumps of the switch; input total variation "
+                 f"{s['u_total_variation']:.1f} m/s^2")
+    if s.get("messages_lost") and any(s["messages_lost"].values()):
+        lines.append("  messages lost     " + ", ".join(
+            f"{k} {v}" for k, v in s["messages_lost"].items()) + " (emulated loss)")
+    return lines
+
+
+def _run(s: dict[str, Any]) -> list[str]:
+    """How a distributed run went, and where its log and figures are."""
+    lines = []
+    if "mode" in s:
+        lines.append(f"  run               {s['run']}, {s['mode']}, {s['wall_time']:.1f} s of "
+                     f"wall-clock time ({s['duration'] / max(s['wall_time'], 1e-9):.2f}x real "
+                     "time)")
+    rt = s.get("realtime")
+    if rt:
+        lines.append(f"  deadlines         {rt['missed_deadline']} agent-steps missed their "
+                     f"deadline, {rt['late_commands']} late commands, {rt['overruns']} "
+                     "overruns of the world's own clock")
+        for a, k in rt["dead_agents"].items():
+            lines.append(f"  dead agent        agent {a} left at step {k}; integrated with zero "
+                         "input from then on")
+    if s.get("malformed_messages"):
+        lines.append(f"  malformed         {s['malformed_messages']} messages ignored")
+    if s.get("log") and s["log"].get("path"):
+        extra = (f" ({s['log']['messages']} messages, {s['log']['bytes']} bytes)"
+                 if "messages" in s["log"] else "")
+        lines.append(f"  log               {s['log']['path']}{extra}")
+    if s.get("plots"):
+        lines.append(f"  figures           {len(s['plots'])} written to "
+                     f"{os.path.dirname(s['plots'][0])}")
+    return lines
+
+
+def _notes(s: dict[str, Any]) -> list[str]:
+    """The scenario's warnings and the guarantee audit."""
+    lines = [f"  warning: {w}" for w in s["warnings"]]
+    if "audit" in s:
+        lines.append(f"  guarantee audit   {s['audit']['verdict']}")
+        for b in s["audit"]["broken"]:
+            lines.append(f"    - {b['assumption']}: {b['detail']}")
+    return lines
