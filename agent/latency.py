@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 CHANNELS = ("sense", "peer", "actuate")
 WORLD = -1  # the world's id on the sense and actuate links
 _CHANNEL_CODE = {"sense": 1, "peer": 2, "actuate": 3}
+SENSOR_CODE = 4  # the range sensor's measurement noise draws from the same hash (agent/sensing.py)
 _MASK = (1 << 64) - 1
 _STEP_TOL = 1e-9
 
@@ -64,7 +65,7 @@ class LatencyModel:
         m = self.link(channel, src, dst)
         if m.is_zero:
             return step
-        u1, u2 = _uniforms(self.seed, _CHANNEL_CODE[channel], src, dst, step)
+        u1, u2 = uniforms(self.seed, _CHANNEL_CODE[channel], src, dst, step)
         if u2 < m.loss:
             return None
         return step + _steps(m.delay + m.jitter * u1, dt)
@@ -81,16 +82,18 @@ class LatencyModel:
         }
 
 
-def lost_counts(model: LatencyModel, ids: tuple[int, ...], steps: int, dt: float
-                ) -> dict[str, int]:
+def lost_counts(model: LatencyModel, ids: tuple[int, ...], steps: int, dt: float,
+                peer_links: list[tuple[int, int]] | None = None) -> dict[str, int]:
     """How many messages of each channel a run of ``steps`` steps loses: the model is a pure
-    function, so anyone can count them after the fact."""
+    function, so anyone can count them after the fact. ``peer_links`` are the (sender,
+    receiver) pairs beacons travel on (every ordered pair when not given)."""
     out = {ch: 0 for ch in CHANNELS}
     if model.is_zero:
         return out
     links = {
         "sense": [(WORLD, a) for a in ids],
-        "peer": [(a, b) for a in ids for b in ids if a != b],
+        "peer": peer_links if peer_links is not None else
+        [(a, b) for a in ids for b in ids if a != b],
         "actuate": [(a, WORLD) for a in ids],
     }
     for ch, pairs in links.items():
@@ -127,7 +130,8 @@ def _link_hash(seed: int, channel: int, src: int, dst: int) -> int:
     return h
 
 
-def _uniforms(seed: int, channel: int, src: int, dst: int, step: int) -> tuple[float, float]:
+def uniforms(seed: int, channel: int, src: int, dst: int, step: int) -> tuple[float, float]:
+    """Two independent uniforms on [0, 1), a pure function of their five arguments."""
     h = _mix(_link_hash(seed, channel, src, dst) ^ (step & _MASK))
     h2 = _mix(h ^ 0x5DEECE66D)
     return (h >> 11) * 2.0**-53, (h2 >> 11) * 2.0**-53

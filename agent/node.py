@@ -1,9 +1,12 @@
 """The agent process's loop: a thin loop around ``AgentBrain`` that talks to a ``Bus``.
 
 It needs only its bus, the run's spec (``agent.discovery.fetch_params``), its own id and the
-run's mode. It confirms that its links work (a hello from every peer), declares itself ready,
-and then, for every step the world announces by sending it its own state, sends its beacon
-and its command.
+run's mode. It hears the beacons of its in-neighbours N_i in sensor mode (the formation graph
+is the communication; the world's range sensor supplies what to avoid) and of every agent in
+beacons mode. It confirms that those links work (a hello from every agent it hears),
+declares itself ready, and then, for every step the world announces by sending it its own
+state, sends its beacon and its command. When the run is over it reports what it received
+(``Report``), counted where it received it.
 
 Latency is emulated here, on reception: every message carries its send step, and
 ``agent.latency`` tells at which step it is delivered, or that it is lost. In lockstep the
@@ -24,7 +27,17 @@ from agent.bus import Bus, Event
 from agent.delivery import Contiguous, Inbox
 from agent.errors import FormationError
 from agent.latency import WORLD
-from agent.protocol import BeaconMsg, CommandMsg, Hello, Keys, ProtocolError, Sense, Status
+from agent.protocol import (
+    BeaconMsg,
+    CommandMsg,
+    Hello,
+    Keys,
+    ProtocolError,
+    Report,
+    Sense,
+    Status,
+)
+from agent.sensing import SENSOR
 from agent.spec import RunSpec
 
 
@@ -63,6 +76,9 @@ class AgentNode:
         self.min_peer_delay = {j: self.lat.min_delay_steps("peer", j, agent_id, spec.dt)
                                for j in self.peers}
         self.heard_from = {j: Contiguous() for j in self.peers}
+        self.beacons_from = {j: 0 for j in self.peers}  # beacons received, by sender
+        self.senses_received = 0
+        self.computed = 0  # steps it sent a command for
         self.hello_from: set[int] = set()
         self.senses = Inbox()
         self.beacons = Inbox()
@@ -75,8 +91,16 @@ class AgentNode:
     def declare(self) -> None:
         k, bus = self.keys, self.bus
         self.sense_ch = bus.channel(k.sense(self.id))
-        self.beacon_ch = bus.channel(k.beacon("*"))
-        bus.listen(k.hello("*"), "hello")
+        if self.spec.sensing.mode == SENSOR:
+            # exact keys: the world then routes to this agent the beacons of N_i only
+            self.beacon_chs = {j: bus.channel(k.beacon(j)) for j in self.peers}
+            for j in self.peers:
+                bus.listen(k.hello(j), "hello")
+        else:
+            channel = bus.channel(k.beacon("*"))
+            self.beacon_chs = {j: channel for j in self.peers}
+            bus.listen(k.hello("*"), "hello")
+        self.channels = list({id(c): c for c in self.beacon_chs.values()}.values())
         bus.listen(k.status, "status")
         bus.watch(k.world_alive, "world")
         # Beacons are not express: the world can then batch the ones it forwards to each agent,
@@ -85,6 +109,7 @@ class AgentNode:
         self.beacon_pub = bus.publisher(k.beacon(self.id), remote_only=True)
         self.cmd_pub = bus.publisher(k.cmd(self.id), express=True)
         self.hello_pub = bus.publisher(k.hello(self.id))
+        self.report_pub = bus.publisher(k.report(self.id))
         # Presence: declared only now that every subscription is in place.
         bus.token(k.agent_alive(self.id))
 
@@ -100,14 +125,16 @@ class AgentNode:
                 if not lockstep:  # realtime: act on the newest step
                     data = self._newest_sense(data)
                 # What has arrived by now: in realtime, all that can be used; in lockstep,
-                # beacons of later steps, read now so that the channel never fills up.
-                while (beacon := self.bus.try_recv(self.beacon_ch)) is not None:
-                    self.on_beacon(*beacon)
+                # beacons of later steps, read now so that no channel fills up.
+                for channel in self.channels:
+                    while (beacon := self.bus.try_recv(channel)) is not None:
+                        self.on_beacon(*beacon)
                 self.on_sense(data)
                 while self.waiting is not None:  # lockstep: the beacons that may be due
-                    self.on_beacon(*self._recv(self.beacon_ch))
+                    self.on_beacon(*self._recv(self.beacon_chs[min(self.missing)]))
                 data = self._recv(self.sense_ch)[1]
         except _Finished as fin:
+            self.report_pub.put(self.report().encode())
             return fin.status
 
     def _start(self) -> bytes:
@@ -178,6 +205,11 @@ class AgentNode:
                 return 1
         return None
 
+    def report(self) -> Report:
+        """What this agent received and computed, for the world's summary."""
+        return Report(self.id, self.computed, self.senses_received,
+                      tuple(sorted(self.beacons_from.items())), self.malformed)
+
     def _malformed(self, key: str, what: str) -> None:
         self.malformed += 1
         if self.malformed <= 5:
@@ -205,9 +237,11 @@ class AgentNode:
         except ProtocolError:
             self._malformed(key, "beacon")
             return
-        if sender == self.id or sender not in self.heard_from:
-            return  # our own beacon, or an agent the scenario does not name
+        if sender not in self.heard_from:
+            self._malformed(key, "beacon")  # an agent this one does not hear
+            return
         self.heard_from[sender].add(msg.step)
+        self.beacons_from[sender] += 1
         due = self.lat.delivery("peer", sender, self.id, msg.step, self.dt)
         if due is not None:
             beacon = Beacon(sender, msg.step, Known(msg.sensed_step, msg.z, msg.v))
@@ -228,18 +262,19 @@ class AgentNode:
         except ProtocolError:
             self._malformed(self.keys.sense(self.id), "sense")
             return
+        self.senses_received += 1
         if msg.step <= self.step:
             return  # a duplicate or an old step
         k = msg.step
         due = self.lat.delivery("sense", WORLD, self.id, k, self.dt)
         if due is not None:
-            self.senses.put(due, (k, msg.z, msg.v))
+            self.senses.put(due, (k, msg.z, msg.v, msg.sensed))
         self.step = k
-        for stamp, z, v in self.senses.pop_due(k):
-            self.brain.sense(stamp, z, v)
+        for stamp, z, v, sensed in self.senses.pop_due(k):
+            self.brain.sense(stamp, z, v, sensed)
         b = self.brain.beacon(k)
-        self.beacon_pub.put(BeaconMsg(self.id, k, b.sensed.stamp, b.sensed.z,
-                                      b.sensed.v).encode())
+        self.beacon_pub.put(BeaconMsg(self.id, k, b.sensed.stamp, time.monotonic_ns(),
+                                      b.sensed.z, b.sensed.v).encode())
         self.waiting = k
         if self.mode == "lockstep":  # peers whose beacon that may be due now is not in yet
             self.missing = {j for j in self.peers
@@ -264,9 +299,15 @@ class AgentNode:
             return  # nothing to do, or (lockstep) a beacon that may be due has not arrived
         for beacon in self.beacons.pop_due(k):
             self.brain.hear(beacon)
-        cmd = self.brain.command()
-        self.cmd_pub.put(CommandMsg(self.id, k, cmd.u, cmd.gamma, cmd.beta, cmd.amax_active,
-                                    self.brain.active_ids(cmd)).encode())
+        brain = self.brain
+        cmd = brain.command()
+        # realtime: which beacons this command used, so the run's fates can be replayed
+        heard = tuple((j, brain.heard[j][0]) for j in brain.peers) \
+            if self.mode == "realtime" else ()
+        self.cmd_pub.put(CommandMsg(self.id, k, time.monotonic_ns(), cmd.u, cmd.gamma,
+                                    cmd.beta, cmd.amax_active, brain.active_ids(cmd),
+                                    brain.own.stamp, heard).encode())
+        self.computed += 1
         self.waiting = None
 
 

@@ -10,10 +10,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
-from agent.latency import LatencyModel
+from agent.latency import LatencyModel, lost_counts
 from agent.params import ControlParams
+from agent.sensing import SENSOR, Sensing
 
 Vec = tuple[float, float]
 
@@ -45,6 +44,7 @@ class RunSpec:
     agents: tuple[AgentStart, ...]  # sorted by id
     edges: tuple[Edge, ...]
     latency: LatencyModel
+    sensing: Sensing
 
     @property
     def n(self) -> int:
@@ -62,7 +62,31 @@ class RunSpec:
         """(j, c_ji) for every j in N_i, sorted by j so every process sums in one order."""
         return tuple(sorted((e.src, e.c) for e in self.edges if e.dst == agent_id))
 
-    def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
+    def hears(self, agent_id: int) -> tuple[int, ...]:
+        """Whose beacons agent i hears: its in-neighbours N_i in sensor mode (the graph is the
+        communication), every other agent in beacons mode."""
+        if self.sensing.mode == SENSOR:
+            return tuple(sorted({e.src for e in self.edges if e.dst == agent_id}))
+        return tuple(a for a in self.ids if a != agent_id)
+
+    def heard_by(self, agent_id: int) -> tuple[int, ...]:
+        """Who hears agent j's beacons (its out-neighbours, or everyone else)."""
+        if self.sensing.mode == SENSOR:
+            return tuple(sorted({e.dst for e in self.edges if e.src == agent_id}))
+        return tuple(a for a in self.ids if a != agent_id)
+
+    def beacon_links(self) -> list[tuple[int, int]]:
+        """Every (sender, receiver) pair a beacon travels on."""
+        return [(j, i) for i in self.ids for j in self.hears(i)]
+
+    def lost_counts(self) -> dict[str, int]:
+        """The messages of each channel the latency model loses in this run."""
+        return lost_counts(self.latency, self.ids, self.steps, self.dt, self.beacon_links())
+
+    def initial_state(self):
+        """(z, v) as (n, 2) numpy arrays, rows in the order of ``ids``."""
+        import numpy as np  # the agent process never needs numpy: it costs memory
+
         z = np.array([a.position for a in self.agents], dtype=float)
         v = np.array([a.velocity for a in self.agents], dtype=float)
         return z, v
@@ -70,4 +94,4 @@ class RunSpec:
     def run_spec(self) -> RunSpec:
         """Just the RunSpec part (of a Scenario, say): what goes on the wire."""
         return RunSpec(self.dt, self.duration, self.control, self.agents, self.edges,
-                       self.latency)
+                       self.latency, self.sensing)

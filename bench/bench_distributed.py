@@ -277,9 +277,10 @@ def agent_work(config: Path, overrides: list[str], steps: int = 200) -> float | 
         zl, vl = z.tolist(), v.tolist()
         script = []
         for k in range(steps):
-            beacons = [(keys.beacon(a), BeaconMsg(a, k, k, tuple(zl[i]), tuple(vl[i])).encode())
+            beacons = [(keys.beacon(a), BeaconMsg(a, k, k, 0, tuple(zl[i]),
+                                                   tuple(vl[i])).encode())
                        for i, a in enumerate(sc.ids) if a != me]
-            script.append((Sense(me, k, k * sc.dt, tuple(zl[0]), tuple(vl[0])).encode(),
+            script.append((Sense(me, k, k * sc.dt, 0, tuple(zl[0]), tuple(vl[0])).encode(),
                            beacons))
         best = float("inf")
         for _ in range(3):  # best of 3, a fresh node each time

@@ -121,9 +121,9 @@ def stream(n: int, seconds: float, consumer: str) -> dict:
             for k in range(sc.steps):
                 t = k * sc.dt
                 for i, a in enumerate(sc.ids):
-                    put(keys.sense(a), Sense(a, k, t, tuple(z[i]), (0.0, 0.0)).encode())
-                    put(keys.beacon(a), BeaconMsg(a, k, k, tuple(z[i]), (0.0, 0.0)).encode())
-                    put(keys.cmd(a), CommandMsg(a, k, (0.1, -0.1), (0.1, -0.1), (0.0, 0.0),
+                    put(keys.sense(a), Sense(a, k, t, 0, tuple(z[i]), (0.0, 0.0)).encode())
+                    put(keys.beacon(a), BeaconMsg(a, k, k, 0, tuple(z[i]), (0.0, 0.0)).encode())
+                    put(keys.cmd(a), CommandMsg(a, k, 0, (0.1, -0.1), (0.1, -0.1), (0.0, 0.0),
                                                 False, ()).encode())
                 put(keys.state, world_state(k, t, sc.ids, z, zero, zero).encode())
                 sent += 3 * n + 1

@@ -47,9 +47,9 @@ def payload_sizes() -> dict[str, int]:
     from agent.protocol import BeaconMsg, CommandMsg, Sense
 
     z = (1.0, 2.0)
-    return {"sense": len(Sense(1, 5, 0.05, z, z).encode()),
-            "beacon": len(BeaconMsg(1, 5, 5, z, z).encode()),
-            "cmd": len(CommandMsg(1, 5, z, z, z, False, ()).encode())}
+    return {"sense": len(Sense(1, 5, 0.05, 0, z, z).encode()),
+            "beacon": len(BeaconMsg(1, 5, 5, 0, z, z).encode()),
+            "cmd": len(CommandMsg(1, 5, 0, z, z, z, False, ()).encode())}
 
 
 def _payload(step: int, size: int) -> bytes:

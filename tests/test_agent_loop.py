@@ -10,7 +10,7 @@ import pytest
 from agent.brain import Beacon, Known, make_brain
 from agent.memory_bus import MemoryNetwork
 from agent.node import AgentError, AgentNode, Timing
-from agent.protocol import BeaconMsg, CommandMsg, Hello, Keys, Sense, Status
+from agent.protocol import BeaconMsg, CommandMsg, Hello, Keys, Report, Sense, Status
 from world import scenario
 
 from .conftest import TWO
@@ -31,6 +31,7 @@ class Run:
         if world_token:
             self.world.token(KEYS.world_alive)
         self.cmds = self.world.channel(KEYS.cmd("*"))
+        self.reports = self.world.channel(KEYS.report("*"))
         self.beacons = self.peer.channel(KEYS.beacon(1))
         self.world.watch(KEYS.agent_ready("*"), "ready")
         self.logs: list[str] = []
@@ -47,11 +48,11 @@ class Run:
         until(ready, "agent 1 to declare itself ready")
 
     def sense(self, k: int, z=(3.0, 0.0), v=(0.0, 0.0)) -> None:
-        self.world.publisher(KEYS.sense(1)).put(Sense(1, k, k * self.sc.dt, z, v).encode())
+        self.world.publisher(KEYS.sense(1)).put(Sense(1, k, k * self.sc.dt, 0, z, v).encode())
 
     def beacon(self, k: int, z=(-3.0, 0.0), sensed=None) -> None:
         self.peer.publisher(KEYS.beacon(2)).put(
-            BeaconMsg(2, k, k if sensed is None else sensed, z, (0.0, 0.0)).encode())
+            BeaconMsg(2, k, k if sensed is None else sensed, 0, z, (0.0, 0.0)).encode())
 
     def command(self) -> CommandMsg:
         return CommandMsg.decode(expect(self.world, self.cmds)[1])
@@ -92,6 +93,8 @@ def test_with_peer_delay_it_waits_only_for_what_can_be_due_and_uses_it_then():
     assert got.step == 3 and got.u == want.u and got.gamma == want.gamma
     r.status("done")
     assert r.loop.join() == 0
+    report = Report.decode(expect(r.world, r.reports)[1])
+    assert report == Report(1, 4, 4, ((2, 1),), 0)  # 4 senses and commands, beacon 0 of 2
 
 
 def test_realtime_does_not_wait_for_beacons():
@@ -103,14 +106,16 @@ def test_realtime_does_not_wait_for_beacons():
     assert r.loop.join() == 0
 
 
-def test_malformed_messages_are_counted_and_change_nothing():
-    r = Run()
+@pytest.mark.parametrize("mode, malformed", [("sensor", 6), ("beacons", 7)])
+def test_malformed_messages_are_counted_and_change_nothing(mode, malformed):
+    r = Run([f"sensing.mode={mode}"])
     r.start()
     hello, beacon = r.peer.publisher(KEYS.hello(2)), r.peer.publisher(KEYS.beacon(2))
-    for payload in (b"", b"junk", BeaconMsg(3, 0, 0, (9.0, 9.0), (0.0, 0.0)).encode()):
+    for payload in (b"", b"junk", BeaconMsg(3, 0, 0, 0, (9.0, 9.0), (0.0, 0.0)).encode()):
         beacon.put(payload)  # garbage, and a beacon that does not match its key
     hello.put(b"FL\x01\x02")
-    r.peer.publisher(KEYS.beacon("x")).put(b"junk")  # heard on beacon/*, not an agent's key
+    # not an agent's key: heard on beacon/* in beacons mode, not subscribed to in sensor mode
+    r.peer.publisher(KEYS.beacon("x")).put(b"junk")
     r.world.publisher(KEYS.sense(1)).put(b"FL\x01\x01")
     r.world.publisher(KEYS.status).put(b"FL\x01\x05{")
     r.sense(0)
@@ -122,7 +127,7 @@ def test_malformed_messages_are_counted_and_change_nothing():
     assert cmd.u == clean.command().u
     r.status("done")
     assert r.loop.join() == 0
-    assert r.node.malformed == 7
+    assert r.node.malformed == malformed
     assert len(r.logs) == 5  # the first five are reported, the rest counted
 
 

@@ -30,8 +30,8 @@ def test_payloads_have_the_protocol_sizes():
     from agent.protocol import BeaconMsg, Sense
 
     sizes = message_floor.payload_sizes()
-    assert sizes["sense"] == len(Sense(7, 1, 0.0, (0.0, 0.0), (0.0, 0.0)).encode())
-    assert sizes["beacon"] == len(BeaconMsg(7, 1, 1, (0.0, 0.0), (0.0, 0.0)).encode())
+    assert sizes["sense"] == len(Sense(7, 1, 0.0, 0, (0.0, 0.0), (0.0, 0.0)).encode())
+    assert sizes["beacon"] == len(BeaconMsg(7, 1, 1, 0, (0.0, 0.0), (0.0, 0.0)).encode())
 
 
 def test_the_floor_runs_with_all_peers_and_with_a_few():

@@ -19,7 +19,7 @@ from world import scenario, simulator
 from world.trajectory import Trajectory
 
 from . import procs
-from .conftest import TEN, TWO, run_formation
+from .conftest import CONFIGS, TEN, TWO, run_formation
 
 pytestmark = pytest.mark.slow  # real processes and real Zenoh sessions
 
@@ -70,16 +70,47 @@ def test_lockstep_ten_agents_is_bit_identical_to_the_reference(ten_launch):
     summary = ten_launch["summary"]
     assert summary["mode"] == "lockstep" and summary["collisions"] == []
     assert summary["converged"]
+    # sensor mode (the default): beacons only along the graph, counted where received
+    sc = scenario.load(TEN)
+    got = summary["deliveries"]
+    assert got["per_step"] == sc.n + len(sc.edges) + sc.n == 36
+    for a in sc.ids:
+        senders = {int(j) for j in got["beacons_by_receiver"][str(a)]}
+        assert senders == {e.src for e in sc.edges if e.dst == a}
 
 
-@pytest.mark.parametrize("config", [TWO, TEN], ids=["two", "ten"])
-def test_lockstep_with_latency_is_bit_identical(config, tmp_path):
-    summary, reference = launch_and_compare(config, LATENCY, tmp_path)
+SWARM = CONFIGS / "swarm_25.toml"
+
+
+@pytest.mark.parametrize("mode", ["sensor", "beacons"])
+@pytest.mark.parametrize("config, duration", [(TWO, 30), (TEN, 20), (SWARM, 3)],
+                         ids=["two", "ten", "swarm25"])
+def test_lockstep_with_latency_is_bit_identical(config, duration, mode, tmp_path):
+    overrides = [f"scenario.duration={duration}", f"sensing.mode={mode}", *LATENCY]
+    summary, reference = launch_and_compare(config, overrides, tmp_path)
     lost = summary["messages_lost"]
     assert lost["sense"] > 0 and lost["peer"] > 0 and lost["actuate"] > 0
     # the latency really changed the run, so the comparison above could have failed
-    plain = simulator.simulate(scenario.load(config))
+    plain = simulator.simulate(scenario.load(config, overrides[:2]))
     assert not plain.same_as(reference)
+
+
+def test_a_swarm_of_a_hundred_launches_runs_and_leaves_nothing(tmp_path):
+    """swarm_100 in lockstep for a few seconds of sim time: 101 processes up, the run equal to
+    the reference, nothing left running."""
+    config = CONFIGS / "swarm_100.toml"
+    launcher = procs.start("launch", config, "--set", "scenario.duration=1", "--save",
+                           tmp_path / "s.npz", "--json", "--no-record")
+    try:
+        found = procs.run_processes(launcher, 100, timeout=120)
+        pids = {found["world"], *found["agents"].values()}
+        out, err = launcher.communicate(timeout=600)
+    finally:
+        procs.stop(launcher)
+    assert launcher.returncode == 0, err
+    assert json.loads(out)["deliveries"]["per_step"] == 100 + 200 + 100
+    compare(config, ["scenario.duration=1"], tmp_path / "s.npz")
+    assert not any(procs.alive(p) for p in pids)
 
 
 def test_each_agent_is_its_own_process_fed_only_by_zenoh(tmp_path):

@@ -200,5 +200,6 @@ def test_simulator_counts_the_losses_the_model_predicts():
                        ["scenario.duration=3", "latency.peer.loss=0.2", "latency.sense.loss=0.1",
                         "latency.actuate.loss=0.3", "latency.seed=4"])
     live = simulator.simulate(sc).stats["lost"]
-    assert live == lost_counts(sc.latency, sc.ids, sc.steps, sc.dt)
+    assert live == sc.lost_counts()
+    assert live == lost_counts(sc.latency, sc.ids, sc.steps, sc.dt, sc.beacon_links())
     assert live["peer"] > 0 and live["sense"] > 0 and live["actuate"] > 0

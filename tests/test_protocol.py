@@ -18,6 +18,7 @@ from agent.protocol import (
     Keys,
     ProtocolError,
     Sense,
+    Report,
     Status,
     WorldState,
     world_state,
@@ -26,17 +27,24 @@ from agent.protocol import (
 TRICKY = (0.1, -0.0, 5e-324, 1.7976931348623157e308, -1 / 3, math.pi)
 
 MESSAGES = [
-    (Sense(3, 17, 0.17, (0.1, -0.0), (5e-324, 1.7976931348623157e308)), 4 + 52),
+    (Sense(3, 17, 0.17, 123456789, (0.1, -0.0), (5e-324, 1.7976931348623157e308)), 4 + 62),
+    (Sense(3, 17, 0.17, -1, (0.1, 0.2), (0.0, 0.0), ((2, (-1 / 3, math.pi)), (9, (0.0, -0.0)))),
+     4 + 62 + 2 * 20),
     (Hello(9), 4 + 4),
-    (BeaconMsg(2, 5, 4, (-1 / 3, math.pi), (0.0, 2.5)), 4 + 52),
-    (BeaconMsg(2, 5, -1, (3.0, 0.0), (0.0, 0.0)), 4 + 52),
-    (CommandMsg(1, 99, (2.0, -1.5), (0.3, 0.4), (1.7, -1.9), True, (2, 7, 10)), 4 + 63 + 12),
-    (CommandMsg(4, 0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), False, ()), 4 + 63),
+    (BeaconMsg(2, 5, 4, 2**62, (-1 / 3, math.pi), (0.0, 2.5)), 4 + 60),
+    (BeaconMsg(2, 5, -1, 0, (3.0, 0.0), (0.0, 0.0)), 4 + 60),
+    (CommandMsg(1, 99, 7, (2.0, -1.5), (0.3, 0.4), (1.7, -1.9), True, (2, 7, 10)), 4 + 81 + 12),
+    (CommandMsg(4, 0, 0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), False, ()), 4 + 81),
+    (CommandMsg(4, 8, 0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), False, (3,), 6, ((3, 5), (5, -1))),
+     4 + 81 + 4 + 2 * 12),
     (world_state(7, 0.07, (1, 5), [[0.1, -0.0], [3.0, 2.0]], [[0.0, 1e-300], [-1.0, 0.5]],
-                 [[2.0, -2.0], [0.0, 0.0]]), 4 + 18 + 2 * 52),
+                 [[2.0, -2.0], [0.0, 0.0]], [6, -2]), 4 + 18 + 2 * 60),
     (WorldState(0, 0.0, ()), 4 + 18),
     (Status("running", 12, {"t": 0.12, "min_distance": 0.8557799216932837}), None),
     (Status("error", 3, {"error": "agent 3 left"}), None),
+    (Report(4, 100, 100, ((2, 100), (7, 99)), 3), None),
+    (Report(4, 0, 0, (), 0, ({"channel": "peer", "from": 2, "count": 3, "p50": 1e-4,
+                               "p95": 2e-4, "p99": 3e-4, "max": 4e-4, "late": 0},)), None),
 ]
 
 
@@ -72,13 +80,14 @@ finite = st.floats(allow_nan=False, allow_infinity=False)
 
 @given(st.integers(0, 2**32 - 1), st.integers(-1, 2**62), finite, finite, finite, finite)
 def test_beacon_round_trip_property(agent, step, x, y, vx, vy):
-    msg = BeaconMsg(agent, max(step, 0), step, (x, y), (vx, vy))
+    msg = BeaconMsg(agent, max(step, 0), step, step, (x, y), (vx, vy))
     assert BeaconMsg.decode(msg.encode()) == msg
 
 
 @pytest.mark.parametrize("payload", [
-    b"", b"F", b"FL\x01", b"XX\x01\x01" + b"\x00" * 52, b"FL\x02\x01" + b"\x00" * 52,
-    b"FL\x01\x01" + b"\x00" * 51, b"FL\x01\x01" + b"\x00" * 53, b"FL\x01\x03" + b"\x00" * 52,
+    b"", b"F", b"FL\x02", b"XX\x02\x01" + b"\x00" * 62, b"FL\x01\x01" + b"\x00" * 62,
+    b"FL\x02\x01" + b"\x00" * 61, b"FL\x02\x01" + b"\x00" * 63, b"FL\x02\x03" + b"\x00" * 62,
+    b"FL\x02\x01" + b"\x00" * 60 + b"\x01\x00",  # says one reading, holds none
 ])
 def test_bad_sense_payloads_raise_protocol_error(payload):
     with pytest.raises(ProtocolError):
@@ -86,12 +95,13 @@ def test_bad_sense_payloads_raise_protocol_error(payload):
 
 
 def test_bad_command_and_status_payloads():
-    good = CommandMsg(1, 2, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), False, (3,)).encode()
-    for bad in (good[:-1], good + b"\x00", good[:-6] + b"\x05" + good[-5:]):
+    good = CommandMsg(1, 2, 0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), False, (3,)).encode()
+    amax_at = 4 + 4 + 8 + 8 + 48
+    for bad in (good[:-1], good + b"\x00", good[:amax_at] + b"\x05" + good[amax_at + 1:]):
         with pytest.raises(ProtocolError):
             CommandMsg.decode(bad)
-    for bad in (b"FL\x01\x05{", b"FL\x01\x05" + b'{"state": "weird", "step": 1, "info": {}}',
-                b"FL\x01\x05" + b"\xff\xfe"):
+    for bad in (b"FL\x02\x05{", b"FL\x02\x05" + b'{"state": "weird", "step": 1, "info": {}}',
+                b"FL\x02\x05" + b"\xff\xfe"):
         with pytest.raises(ProtocolError):
             Status.decode(bad)
 
@@ -136,7 +146,7 @@ def test_json_forms_that_are_not_messages_are_refused():
     with pytest.raises(ProtocolError):
         protocol.from_json("formation.Nothing", {})
     with pytest.raises(ProtocolError):
-        protocol.decode(b"FL\x01\x09")
+        protocol.decode(b"FL\x02\x09")
 
 
 def test_params_carry_the_run_spec_exactly():
@@ -165,7 +175,9 @@ def test_params_that_are_not_a_run_are_refused():
                         (("spec", "control", "method"), "magic"),
                         (("spec", "agents"), [{"id": -1, "position": [0, 0],
                                                "velocity": [0, 0]}]),
-                        (("spec", "latency", "seed"), 1.5), (("run",), [])):
+                        (("spec", "latency", "seed"), 1.5), (("run",), []),
+                        (("spec", "sensing", "mode"), "radar"),
+                        (("spec", "sensing", "range"), "far")):
         d = json.loads(json.dumps(good))
         target = d
         for part in path[:-1]:

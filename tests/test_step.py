@@ -6,7 +6,7 @@ import numpy as np
 
 from agent.latency import WORLD
 from world import scenario
-from world.step import Actuation
+from world.step import WorldStep
 from world.trajectory import Trajectory
 
 from .conftest import TWO
@@ -15,7 +15,7 @@ from .conftest import TWO
 def _world(overrides):
     sc = scenario.load(TWO, ["scenario.duration=0.2", *overrides])
     traj = Trajectory.empty(sc.ids, sc.steps, sc.dt)
-    return sc, traj, Actuation(sc, traj)
+    return sc, traj, WorldStep(sc, traj)
 
 
 def test_the_newest_delivered_command_is_held_and_an_older_one_never_replaces_it():

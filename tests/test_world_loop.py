@@ -14,7 +14,7 @@ from agent.protocol import CommandMsg, Keys, Sense, Status, WorldState
 from world import scenario, simulator
 from world.node import RunFailed, WorldNode, WorldTiming
 
-from .conftest import TEN, TWO
+from .conftest import CONFIGS, TEN, TWO
 from .loops import Loop, expect
 
 KEYS = Keys("w")
@@ -51,7 +51,7 @@ class World:
         return Sense.decode(expect(self.agents[a], self.senses[a])[1])
 
     def command(self, a: int, k: int, u=(0.0, 0.0), payload=None) -> None:
-        msg = CommandMsg(a, k, u, (0.0, 0.0), (0.0, 0.0), False, ())
+        msg = CommandMsg(a, k, 0, u, (0.0, 0.0), (0.0, 0.0), False, ())
         self.agents[a].publisher(KEYS.cmd(a)).put(msg.encode() if payload is None else payload)
 
     def play(self, steps: int, u=lambda a, k: (0.0, 0.0), skip=()) -> None:
@@ -126,7 +126,7 @@ def test_malformed_commands_are_counted_and_ignored():
     w = World()
     w.join_all()
     assert w.sense(1).step == w.sense(2).step == 0  # the run has started: the world listens
-    for payload in (b"", b"junk", CommandMsg(2, 0, (9.0, 9.0), (0, 0), (0, 0), False,
+    for payload in (b"", b"junk", CommandMsg(2, 0, 0, (9.0, 9.0), (0, 0), (0, 0), False,
                                              ()).encode()):
         w.command(1, 0, payload=payload)  # garbage, and agent 2's command on agent 1's key
     w.command(1, 0)
@@ -158,25 +158,46 @@ def test_the_world_answers_the_params_query_with_the_run_spec():
     w.loop.join()
 
 
+SWARM = CONFIGS / "swarm_25.toml"
+
+
+@pytest.mark.parametrize("mode", ["sensor", "beacons"])
 @pytest.mark.parametrize("config, overrides", [(TWO, []), (TWO, LATENCY),
-                                               (TEN, ["scenario.duration=0.5", *LATENCY])],
-                         ids=["two", "two-latency", "ten-latency"])
-def test_a_whole_run_of_real_loops_in_one_process_equals_the_reference(config, overrides):
+                                               (TEN, ["scenario.duration=0.3", *LATENCY]),
+                                               (SWARM, ["scenario.duration=0.15", *LATENCY])],
+                         ids=["two", "two-latency", "ten-latency", "swarm25-latency"])
+def test_a_whole_run_of_real_loops_in_one_process_equals_the_reference(config, overrides,
+                                                                       mode):
     """The world's loop and every agent's loop, each on its own endpoint of one memory
-    network: lockstep makes the outcome independent of scheduling, bit for bit."""
-    sc = scenario.load(config, ["scenario.duration=0.3", *overrides])
+    network: lockstep makes the outcome independent of scheduling, bit for bit. Each agent
+    counts what it receives: in sensor mode beacons come only from N_i, and a step delivers
+    N senses + |E| beacons + N commands."""
+    sc = scenario.load(config, ["scenario.duration=0.3", *overrides, f"sensing.mode={mode}"])
     net = MemoryNetwork()
     world = WorldNode(net.bus("world"), KEYS, sc, "lockstep", lambda ev: None,
-                      timing=WorldTiming(start_timeout=5.0, leave_timeout=0.5))
+                      timing=WorldTiming(start_timeout=10.0, leave_timeout=5.0))
     world_loop = Loop(world.run)
-    agents = [Loop(AgentNode(net.bus(f"agent {a}"), KEYS, a, sc.run_spec(), "lockstep",
-                             print, Timing(hello_period=0.01)).run) for a in sc.ids]
+    buses = [net.bus(f"agent {a}") for a in sc.ids]
+    agents = [Loop(AgentNode(bus, KEYS, a, sc.run_spec(), "lockstep", print,
+                             Timing(hello_period=0.01)).run) for a, bus in zip(sc.ids, buses)]
     traj = world_loop.join(60)
     world.publish_status("done", sc.steps, {})
     assert [a.join() for a in agents] == [0] * sc.n
+    for bus in buses:
+        bus.close()  # as the agent processes exit
+    world.wait_for_agents_to_leave()
     ref = simulator.simulate(sc)
     assert traj.same_as(ref)
     assert np.array_equal(traj.active, ref.active) and np.array_equal(traj.beta, ref.beta)
+    got = world.deliveries()
+    heard = {a: {int(j) for j in got["beacons_by_receiver"][str(a)]} for a in sc.ids}
+    links = len(sc.edges) if mode == "sensor" else sc.n * (sc.n - 1)
+    if mode == "sensor":
+        assert all(heard[a] == {e.src for e in sc.edges if e.dst == a} for a in sc.ids)
+    if not overrides:
+        assert got["per_step"] == sc.n + links + sc.n
+    else:  # a beacon that cannot be due before the end need not have arrived by then
+        assert sc.n + links * 0.5 + sc.n <= got["per_step"] <= sc.n + links + sc.n
 
 
 def test_status_reports_progress_without_nulls():

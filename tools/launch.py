@@ -220,6 +220,8 @@ class _Supervisor:
         kind = ev.get("event")
         if kind == "progress":
             self.progress.show(ev)
+        elif kind == "agents":
+            self.progress.agents(ev["ready"], ev["of"])
         elif kind == "listening":
             # only now: they connect to the world; agents after the recorder is ready, so
             # that the log holds everything, their hellos included
@@ -299,10 +301,24 @@ class _Progress:
     def __init__(self, enabled: bool) -> None:
         self.enabled = enabled
         self.bar = None
+        self.starting = None  # the bar of agents coming up, before the run
+
+    def agents(self, ready: int, of: int) -> None:
+        """x of N agents ready (they come up before the first step)."""
+        if not self.enabled:
+            return
+        if self.starting is None:
+            from tools.progress import bar
+
+            self.starting = bar(of, "agents up", "agent")
+        self.starting.update(ready - self.starting.n)
 
     def show(self, ev: dict) -> None:
         if not self.enabled:
             return
+        if self.starting is not None:
+            self.starting.close()
+            self.starting = None
         if self.bar is None:
             from tools.progress import bar
 
@@ -316,6 +332,7 @@ class _Progress:
         self.bar.update(ev["step"] - self.bar.n)
 
     def clear(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
+        for b in (self.starting, self.bar):
+            if b is not None:
+                b.close()
+        self.starting = self.bar = None

@@ -13,7 +13,6 @@ from mcap.reader import make_reader
 
 from agent import protocol
 from agent.errors import FormationError
-from agent.latency import lost_counts
 from tools.recorder import META_NAME, UNDECODED_PREFIX
 from world.scenario import Scenario, ScenarioError, from_dict
 from world.trajectory import Trajectory
@@ -108,5 +107,5 @@ def trajectory(log: Log) -> Trajectory:
         raise LogError(f"{log.path}: the world's state is missing for {missing.size} of "
                        f"{steps + 1} steps (first: step {missing[0]}); the run did not finish "
                        "or the log was cut")
-    traj.stats = {"lost": lost_counts(sc.latency, ids, steps, sc.dt)}
+    traj.stats = {"lost": sc.lost_counts()}
     return traj

@@ -18,7 +18,8 @@ from world.scenario import Scenario
 from world.trajectory import Trajectory
 
 CHECKS = ("eps_below_theorem3", "eps_below_theorem2", "amax_during_rvf",
-          "speed_above_M1bar", "latency", "assumption1", "assumption2", "assumption3")
+          "speed_above_M1bar", "latency", "sensing_range_below_D", "sensor_noise",
+          "assumption1", "assumption2", "assumption3")
 
 
 def audit(traj: Trajectory, sc: Scenario, min_distance: float | None) -> dict[str, Any]:
@@ -42,6 +43,13 @@ def audit(traj: Trajectory, sc: Scenario, min_distance: float | None) -> dict[st
     if not sc.latency.is_zero:
         flag("latency", f"communication latency up to {sc.latency.max_delay():g} s (and loss) "
              "where the theorems assume none")
+    sens = sc.sensing
+    if sens.mode == "sensor" and sens.range < p.D:
+        flag("sensing_range_below_D", f"the range sensor reaches {sens.range:g} m < D = "
+             f"{p.D:g}: delta_ij cannot switch on between {sens.range:g} m and D")
+    if sens.mode == "sensor" and sens.noise > 0:
+        flag("sensor_noise", f"positions of the agents sensed are measured to within "
+             f"+-{sens.noise:g} m per coordinate, where the theorems assume exact positions")
     for w in sc.warnings:
         for n in (1, 2, 3):
             if w.startswith(f"Assumption {n}:"):

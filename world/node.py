@@ -1,6 +1,6 @@
 """The world process's loop: serves the run's spec, steps the world, keeps the record.
 
-It is a thin loop around ``world.step.Actuation`` that talks to a ``Bus``. It answers agents'
+It is a thin loop around ``world.step.WorldStep`` that talks to a ``Bus``. It answers agents'
 params queries, waits until every agent the scenario names has declared itself ready, and
 then runs the clock:
 
@@ -26,11 +26,10 @@ from agent import protocol
 from agent.bus import Bus, Event
 from agent.delivery import Contiguous
 from agent.errors import FormationError
-from agent.latency import lost_counts
-from agent.protocol import CommandMsg, Keys, ProtocolError, Sense, Status, world_state
+from agent.protocol import CommandMsg, Keys, ProtocolError, Report, Sense, Status, world_state
 from world import metrics
 from world.scenario import Scenario
-from world.step import Actuation
+from world.step import WorldStep
 from world.trajectory import Trajectory
 
 
@@ -69,10 +68,13 @@ class WorldNode:
         self.malformed = 0
         self.current_step = 0
         self.traj = Trajectory.empty(self.ids, sc.steps, sc.dt)
-        self.act = Actuation(sc, self.traj)
+        self.act = WorldStep(sc, self.traj)
         self.arrived = [Contiguous() for _ in self.ids]
         self.latest: list[CommandMsg | None] = [None] * sc.n
         self.rt = RealtimeStats()
+        self.commands_received = 0
+        self.reports: dict[int, Report] = {}
+        self.idle: list[int] = []  # realtime: indices of the agents that left
 
     def declare(self) -> None:
         k, bus = self.keys, self.bus
@@ -83,6 +85,7 @@ class WorldNode:
         bus.watch(k.agent_ready("*"), "ready")
         bus.watch(k.agent_alive("*"), "alive")
         bus.watch(k.recorder_ready, "recorder")
+        bus.listen(k.report("*"), "report")
         self.sense_pub = {a: bus.publisher(k.sense(a), express=True) for a in self.ids}
         self.status_pub = bus.publisher(k.status)
         self.state_pub = bus.publisher(k.state)  # for listeners: no agent subscribes to it
@@ -111,8 +114,20 @@ class WorldNode:
         a = self._agent(event.key)
         if a is None:
             return
-        if event.tag == "ready":
+        if event.tag == "report":
+            try:
+                report = Report.decode(event.data)
+                if report.agent != a:
+                    raise ProtocolError("report from another agent's key")
+            except ProtocolError:
+                self._malformed(event.key, "report")
+                return
+            self.reports[a] = report
+        elif event.tag == "ready":
+            before = len(self.ready)
             (self.ready.add if event.data else self.ready.discard)(a)
+            if len(self.ready) != before:
+                self.report({"event": "agents", "ready": len(self.ready), "of": self.sc.n})
         elif event.tag == "alive":
             if event.data:
                 self.alive.add(a)
@@ -127,10 +142,9 @@ class WorldNode:
             if a is None or msg.agent != a or msg.step < 0:
                 raise ProtocolError("command does not match its key")
         except ProtocolError:
-            self.malformed += 1
-            if self.malformed <= 5:
-                print(f"world: ignored a malformed command on {key}", file=sys.stderr)
+            self._malformed(key, "command")
             return
+        self.commands_received += 1
         i = self.index[msg.agent]
         self.arrived[i].add(msg.step)
         if msg.step < self.current_step:
@@ -140,6 +154,11 @@ class WorldNode:
         if msg.step == self.current_step:
             self._record(i, self.current_step, msg)
         self.act.command(msg.agent, msg.step, msg.u)
+
+    def _malformed(self, key: str, what: str) -> None:
+        self.malformed += 1
+        if self.malformed <= 5:
+            print(f"world: ignored a malformed {what} on {key}", file=sys.stderr)
 
     def _record(self, i: int, k: int, msg: CommandMsg) -> None:
         self.traj.record_command(k, i, msg.gamma, msg.beta, msg.amax, msg.active)
@@ -170,10 +189,26 @@ class WorldNode:
         self.gone.clear()
 
     def wait_for_agents_to_leave(self) -> None:
-        """After "done": let the agents close their sessions before ours goes away."""
+        """After "done": take the agents' reports and let them close their sessions before
+        ours goes away."""
         deadline = time.monotonic() + self.timing.leave_timeout
-        while (self.alive or self.recorder_ready) and time.monotonic() < deadline:
+        while (self.alive or self.recorder_ready or len(self.reports) < self.sc.n) \
+                and time.monotonic() < deadline:
             self.poll(0.05)
+
+    def deliveries(self) -> dict[str, Any] | None:
+        """Messages physically delivered to their receivers, counted where they were received
+        (the agents' reports, the world's own count of commands); None without every report.
+        In lockstep, per step: N senses + one beacon per edge heard + N commands."""
+        if len(self.reports) < self.sc.n:
+            return None
+        senses = sum(r.senses for r in self.reports.values())
+        beacons = sum(n for r in self.reports.values() for _, n in r.beacons)
+        total = senses + beacons + self.commands_received
+        return {"sense": senses, "beacon": beacons, "command": self.commands_received,
+                "per_step": total / max(self.sc.steps, 1),
+                "beacons_by_receiver": {str(a): {str(j): n for j, n in r.beacons}
+                                        for a, r in sorted(self.reports.items())}}
 
     # --- the run --------------------------------------------------------------------------
 
@@ -192,8 +227,8 @@ class WorldNode:
             zl, vl = self._step(k, zl, vl)
         steps = self.sc.steps
         zero = [[0.0, 0.0]] * self.sc.n
-        self.state_pub.put(world_state(steps, steps * self.sc.dt, self.ids, zl, vl,
-                                       zero).encode())
+        self.state_pub.put(world_state(steps, steps * self.sc.dt, self.ids, zl, vl, zero,
+                                       self._held()).encode())
         self._final_stats()
         return self.traj
 
@@ -202,28 +237,36 @@ class WorldNode:
         as lists."""
         self.current_step = k
         dt = self.sc.dt
-        idle: list[int] = []
         if self.mode == "lockstep":
             self._wait_lockstep(k)
         else:
             if time.monotonic() > self.t_wall0 + (k + 1) * dt:
                 self.rt.overruns += 1
             self._wait_until(self.t_wall0 + (k + 1) * dt)
-            idle = self._realtime_bookkeeping(k)
-        self.act.advance(k, idle)
+            self.idle = self._realtime_bookkeeping(k)
+        self.act.advance(k, self.idle)
         z_next, v_next = self.act.z.tolist(), self.act.v.tolist()
         if k + 1 < self.sc.steps:
             # First what the agents wait for; the bookkeeping below happens meanwhile.
             self._send_senses(k + 1, z_next, v_next)
-        self.state_pub.put(world_state(k, k * dt, self.ids, zl, vl,
-                                       self.traj.u[k].tolist()).encode())
+        self.state_pub.put(world_state(k, k * dt, self.ids, zl, vl, self.traj.u[k].tolist(),
+                                       self._held()).encode())
         self._progress(k)
         return z_next, v_next
 
     def _send_senses(self, k: int, zl: list, vl: list) -> None:
         t = k * self.sc.dt
+        readings = self.act.readings(k, zl)
         for i, a in enumerate(self.ids):
-            self.sense_pub[a].put(Sense(a, k, t, tuple(zl[i]), tuple(vl[i])).encode())
+            self.sense_pub[a].put(Sense(a, k, t, time.monotonic_ns(), tuple(zl[i]),
+                                        tuple(vl[i]), readings[i]).encode())
+
+    def _held(self) -> list[int]:
+        """The stamp of the command each agent gets, -2 for those given zero input."""
+        held = list(self.act.held_stamp)
+        for i in self.idle:
+            held[i] = -2
+        return held
 
     def _wait_lockstep(self, k: int) -> None:
         timeout = self.timing.step_timeout
@@ -282,7 +325,7 @@ class WorldNode:
 
     def _final_stats(self) -> None:
         sc = self.sc
-        self.traj.stats = {"lost": lost_counts(sc.latency, self.ids, sc.steps, sc.dt),
+        self.traj.stats = {"lost": sc.lost_counts(),
                            "wall_time": time.monotonic() - self.t_wall0,
                            "malformed_messages": self.malformed}
         if self.mode == "realtime":
@@ -317,5 +360,8 @@ def serve_run(node: WorldNode, report: Callable[[dict], None],
         done["min_distance"] = summary["min_distance"]
     node.publish_status("done", sc.steps, done)
     node.wait_for_agents_to_leave()
+    deliveries = node.deliveries()
+    if deliveries is not None:
+        summary["deliveries"] = deliveries
     report({"event": "done", "summary": summary})
     return 0, summary

@@ -24,6 +24,7 @@ from agent.errors import FormationError
 from agent.latency import CHANNELS, LatencyModel, LinkModel
 from agent.params import METHODS, SWITCHES, ControlParams
 from agent.saturation import KINDS
+from agent.sensing import MODES, Sensing
 from agent.spec import AgentStart, Edge, RunSpec
 
 Vec = tuple[float, float]
@@ -133,6 +134,7 @@ def _fraction(x: Any) -> float:
 
 
 _LAW = ControlParams()  # the control law's defaults, written once in agent/params.py
+_SENSOR = Sensing()  # the sensor's, in agent/sensing.py
 
 SECTIONS: dict[str, dict[str, Field]] = {
     "scenario": {
@@ -168,6 +170,14 @@ SECTIONS: dict[str, dict[str, Field]] = {
     },
     "metrics": {
         "convergence_tol": Field(_positive, 0.01, "max |ztilde| component for convergence [m]"),
+    },
+    "sensing": {
+        "mode": Field(_choice(MODES), _SENSOR.mode,
+                      "sensor: avoid what the world senses within range, beacons only along "
+                      "the graph; beacons: avoid from every agent's beacon"),
+        "range": Field(_positive, None, "[m] of the range sensor; defaults to controller.D"),
+        "noise": Field(_non_negative, _SENSOR.noise,
+                       "[m] half-width of the uniform measurement error per coordinate"),
     },
 }
 
@@ -348,11 +358,13 @@ def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
     ids = {a.id for a in agents}
     edges = _check_edges(data.get("edges", []), where, ids)
     latency = _check_latency(data.get("latency", {}), where, ids)
+    sensing = _sensing(sec["sensing"], c)
     name = s["name"] or default_name
     resolved = {
         "scenario": {**s, "name": name},
         "controller": dict(c),
         "metrics": dict(sec["metrics"]),
+        "sensing": {"mode": sensing.mode, "range": sensing.range, "noise": sensing.noise},
         "agents": [{"id": a.id, "position": list(a.position), "velocity": list(a.velocity)}
                    for a in agents],
         "edges": [{"from": e.src, "to": e.dst, "c": list(e.c)} for e in edges],
@@ -360,7 +372,7 @@ def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
     }
     scenario = Scenario(
         dt=s["dt"], duration=s["duration"], control=_control_params(s, c),
-        agents=agents, edges=edges, latency=latency,
+        agents=agents, edges=edges, latency=latency, sensing=sensing,
         name=name, path=where, description=s["description"], seed=s["seed"],
         agent_radius=s["agent_radius"], epsilon_setting=c["epsilon"],
         epsilon_margin=c["epsilon_margin"], convergence_tol=sec["metrics"]["convergence_tol"],
@@ -426,6 +438,10 @@ def _check_edges(edges_raw: Any, where: str, ids: set[int]) -> tuple[Edge, ...]:
         pairs.add((e["from"], e["to"]))
         edges.append(Edge(e["from"], e["to"], e["c"]))
     return tuple(edges)
+
+
+def _sensing(t: dict, c: dict) -> Sensing:
+    return Sensing(t["mode"], c["D"] if t["range"] is None else t["range"], t["noise"])
 
 
 def _control_params(s: dict, c: dict) -> ControlParams:
@@ -544,6 +560,11 @@ def _with_warnings(s: Scenario) -> Scenario:
             if dist <= p.D:
                 w.append(f"Assumption 3: agents {a.id} and {b.id} start {dist:.3g} m apart, "
                          f"within D = {p.D:g}")
+    sens = s.sensing
+    if sens.mode == "sensor" and sens.range < p.D:
+        w.append(f"sensing.range: the range sensor reaches {sens.range:g} m, less than "
+                 f"D = {p.D:g}: the avoidance does not see agents between {sens.range:g} m "
+                 "and D")
     if p.method == "rvf":
         t2 = bounds.theorem2(p.D, p.d, p.M1, p.M2, p.alpha)
         if p.epsilon <= t2:

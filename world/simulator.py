@@ -2,12 +2,14 @@
 
 It drives one ``AgentBrain`` per agent (the same class the agent process drives), routes the
 three kinds of messages through the latency model exactly as the distributed runtime does,
-and steps the world with ``world.step.Actuation``, as the world process does. A lockstep
+and steps the world with ``world.step.WorldStep``, as the world process does. A lockstep
 distributed run of the same scenario gives the same trajectory, bit for bit.
 
 One step k, in order (all of it at sim time k dt):
-1. the world sends each agent its state at step k (sense channel);
-2. each agent sends its beacon (peer channel) once its sense messages due at k are in;
+1. the world sends each agent its state at step k with, in sensor mode, the readings of its
+   range sensor (sense channel);
+2. each agent sends its beacon (peer channel: to every agent in beacons mode, along the
+   formation graph in sensor mode) once its sense messages due at k are in;
 3. each agent computes its command from what has been delivered by step k and sends it
    (actuate channel);
 4. the world applies, for each agent, the newest command delivered by step k (zero before
@@ -24,7 +26,8 @@ from agent.control import Command
 from agent.latency import WORLD
 from agent.protocol import BeaconMsg, CommandMsg, Keys, Sense, world_state
 from agent.spec import RunSpec
-from world.step import Actuation
+from world.sensing import Reading
+from world.step import WorldStep
 from world.trajectory import Trajectory
 
 Progress = Callable[[int, int], None]
@@ -38,18 +41,18 @@ def simulate(spec: RunSpec, progress: Progress | None = None, tap: Tap | None = 
     order."""
     wire = _Wire(tap, Keys(run), spec) if tap is not None else None
     traj = Trajectory.empty(spec.ids, spec.steps, spec.dt)
-    world = Actuation(spec, traj)
+    world = WorldStep(spec, traj)
     agents = _Agents(spec, wire)
     for k in range(spec.steps):
         zl, vl = world.z.tolist(), world.v.tolist()
-        agents.sense(k, zl, vl)  # 1.
+        agents.sense(k, zl, vl, world.readings(k, zl))  # 1.
         agents.beacons(k)  # 2.
         for i, b, cmd, active in agents.commands():  # 3.
             traj.record_command(k, i, cmd.gamma, cmd.beta, cmd.amax_active, active)
             world.command(b.id, k, cmd.u)
         world.advance(k)  # 4.
         if wire:
-            wire.state(k, zl, vl, traj.u[k].tolist())
+            wire.state(k, zl, vl, traj.u[k].tolist(), list(world.held_stamp))
         if progress is not None:
             progress(k + 1, spec.steps)
     if wire:
@@ -65,16 +68,17 @@ class _Agents:
         self.spec, self.wire = spec, wire
         index = {a: k for k, a in enumerate(spec.ids)}
         self.brains = [make_brain(spec, a) for a in spec.ids]
-        self.peer_index = [[index[j] for j in b.peers] for b in self.brains]
+        self.listeners = [[index[j] for j in spec.heard_by(a)] for a in spec.ids]
         # step -> messages delivered at that step, per channel
-        self.sense_q: dict[int, list[tuple[int, int, tuple, tuple]]] = defaultdict(list)
+        self.sense_q: dict[int, list[tuple[int, int, tuple, tuple, Reading]]] = \
+            defaultdict(list)
         self.peer_q: dict[int, list[tuple[int, Beacon]]] = defaultdict(list)
         self.lost = {"sense": 0, "peer": 0}  # what latency.lost_counts gives, counted live
         self.k = 0
 
-    def sense(self, k: int, zl: list, vl: list) -> None:
-        """The world sends each agent its state (Python floats: the agent process gets them
-        off the wire as such); what is due at k is delivered."""
+    def sense(self, k: int, zl: list, vl: list, readings: list[Reading]) -> None:
+        """The world sends each agent its state and readings (Python floats: the agent
+        process gets them off the wire as such); what is due at k is delivered."""
         self.k = k
         lat, dt = self.spec.latency, self.spec.dt
         for i, a in enumerate(self.spec.ids):
@@ -82,11 +86,11 @@ class _Agents:
             if due is None:
                 self.lost["sense"] += 1
             else:
-                self.sense_q[due].append((i, k, tuple(zl[i]), tuple(vl[i])))
+                self.sense_q[due].append((i, k, tuple(zl[i]), tuple(vl[i]), readings[i]))
         if self.wire:
-            self.wire.sense(k, zl, vl)
-        for i, stamp, zi, vi in self.sense_q.pop(k, ()):
-            self.brains[i].sense(stamp, zi, vi)
+            self.wire.sense(k, zl, vl, readings)
+        for i, stamp, zi, vi, seen in self.sense_q.pop(k, ()):
+            self.brains[i].sense(stamp, zi, vi, seen)
 
     def beacons(self, k: int) -> None:
         lat, dt, ids = self.spec.latency, self.spec.dt, self.spec.ids
@@ -94,7 +98,7 @@ class _Agents:
             beacon = b.beacon(k)
             if self.wire:
                 self.wire.beacon(beacon)
-            for j in self.peer_index[i]:
+            for j in self.listeners[i]:
                 due = lat.delivery("peer", b.id, ids[j], k, dt)
                 if due is None:
                     self.lost["peer"] += 1
@@ -119,19 +123,22 @@ class _Wire:
     def __init__(self, tap: Tap, keys: Keys, spec: RunSpec) -> None:
         self.tap, self.keys, self.spec = tap, keys, spec
 
-    def sense(self, k: int, zl: list, vl: list) -> None:
+    # sent_ns is the sender's clock in a real run; a simulated run has none and writes 0.
+
+    def sense(self, k: int, zl: list, vl: list, readings: list[Reading]) -> None:
         for i, a in enumerate(self.spec.ids):
-            self.tap(self.keys.sense(a),
-                     Sense(a, k, k * self.spec.dt, tuple(zl[i]), tuple(vl[i])).encode())
+            self.tap(self.keys.sense(a), Sense(a, k, k * self.spec.dt, 0, tuple(zl[i]),
+                                               tuple(vl[i]), readings[i]).encode())
 
     def beacon(self, b: Beacon) -> None:
-        self.tap(self.keys.beacon(b.sender),
-                 BeaconMsg(b.sender, b.step, b.sensed.stamp, b.sensed.z, b.sensed.v).encode())
+        self.tap(self.keys.beacon(b.sender), BeaconMsg(b.sender, b.step, b.sensed.stamp, 0,
+                                                       b.sensed.z, b.sensed.v).encode())
 
     def command(self, brain: AgentBrain, k: int, cmd: Command, active: tuple[int, ...]) -> None:
-        self.tap(self.keys.cmd(brain.id), CommandMsg(brain.id, k, cmd.u, cmd.gamma, cmd.beta,
-                                                     cmd.amax_active, active).encode())
+        self.tap(self.keys.cmd(brain.id), CommandMsg(
+            brain.id, k, 0, cmd.u, cmd.gamma, cmd.beta, cmd.amax_active, active,
+            brain.own.stamp).encode())
 
-    def state(self, k: int, zl: list, vl: list, ul: list) -> None:
+    def state(self, k: int, zl: list, vl: list, ul: list, held: list | None = None) -> None:
         self.tap(self.keys.state, world_state(k, k * self.spec.dt, self.spec.ids, zl, vl,
-                                              ul).encode())
+                                              ul, held).encode())

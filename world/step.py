@@ -1,7 +1,9 @@
 """The world's half of every step, one implementation for the reference simulator and the
 world process alike.
 
-Commands reach the world stamped with the step they were computed at; the actuate channel's
+At step k the world reads its range sensor for every agent (sensor mode; world/sensing.py)
+and sends each its state with the readings. Commands reach the world stamped with the step
+they were computed at; the actuate channel's
 latency (``agent.latency``) says at which step each is delivered, or that it is lost. At step
 k the world delivers what is due, holds for each agent the newest command delivered so far
 (by stamp; zero before the first), applies it over [k dt, (k+1) dt) with the exact
@@ -19,10 +21,11 @@ from agent.delivery import Inbox
 from agent.latency import WORLD
 from agent.spec import RunSpec
 from world import dynamics
+from world.sensing import RangeSensor, Reading
 from world.trajectory import Trajectory
 
 
-class Actuation:
+class WorldStep:
     def __init__(self, spec: RunSpec, traj: Trajectory) -> None:
         self.lat, self.dt = spec.latency, spec.dt
         self.index = traj.index
@@ -33,6 +36,12 @@ class Actuation:
         self.held_stamp = [-1] * spec.n
         self.inbox = Inbox()
         self.lost = 0  # commands the actuate channel lost
+        self.sensor = RangeSensor(spec)
+
+    def readings(self, k: int, zl: list) -> list[Reading]:
+        """What the range sensor reports to each agent at step k (``zl``: the state now, as
+        ``z.tolist()``); empty readings in beacons mode."""
+        return self.sensor.read(k, self.z, zl)
 
     def command(self, agent: int, stamp: int, u: tuple[float, float]) -> None:
         """Agent ``agent``'s command computed at step ``stamp`` has reached the world."""

@@ -12,6 +12,7 @@ from tools.commands import (
     record,
     replay,
     report,
+    ring,
     simulate,
     sweep,
     view,
@@ -21,5 +22,5 @@ from tools.commands import (
 COMMANDS: dict[str, ModuleType] = {
     "simulate": simulate, "launch": launch, "world": world, "record": record,
     "report": report, "agent": agent, "sweep": sweep, "replay": replay, "view": view,
-    "bound": bound,
+    "bound": bound, "ring": ring,
 }

@@ -1,0 +1,386 @@
+"""Every message of the protocol, each kind with its two forms: the bytes on the wire
+(``encode``/``decode``) and the JSON a log stores (``to_json``/``from_json``, ``SCHEMA``).
+
+``sent_ns`` is the sender's clock when it sent the message (CLOCK_MONOTONIC on one host; see
+docs/protocol.md): receivers measure real delays with it, nothing else depends on it.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from agent.protocol.base import (
+    BEACON,
+    BOOL,
+    COMMAND,
+    HELLO,
+    INT,
+    NUM,
+    REPORT,
+    SENSE,
+    STATE,
+    STATUS,
+    VEC,
+    ProtocolError,
+    array,
+    head,
+    items,
+    kind_of,
+    pack,
+    record,
+    schema,
+    unpack,
+    unvec,
+    vec,
+)
+
+Vec = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Sense:
+    """World -> agent i, at ``step`` (sim time ``t``): i's own state and, in sensor mode, the
+    agents its range sensor finds within range, as (id, measured position), by id."""
+
+    agent: int
+    step: int
+    t: float
+    sent_ns: int
+    z: Vec
+    v: Vec
+    sensed: tuple[tuple[int, Vec], ...] = ()
+
+    KIND: ClassVar[int] = SENSE
+    NAME: ClassVar[str] = "formation.Sense"
+    SCHEMA: ClassVar[dict] = schema(NAME, {
+        "agent": INT, "step": INT, "t": NUM, "sent_ns": INT, "position": VEC, "velocity": VEC,
+        "sensed": array(record({"id": INT, "position": VEC}))})
+    _HEAD: ClassVar[struct.Struct] = struct.Struct("<Iqdq4dH")
+    _ITEM: ClassVar[struct.Struct] = struct.Struct("<I2d")
+
+    def encode(self) -> bytes:
+        body = [self._HEAD.pack(self.agent, self.step, self.t, self.sent_ns, *self.z, *self.v,
+                                len(self.sensed))]
+        body += [self._ITEM.pack(j, *z) for j, z in self.sensed]
+        return pack(SENSE, b"".join(body))
+
+    @classmethod
+    def decode(cls, payload: bytes) -> Sense:
+        (a, k, t, sent, zx, zy, vx, vy, n), rest = head(cls._HEAD, unpack(payload, SENSE),
+                                                        "sense")
+        sensed = tuple((j, (x, y)) for j, x, y in items(cls._ITEM, rest, n, "sense"))
+        return cls(a, k, t, sent, (zx, zy), (vx, vy), sensed)
+
+    def to_json(self) -> dict:
+        return {"agent": self.agent, "step": self.step, "t": self.t, "sent_ns": self.sent_ns,
+                "position": vec(self.z), "velocity": vec(self.v),
+                "sensed": [{"id": j, "position": vec(z)} for j, z in self.sensed]}
+
+    @classmethod
+    def from_json(cls, d: dict) -> Sense:
+        return cls(d["agent"], d["step"], float(d["t"]), d["sent_ns"], unvec(d["position"]),
+                   unvec(d["velocity"]),
+                   tuple((s["id"], unvec(s["position"])) for s in d["sensed"]))
+
+
+@dataclass(frozen=True)
+class Hello:
+    """Agent -> the agents that hear it, before the run starts: "my messages reach you"."""
+
+    agent: int
+
+    KIND: ClassVar[int] = HELLO
+    NAME: ClassVar[str] = "formation.Hello"
+    SCHEMA: ClassVar[dict] = schema(NAME, {"agent": INT})
+    _S: ClassVar[struct.Struct] = struct.Struct("<I")
+
+    def encode(self) -> bytes:
+        return pack(HELLO, self._S.pack(self.agent))
+
+    @classmethod
+    def decode(cls, payload: bytes) -> Hello:
+        body = unpack(payload, HELLO)
+        if len(body) != cls._S.size:
+            raise ProtocolError(f"hello of {len(body)} bytes, expected {cls._S.size}")
+        return cls(*cls._S.unpack(body))
+
+    def to_json(self) -> dict:
+        return {"agent": self.agent}
+
+    @classmethod
+    def from_json(cls, d: dict) -> Hello:
+        return cls(d["agent"])
+
+
+@dataclass(frozen=True)
+class BeaconMsg:
+    """Agent -> the agents that hear it, at ``step``: its own state as it last sensed it, and
+    the stamp of that sensing (``sensed_step``; -1: the initial state)."""
+
+    agent: int
+    step: int
+    sensed_step: int
+    sent_ns: int
+    z: Vec
+    v: Vec
+
+    KIND: ClassVar[int] = BEACON
+    NAME: ClassVar[str] = "formation.Beacon"
+    SCHEMA: ClassVar[dict] = schema(NAME, {
+        "agent": INT, "step": INT, "sensed_step": INT, "sent_ns": INT, "position": VEC,
+        "velocity": VEC})
+    _S: ClassVar[struct.Struct] = struct.Struct("<Iqqq4d")
+
+    def encode(self) -> bytes:
+        return pack(BEACON, self._S.pack(self.agent, self.step, self.sensed_step,
+                                         self.sent_ns, *self.z, *self.v))
+
+    @classmethod
+    def decode(cls, payload: bytes) -> BeaconMsg:
+        body = unpack(payload, BEACON)
+        if len(body) != cls._S.size:
+            raise ProtocolError(f"beacon of {len(body)} bytes, expected {cls._S.size}")
+        a, k, s, sent, zx, zy, vx, vy = cls._S.unpack(body)
+        return cls(a, k, s, sent, (zx, zy), (vx, vy))
+
+    def to_json(self) -> dict:
+        return {"agent": self.agent, "step": self.step, "sensed_step": self.sensed_step,
+                "sent_ns": self.sent_ns, "position": vec(self.z), "velocity": vec(self.v)}
+
+    @classmethod
+    def from_json(cls, d: dict) -> BeaconMsg:
+        return cls(d["agent"], d["step"], d["sensed_step"], d["sent_ns"],
+                   unvec(d["position"]), unvec(d["velocity"]))
+
+
+@dataclass(frozen=True)
+class CommandMsg:
+    """Agent -> world, at ``step``: u_i and what went into it.
+
+    ``active`` lists the agents whose delta_ij was on, ``amax`` whether the a_max bound acted.
+    ``sense_stamp`` is the stamp of the own state (and readings) it used; in realtime,
+    ``heard`` lists (j, step) of every beacon it used, so a run's message fates can be
+    replayed exactly (empty in lockstep, where the latency model fixes them).
+    """
+
+    agent: int
+    step: int
+    sent_ns: int
+    u: Vec
+    gamma: Vec
+    beta: Vec
+    amax: bool
+    active: tuple[int, ...]
+    sense_stamp: int = -1
+    heard: tuple[tuple[int, int], ...] = ()
+
+    KIND: ClassVar[int] = COMMAND
+    NAME: ClassVar[str] = "formation.Command"
+    SCHEMA: ClassVar[dict] = schema(NAME, {
+        "agent": INT, "step": INT, "sent_ns": INT, "u": VEC, "gamma": VEC, "beta": VEC,
+        "amax": BOOL, "active": array(INT), "sense_stamp": INT,
+        "heard": array(record({"id": INT, "step": INT}))})
+    _HEAD: ClassVar[struct.Struct] = struct.Struct("<Iqq6dBqHH")
+    _HEARD: ClassVar[struct.Struct] = struct.Struct("<Iq")
+
+    def encode(self) -> bytes:
+        body = [self._HEAD.pack(self.agent, self.step, self.sent_ns, *self.u, *self.gamma,
+                                *self.beta, 1 if self.amax else 0, self.sense_stamp,
+                                len(self.active), len(self.heard)),
+                struct.pack(f"<{len(self.active)}I", *self.active)]
+        body += [self._HEARD.pack(j, s) for j, s in self.heard]
+        return pack(COMMAND, b"".join(body))
+
+    @classmethod
+    def decode(cls, payload: bytes) -> CommandMsg:
+        (a, k, sent, ux, uy, gx, gy, bx, by, amax, stamp, n, m), rest = head(
+            cls._HEAD, unpack(payload, COMMAND), "command")
+        if amax > 1 or len(rest) < 4 * n:
+            raise ProtocolError("command: malformed flag or list of active agents")
+        active = struct.unpack(f"<{n}I", rest[:4 * n])
+        heard = tuple(items(cls._HEARD, rest[4 * n:], m, "command"))
+        return cls(a, k, sent, (ux, uy), (gx, gy), (bx, by), bool(amax), active, stamp, heard)
+
+    def to_json(self) -> dict:
+        return {"agent": self.agent, "step": self.step, "sent_ns": self.sent_ns,
+                "u": vec(self.u), "gamma": vec(self.gamma), "beta": vec(self.beta),
+                "amax": self.amax, "active": list(self.active), "sense_stamp": self.sense_stamp,
+                "heard": [{"id": j, "step": s} for j, s in self.heard]}
+
+    @classmethod
+    def from_json(cls, d: dict) -> CommandMsg:
+        return cls(d["agent"], d["step"], d["sent_ns"], unvec(d["u"]), unvec(d["gamma"]),
+                   unvec(d["beta"]), bool(d["amax"]), tuple(d["active"]), d["sense_stamp"],
+                   tuple((h["id"], h["step"]) for h in d["heard"]))
+
+
+class _JsonMessage:
+    """A message whose body is its JSON form (rare messages: clarity over bytes)."""
+
+    KIND: ClassVar[int]
+    NAME: ClassVar[str]
+
+    def encode(self) -> bytes:
+        return pack(self.KIND, json.dumps(self.to_json()).encode())
+
+    @classmethod
+    def decode(cls, payload: bytes):
+        try:
+            return cls.from_json(json.loads(unpack(payload, cls.KIND).decode()))
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            if isinstance(exc, ProtocolError):
+                raise
+            raise ProtocolError(f"{cls.NAME}: {exc!r}") from exc
+
+
+@dataclass(frozen=True)
+class Status(_JsonMessage):
+    """World -> everyone: progress while running, then "done" or "error" (with a reason)."""
+
+    state: str  # "running", "done", "error"
+    step: int
+    info: dict[str, Any]
+
+    STATES: ClassVar[tuple[str, ...]] = ("running", "done", "error")
+    KIND: ClassVar[int] = STATUS
+    NAME: ClassVar[str] = "formation.Status"
+    # ``info`` holds what the state reports (docs/protocol.md): progress, the closest approach,
+    # or the error's reason; every key is optional.
+    SCHEMA: ClassVar[dict] = schema(NAME, {
+        "state": {"type": "string", "enum": list(STATES)}, "step": INT,
+        "info": {"type": "object", "properties": {
+            "step": INT, "steps": INT, "t": NUM, "rtf": NUM, "min_distance": NUM,
+            "missed_deadline": INT, "agents_ready": INT, "error": {"type": "string"}}}})
+
+    def to_json(self) -> dict:
+        return {"state": self.state, "step": self.step, "info": self.info}
+
+    @classmethod
+    def from_json(cls, d: dict) -> Status:
+        if d["state"] not in cls.STATES or not isinstance(d["step"], int):
+            raise ProtocolError("status: unknown state")
+        return cls(d["state"], d["step"], dict(d["info"]))
+
+
+@dataclass(frozen=True)
+class Report(_JsonMessage):
+    """Agent -> world, when its part is over: what it received, counted where it received it
+    (``beacons``: (sender, count) by sender), the steps it computed a command for, and what
+    it dropped as malformed; ``delays`` holds the real delays it measured (realtime)."""
+
+    agent: int
+    steps: int
+    senses: int
+    beacons: tuple[tuple[int, int], ...]
+    malformed: int
+    delays: tuple[dict[str, Any], ...] = ()
+
+    KIND: ClassVar[int] = REPORT
+    NAME: ClassVar[str] = "formation.Report"
+    SCHEMA: ClassVar[dict] = schema(NAME, {
+        "agent": INT, "steps": INT, "senses": INT,
+        "beacons": array(record({"from": INT, "count": INT})), "malformed": INT,
+        "delays": array({"type": "object", "properties": {
+            "channel": {"type": "string"}, "from": INT, "count": INT, "p50": NUM, "p95": NUM,
+            "p99": NUM, "max": NUM, "late": INT}})})
+
+    def to_json(self) -> dict:
+        return {"agent": self.agent, "steps": self.steps, "senses": self.senses,
+                "beacons": [{"from": j, "count": n} for j, n in self.beacons],
+                "malformed": self.malformed, "delays": list(self.delays)}
+
+    @classmethod
+    def from_json(cls, d: dict) -> Report:
+        return cls(d["agent"], d["steps"], d["senses"],
+                   tuple((b["from"], b["count"]) for b in d["beacons"]), d["malformed"],
+                   tuple(dict(x) for x in d["delays"]))
+
+
+@dataclass(frozen=True)
+class AgentState:
+    id: int
+    z: Vec
+    v: Vec
+    u: Vec  # the input the world applies over [t, t + dt)
+    held: int = -1  # stamp of the command that u is (-1: none yet; -2: zero, the agent left)
+
+
+@dataclass(frozen=True)
+class WorldState:
+    """World -> listeners, once per step: the true state of every agent at ``step`` and the
+    input applied from there. The last one (step = steps) has u = 0: nothing follows it."""
+
+    step: int
+    t: float
+    agents: tuple[AgentState, ...]
+
+    KIND: ClassVar[int] = STATE
+    NAME: ClassVar[str] = "formation.WorldState"
+    SCHEMA: ClassVar[dict] = schema(NAME, {
+        "step": INT, "t": NUM,
+        "agents": array(record({"id": INT, "position": VEC, "velocity": VEC, "u": VEC,
+                                "held": INT}))})
+    _HEAD: ClassVar[struct.Struct] = struct.Struct("<qdH")
+    _A: ClassVar[struct.Struct] = struct.Struct("<I6dq")
+
+    def encode(self) -> bytes:
+        parts = [self._HEAD.pack(self.step, self.t, len(self.agents))]
+        parts += [self._A.pack(a.id, *a.z, *a.v, *a.u, a.held) for a in self.agents]
+        return pack(STATE, b"".join(parts))
+
+    @classmethod
+    def decode(cls, payload: bytes) -> WorldState:
+        (step, t, n), rest = head(cls._HEAD, unpack(payload, STATE), "state")
+        agents = tuple(AgentState(a, (zx, zy), (vx, vy), (ux, uy), h)
+                       for a, zx, zy, vx, vy, ux, uy, h in items(cls._A, rest, n, "state"))
+        return cls(step, t, agents)
+
+    def to_json(self) -> dict:
+        return {"step": self.step, "t": self.t,
+                "agents": [{"id": a.id, "position": vec(a.z), "velocity": vec(a.v),
+                            "u": vec(a.u), "held": a.held} for a in self.agents]}
+
+    @classmethod
+    def from_json(cls, d: dict) -> WorldState:
+        return cls(d["step"], float(d["t"]), tuple(
+            AgentState(a["id"], unvec(a["position"]), unvec(a["velocity"]), unvec(a["u"]),
+                       a["held"]) for a in d["agents"]))
+
+
+def world_state(step: int, t: float, ids, z, v, u, held=None) -> WorldState:
+    """A WorldState from per-agent lists of [x, y] (as ``ndarray.tolist()`` gives them) and,
+    optionally, the stamps of the commands held."""
+    held = held if held is not None else [-1] * len(ids)
+    return WorldState(step, t, tuple(AgentState(a, tuple(z[i]), tuple(v[i]), tuple(u[i]),
+                                                held[i]) for i, a in enumerate(ids)))
+
+
+Message = Sense | Hello | BeaconMsg | CommandMsg | Status | Report | WorldState
+MESSAGES: tuple[type, ...] = (Sense, Hello, BeaconMsg, CommandMsg, Status, Report, WorldState)
+_BY_KIND = {cls.KIND: cls for cls in MESSAGES}
+_BY_NAME = {cls.NAME: cls for cls in MESSAGES}
+SCHEMAS: dict[str, dict] = {cls.NAME: cls.SCHEMA for cls in MESSAGES}
+
+
+def decode(payload: bytes) -> Message:
+    """Any wire payload as its message; ProtocolError if it is not one."""
+    cls = _BY_KIND.get(kind_of(payload))
+    if cls is None:
+        raise ProtocolError(f"unknown message kind {payload[3]}")
+    return cls.decode(payload)
+
+
+def from_json(name: str, d: dict) -> Message:
+    """The message of schema ``name`` from its JSON form (the inverse of ``to_json``)."""
+    cls = _BY_NAME.get(name)
+    if cls is None:
+        raise ProtocolError(f"no wire message for schema {name}")
+    try:
+        return cls.from_json(d)
+    except (KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, ProtocolError):
+            raise
+        raise ProtocolError(f"{name}: {exc!r} in its JSON form") from exc
