@@ -179,7 +179,8 @@ def test_a_whole_run_of_real_loops_in_one_process_equals_the_reference(config, o
     world_loop = Loop(world.run)
     buses = [net.bus(f"agent {a}") for a in sc.ids]
     agents = [Loop(AgentNode(bus, KEYS, a, sc.run_spec(), "lockstep", print,
-                             Timing(hello_period=0.01)).run) for a, bus in zip(sc.ids, buses)]
+                             Timing(hello_period=0.01)).run)
+              for a, bus in zip(sc.ids, buses, strict=True)]
     traj = world_loop.join(60)
     world.publish_status("done", sc.steps, {})
     assert [a.join() for a in agents] == [0] * sc.n
