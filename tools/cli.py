@@ -140,6 +140,13 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", metavar="DIR", help="write the paper-style figures here")
     rep.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
+    rcv = sub.add_parser("recover", help="rewrite a log that is not whole (recorder killed, "
+                         "file cut or damaged) as a complete, indexed MCAP of all it holds")
+    rcv.add_argument("log", help="the MCAP log to read")
+    rcv.add_argument("--out", required=True, metavar="FIXED.mcap", help="the log to write")
+    rcv.add_argument("--overwrite", action="store_true", help="replace a file already at --out")
+    rcv.add_argument("--json", action="store_true", help="print what was done as one JSON object")
+
     age = sub.add_parser("agent", help="run one agent process of a distributed run")
     age.add_argument("--run", required=True, help="the run id the world was started with")
     age.add_argument("--id", type=_agent_id, required=True, help="this agent's id")
@@ -246,6 +253,10 @@ def format_summary(s: dict[str, Any]) -> str:
     """The readable summary of a run."""
     lines = [f"{s['scenario']}: method {s['method']}, {s['agents']} agents, {s['steps']} steps "
              f"of {s['dt']:g} s ({s['duration']:g} s), epsilon {s['epsilon']:.4g}"]
+    part = (s.get("log") or {}).get("partial")
+    if part:
+        lines.append(f"  partial log: {part['steps']} of {part['of']} steps; what follows covers "
+                     "those only")
     if s["min_distance"] is not None:
         a, b = s["min_distance_pair"]
         lines.append(f"  min distance      {s['min_distance']:.4f} m, agents {a}-{b} at "
@@ -585,7 +596,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     summary = metrics.summarize(traj, log.scenario)
     summary["log"] = {"path": str(log.path), "mode": log.meta.get("mode"),
                       "run": log.meta.get("run"), "software_version":
-                      log.meta.get("software_version")}
+                      log.meta.get("software_version"), **logread.summary_fields(log)}
+    for w in logread.warnings(log):
+        print(f"formation: warning: {w}", file=sys.stderr)
     if args.out:
         from tools import plots
 
@@ -622,6 +635,17 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_recover(args: argparse.Namespace) -> int:
+    from tools import logrecover
+
+    try:
+        print(logrecover.recover_command(args.log, args.out, overwrite=args.overwrite,
+                                         as_json=args.json))
+    except logrecover.LogError as exc:
+        raise UsageError(str(exc)) from None
+    return 0
+
+
 def cmd_view(args: argparse.Namespace) -> int:
     from agent.bus import BusError
     from tools.view import ViewError, run_view
@@ -643,7 +667,7 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 COMMANDS = {"simulate": cmd_simulate, "bound": cmd_bound, "launch": cmd_launch,
             "world": cmd_world, "agent": cmd_agent, "record": cmd_record, "report": cmd_report,
-            "sweep": cmd_sweep, "replay": cmd_replay, "view": cmd_view}
+            "sweep": cmd_sweep, "replay": cmd_replay, "view": cmd_view, "recover": cmd_recover}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,25 +1,25 @@
-"""Reading a run back from its MCAP log alone: scenario, metadata, trajectory, wire messages."""
+"""Reading a run back from its MCAP log alone: scenario, metadata, trajectory, wire messages.
+
+Every read goes through tools/logrecover.py, so a log that is not whole (a recorder killed
+outright, a file cut or damaged) gives what it holds: its complete chunks, and a trajectory
+cut to the steps it has without a gap (``Log.partial``).
+"""
 
 from __future__ import annotations
 
 import json
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
 
-from tools import log_schema
+from tools import log_schema, logrecover
+from tools.logrecover import LogError
 from tools.recorder import META_NAME, UNDECODED_PREFIX
 from world.latency import lost_counts
 from world.scenario import Scenario, ScenarioError, from_dict
 from world.trajectory import Trajectory
-
-
-class LogError(ValueError):
-    """A file that is not a readable formation-lab log; str() is one line."""
 
 
 @dataclass
@@ -27,44 +27,55 @@ class Log:
     path: Path
     meta: dict[str, str]
     scenario: Scenario
-
-
-def _reader(f, path: Path):
-    try:
-        return make_reader(f)
-    except (McapError, ValueError, OSError) as exc:
-        raise LogError(f"{path}: not an MCAP file ({exc})") from None
+    recovery: logrecover.Recovery | None = None  # what the file holds (logrecover.scan)
+    partial: dict | None = None  # {"steps": K, "of": M}: the log has the first K steps only
+    steps_read: bool = field(default=False, repr=False)  # partial is known
 
 
 def open_log(path: str | Path) -> Log:
     path = Path(path)
-    try:
-        f = open(path, "rb")  # noqa: SIM115
-    except OSError as exc:
-        raise LogError(f"{path}: cannot open: {exc.strerror}") from None
-    with f:
-        try:
-            meta = None
-            for m in _reader(f, path).iter_metadata():
-                if m.name == META_NAME:
-                    meta = dict(m.metadata)
-        except (McapError, ValueError, OSError) as exc:
-            raise LogError(f"{path}: unreadable MCAP: {exc}") from None
-    if meta is None:
+    rec = logrecover.scan(path)
+    meta = rec.meta(META_NAME)
+    if meta is None and rec.complete:
         raise LogError(f"{path}: no '{META_NAME}' metadata: not a log written by formation-lab")
+    if meta is None:
+        raise LogError(f"{path}: no readable '{META_NAME}' metadata, so not usable as a "
+                       f"formation-lab log; the file is {rec.describe()}")
     try:
         sc = from_dict(json.loads(meta["scenario"]), where=f"{path} (metadata)")
     except (ScenarioError, KeyError, ValueError) as exc:
         raise LogError(f"{path}: the scenario in its metadata is unusable: {exc}") from None
-    return Log(path, meta, sc)
+    return Log(path, meta, sc, rec)
 
 
-def wire_messages(path: str | Path) -> Iterator[tuple[str, bytes, int]]:
+def warnings(log: Log) -> list[str]:
+    """One line each on what the log lacks (nothing for a whole log)."""
+    return logrecover.warnings(log.recovery, partial(log))
+
+
+def summary_fields(log: Log) -> dict:
+    """What a summary's ``log`` says of the file: ``partial``, ``complete``, ``recovery``."""
+    return logrecover.fields(log.recovery, partial(log))
+
+
+def partial(log: Log) -> dict | None:
+    """{"steps": K, "of": M} when the log holds the run's first K steps of M, without a gap,
+    and not the rest (None when it holds them all)."""
+    if not log.steps_read:
+        seen = logrecover.state_steps(log.recovery)
+        k = logrecover.contiguous(i in seen for i in range(log.scenario.steps + 1))
+        if k < log.scenario.steps:
+            log.partial = {"steps": max(k, 0), "of": log.scenario.steps}
+        log.steps_read = True
+    return log.partial
+
+
+def wire_messages(log: Log | str | Path) -> Iterator[tuple[str, bytes, int]]:
     """(key, payload, log_time ns) of every logged wire message, in log-time order, as the
     bytes that were on the wire (raw ones included)."""
-    path = Path(path)
-    with open(path, "rb") as f:
-        for schema, channel, message in _reader(f, path).iter_messages(log_time_order=True):
+    rec = log.recovery if isinstance(log, Log) else logrecover.scan(log)
+    with rec.reading() as reading:
+        for schema, channel, message in reading.iter_messages(log_time_order=True):
             topic = channel.topic
             if topic.startswith(UNDECODED_PREFIX):
                 yield topic[len(UNDECODED_PREFIX):], message.data, message.log_time
@@ -78,28 +89,29 @@ def trajectory(log: Log) -> Trajectory:
     sc = log.scenario
     ids, steps = sc.ids, sc.steps
     index = {a: k for k, a in enumerate(ids)}
-    traj = Trajectory.empty(ids, steps, sc.dt)
-    seen = np.zeros(steps + 1, dtype=bool)
-    with open(log.path, "rb") as f:
-        for schema, _channel, message in _reader(f, log.path).iter_messages():
+    rows = logrecover.rows(log.recovery, steps)  # not more than its states: the metadata may lie
+    traj = Trajectory.empty(ids, rows, sc.dt)
+    seen = np.zeros(rows + 1, dtype=bool)
+    with log.recovery.reading() as reading, logrecover.misfits(log.path):
+        for schema, _channel, message in reading.iter_messages():
             if schema is None:
                 continue
             if schema.name == "formation.WorldState":
                 d = json.loads(message.data)
                 k = d["step"]
-                if not 0 <= k <= steps:
+                if not 0 <= k <= rows:
                     continue
                 seen[k] = True
                 for a in d["agents"]:
                     i = index[a["id"]]
                     traj.z[k, i] = (a["position"]["x"], a["position"]["y"])
                     traj.v[k, i] = (a["velocity"]["x"], a["velocity"]["y"])
-                    if k < steps:
+                    if k < rows:
                         traj.u[k, i] = (a["u"]["x"], a["u"]["y"])
             elif schema.name == "formation.Command":
                 d = json.loads(message.data)
                 k, i = d["step"], index.get(d["agent"])
-                if i is None or not 0 <= k < steps:
+                if i is None or not 0 <= k < rows:
                     continue
                 traj.gamma[k, i] = (d["gamma"]["x"], d["gamma"]["y"])
                 traj.beta[k, i] = (d["beta"]["x"], d["beta"]["y"])
@@ -109,10 +121,11 @@ def trajectory(log: Log) -> Trajectory:
                     if j in index:
                         row[index[j]] = True
                 traj.active[k, i] = row
-    missing = np.flatnonzero(~seen)
-    if missing.size:
-        raise LogError(f"{log.path}: the world's state is missing for {missing.size} of "
-                       f"{steps + 1} steps (first: step {missing[0]}); the run did not finish "
-                       "or the log was cut")
-    traj.stats = {"lost": lost_counts(sc.latency, ids, steps, sc.dt)}
-    return traj
+    k = logrecover.contiguous(seen)  # the trajectory ends before the first state missing
+    if k < 1:
+        raise LogError(f"{log.path}: not one whole step of the run could be read (the world's "
+                       f"state of step {k + 1} is missing); the file is "
+                       f"{log.recovery.describe()}")
+    traj.stats = {"lost": lost_counts(sc.latency, ids, k, sc.dt)}
+    log.partial, log.steps_read = ({"steps": k, "of": steps} if k < steps else None), True
+    return logrecover.truncate(traj, k) if k < steps else traj

@@ -27,6 +27,7 @@ from mcap.exceptions import McapError
 from agent.bus import open_session, undeclare_all
 from agent.protocol import Keys, ProtocolError, encode_params
 from tools import logread
+from tools.recorder import UNDECODED_PREFIX
 
 WAIT_SUBSCRIBER = 30.0  # [s] --wait-subscriber gives up after this long
 
@@ -51,7 +52,7 @@ class Replay:
         self.publishers: dict[str, zenoh.Publisher] = {}
         self.declared: list = []
         self.published = 0
-        self.end_time = _end_time(self.path)
+        self.end_time = self.log.recovery.end_time
         self.params = encode_params(json.loads(self.log.meta["scenario"]),
                                     {"mode": self.log.meta.get("mode", "?"), "replay": True,
                                      "log": str(self.path)})
@@ -94,7 +95,7 @@ class Replay:
 
     def _messages(self):
         try:
-            yield from logread.wire_messages(self.path)
+            yield from logread.wire_messages(self.log)
         except (McapError, ValueError, KeyError, TypeError, OSError, ProtocolError) as exc:
             raise logread.LogError(f"{self.path}: unreadable MCAP: {exc}") from None
 
@@ -126,20 +127,6 @@ class Replay:
         return count
 
 
-def _end_time(path: Path) -> float | None:
-    """The log's last log time in seconds, from its summary (None without one)."""
-    from mcap.reader import make_reader
-
-    try:
-        with open(path, "rb") as f:
-            summary = make_reader(f).get_summary()
-    except (McapError, ValueError, OSError):
-        return None
-    if summary is None or summary.statistics is None:
-        return None
-    return summary.statistics.message_end_time / 1e9
-
-
 def terminal_progress() -> Callable[[float, float | None, int], None] | None:
     """A progress line on stderr when it is a terminal, else None."""
     if not sys.stderr.isatty():
@@ -156,7 +143,12 @@ def terminal_progress() -> Callable[[float, float | None, int], None] | None:
 def run_replay(path: str | Path, conf: zenoh.Config, *, speed: float = 1.0, loop: bool = False,
                wait_subscriber: bool = False, where: str = "") -> dict:
     """Replay a log; returns counts. LogError for a bad log, ReplayError, BusError."""
-    logread.open_log(path)  # a bad file is reported before any session is opened
+    log = logread.open_log(path)  # a bad file is reported before any session is opened
+    if not log.recovery.topic_count(("formation/", UNDECODED_PREFIX)):
+        raise logread.LogError(f"{path}: not one wire message could be read; the file is "
+                               f"{log.recovery.describe()}")
+    for w in logread.warnings(log):
+        print(f"formation: warning: {w}", file=sys.stderr, flush=True)
     progress = terminal_progress()
     session = open_session(conf)
     replay = None
