@@ -167,8 +167,9 @@ def test_simulate_record_writes_the_same_channels(tmp_path, ten_launch):
     live_run = ten_launch["summary"]["run"]
     _, live_messages, _, _ = read_all(ten_launch["mcap"])
     live_topics = {ch.topic.replace(live_run, "RUN") for _, ch, _ in live_messages}
-    # the simulator has no hellos and no status; every other channel is the same
-    assert sim_topics == {t for t in live_topics if "/hello/" not in t and "/status" not in t}
+    # the simulator has no hellos, status or reports; every other channel is the same
+    assert sim_topics == {t for t in live_topics
+                          if not any(k in t for k in ("/hello/", "/status", "/report/"))}
     report = json.loads(run_formation("report", path, "--json").stdout)
     assert report["min_distance"] == json.loads(r.stdout)["min_distance"]
     assert meta["formation-lab"]["mode"] == "simulate"

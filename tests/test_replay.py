@@ -84,33 +84,41 @@ def _xy(d):
 
 def _encode(schema: str, d: dict) -> bytes:
     """A wire payload from a logged JSON message, with docs/protocol.md's formats alone."""
+    v = 2  # the protocol version docs/protocol.md documents
     if schema == "formation.Sense":
-        return _HEAD.pack(b"FL", 1, 1) + struct.pack(
-            "<Iqd4d", d["agent"], d["step"], d["t"], *_xy(d["position"]), *_xy(d["velocity"]))
+        body = struct.pack("<Iqdq4dH", d["agent"], d["step"], d["t"], d["sent_ns"],
+                           *_xy(d["position"]), *_xy(d["velocity"]), len(d["sensed"]))
+        for r in d["sensed"]:
+            body += struct.pack("<I2d", r["id"], *_xy(r["position"]))
+        return _HEAD.pack(b"FL", v, 1) + body
     if schema == "formation.Hello":
-        return _HEAD.pack(b"FL", 1, 2) + struct.pack("<I", d["agent"])
+        return _HEAD.pack(b"FL", v, 2) + struct.pack("<I", d["agent"])
     if schema == "formation.Beacon":
-        return _HEAD.pack(b"FL", 1, 3) + struct.pack(
-            "<Iqq4d", d["agent"], d["step"], d["sensed_step"], *_xy(d["position"]),
-            *_xy(d["velocity"]))
+        return _HEAD.pack(b"FL", v, 3) + struct.pack(
+            "<Iqqq4d", d["agent"], d["step"], d["sensed_step"], d["sent_ns"],
+            *_xy(d["position"]), *_xy(d["velocity"]))
     if schema == "formation.Command":
-        n = len(d["active"])
-        return _HEAD.pack(b"FL", 1, 4) + struct.pack(
-            "<Iq6dBH", d["agent"], d["step"], *_xy(d["u"]), *_xy(d["gamma"]), *_xy(d["beta"]),
-            1 if d["amax"] else 0, n) + struct.pack(f"<{n}I", *d["active"])
+        n, m = len(d["active"]), len(d["heard"])
+        body = struct.pack("<Iqq6dBqHH", d["agent"], d["step"], d["sent_ns"], *_xy(d["u"]),
+                           *_xy(d["gamma"]), *_xy(d["beta"]), 1 if d["amax"] else 0,
+                           d["sense_stamp"], n, m) + struct.pack(f"<{n}I", *d["active"])
+        for h in d["heard"]:
+            body += struct.pack("<Iq", h["id"], h["step"])
+        return _HEAD.pack(b"FL", v, 4) + body
     if schema == "formation.WorldState":
         body = struct.pack("<qdH", d["step"], d["t"], len(d["agents"]))
         for a in d["agents"]:
-            body += struct.pack("<I6d", a["id"], *_xy(a["position"]), *_xy(a["velocity"]),
-                                *_xy(a["u"]))
-        return _HEAD.pack(b"FL", 1, 6) + body
+            body += struct.pack("<I6dq", a["id"], *_xy(a["position"]), *_xy(a["velocity"]),
+                                *_xy(a["u"]), a["held"])
+        return _HEAD.pack(b"FL", v, 6) + body
     raise AssertionError(f"unexpected schema {schema}")
 
 
 def norm(key: str, payload: bytes):
-    """STATUS is JSON text after the header: compared as JSON; everything else as bytes."""
-    if payload[:2] == b"FL" and len(payload) > 3 and payload[3] == 5:
-        return key, ("status", json.loads(payload[4:]))
+    """STATUS and REPORT are JSON text after the header: compared as JSON; everything else as
+    bytes."""
+    if payload[:2] == b"FL" and len(payload) > 3 and payload[3] in (5, 7):
+        return key, ("json", json.loads(payload[4:]))
     return key, payload
 
 
@@ -123,8 +131,8 @@ def independent_wire(path) -> list:
                 out.append((ch.topic[len("_undecoded/"):], m.data))
             elif ch.topic.startswith("formation/"):
                 d = json.loads(m.data)
-                if schema.name == "formation.Status":
-                    out.append((ch.topic, ("status", d)))
+                if schema.name in ("formation.Status", "formation.Report"):
+                    out.append((ch.topic, ("json", d)))
                 else:
                     out.append((ch.topic, _encode(schema.name, d)))
     return out

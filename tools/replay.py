@@ -29,6 +29,7 @@ from agent.errors import FormationError
 from agent.protocol import Keys, ProtocolError, encode_params
 from agent.zenoh_bus import ZenohBus
 from tools import logread
+from tools.recorder import UNDECODED_PREFIX
 
 WAIT_SUBSCRIBER = 30.0  # [s] --wait-subscriber gives up after this long
 
@@ -52,7 +53,7 @@ class Replay:
         self.progress = progress
         self.publishers: dict[str, Publisher] = {}
         self.published = 0
-        self.end_time = _end_time(self.path)
+        self.end_time = self.log.recovery.end_time
         self.params = encode_params(self.log.scenario.run_spec(),
                                     json.loads(self.log.meta["scenario"]),
                                     {"mode": self.log.meta.get("mode", "?"), "replay": True,
@@ -89,7 +90,7 @@ class Replay:
 
     def _messages(self):
         try:
-            yield from logread.wire_messages(self.path)
+            yield from logread.wire_messages(self.log)
         except (McapError, ValueError, KeyError, TypeError, OSError, ProtocolError) as exc:
             raise logread.LogError(f"{self.path}: unreadable MCAP: {exc}") from None
 
@@ -121,26 +122,17 @@ class Replay:
         return count
 
 
-def _end_time(path: Path) -> float | None:
-    """The log's last log time in seconds, from its summary (None without one)."""
-    from mcap.reader import make_reader
-
-    try:
-        with open(path, "rb") as f:
-            summary = make_reader(f).get_summary()
-    except (McapError, ValueError, OSError):
-        return None
-    if summary is None or summary.statistics is None:
-        return None
-    return summary.statistics.message_end_time / 1e9
-
-
 def run_replay(path: str | Path, conf: zenoh.Config, *, speed: float = 1.0, loop: bool = False,
                wait_subscriber: bool = False, where: str = "") -> dict:
     """Replay a log; returns counts. LogError for a bad log, ReplayError, BusError."""
     from tools.progress import bar
 
-    logread.open_log(path)  # a bad file is reported before any session is opened
+    log = logread.open_log(path)  # a bad file is reported before any session is opened
+    if not log.recovery.topic_count(("formation/", UNDECODED_PREFIX)):
+        raise logread.LogError(f"{path}: not one wire message could be read; the file is "
+                               f"{log.recovery.describe()}")
+    for w in logread.warnings(log):
+        print(f"formation: warning: {w}", file=sys.stderr, flush=True)
     bus = ZenohBus.open(conf)
     try:
         replay = Replay(path, bus, speed=speed)

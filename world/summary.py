@@ -14,6 +14,10 @@ def format_summary(s: dict[str, Any]) -> str:
 def _outcome(s: dict[str, Any]) -> list[str]:
     lines = [f"{s['scenario']}: method {s['method']}, {s['agents']} agents, {s['steps']} steps "
              f"of {s['dt']:g} s ({s['duration']:g} s), epsilon {s['epsilon']:.4g}"]
+    part = (s.get("log") or {}).get("partial")
+    if part:
+        lines.append(f"  partial log: {part['steps']} of {part['of']} steps; what follows covers "
+                     "those only")
     if s["min_distance"] is not None:
         a, b = s["min_distance_pair"]
         lines.append(f"  min distance      {s['min_distance']:.4f} m, agents {a}-{b} at "

@@ -10,6 +10,7 @@ from tools.commands import (
     bound,
     launch,
     record,
+    recover,
     replay,
     report,
     ring,
@@ -22,5 +23,5 @@ from tools.commands import (
 COMMANDS: dict[str, ModuleType] = {
     "simulate": simulate, "launch": launch, "world": world, "record": record,
     "report": report, "agent": agent, "sweep": sweep, "replay": replay, "view": view,
-    "bound": bound, "ring": ring,
+    "recover": recover, "bound": bound, "ring": ring,
 }

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from agent.options import UsageError, add_json_flag
 
@@ -30,7 +31,9 @@ def run(args: argparse.Namespace) -> int:
     summary = metrics.summarize(traj, log.scenario)
     summary["log"] = {"path": str(log.path), "mode": log.meta.get("mode"),
                       "run": log.meta.get("run"), "software_version":
-                      log.meta.get("software_version")}
+                      log.meta.get("software_version"), **logread.summary_fields(log)}
+    for w in logread.warnings(log):
+        print(f"formation: warning: {w}", file=sys.stderr)
     if args.out:
         summary["plots"] = write_plots(traj, log.scenario, args.out, "--out")
     print(json.dumps(summary) if args.json else format_summary(summary))
