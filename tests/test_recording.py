@@ -64,14 +64,20 @@ def test_one_message_per_agent_per_step_on_each_channel(ten_log):
     assert launch["summary"]["log"]["messages"] == len(messages)
 
 
-def test_log_time_is_sim_time(ten_log):
-    launch, _, messages, _, _ = ten_log
+def test_log_time_is_the_runs_clock(ten_log):
+    """log_time = the world's wall-clock start (whole seconds, in the metadata) + sim time."""
+    launch, _, messages, meta, _ = ten_log
     run = launch["summary"]["run"]
+    origin = int(meta["formation-lab"]["time_origin_ns"])
+    assert origin % 10**9 == 0
     for _, ch, m in messages:
         if ch.topic.startswith(f"formation/{run}/sense/"):
             d = json.loads(m.data)
-            assert m.log_time == round(d["t"] * 1e9) == round(d["step"] * 0.01 * 1e9)
+            assert m.log_time - origin == round(d["t"] * 1e9) == round(d["step"] * 0.01 * 1e9)
             assert m.publish_time > 1_600_000_000 * 10**9  # wall clock of reception
+            # the origin is the run's start: before its first message arrived, not long before
+            if d["step"] == 0:
+                assert 0 <= m.publish_time - origin < 120 * 10**9
 
 
 def test_json_channels_match_their_own_schema(ten_log):
@@ -228,7 +234,7 @@ def test_sigkill_of_the_recorder_keeps_all_but_the_last_chunk(tmp_path):
             pass
     states = [t for topic, t in got if topic.endswith("/state")]
     assert states, "no complete chunk was readable"
-    assert max(states) / 1e9 >= reached * 0.01 - 2.0
+    assert (max(states) - min(states)) / 1e9 >= reached * 0.01 - 2.0  # step 0 is in
 
 
 def test_undecodable_messages_are_written_raw_and_counted(tmp_path):

@@ -20,6 +20,7 @@ import time
 import websockets
 
 from agent.bus import free_port, loopback
+from tools import logread
 from tools.log_schema import SCHEMAS
 
 from . import procs
@@ -101,9 +102,11 @@ def test_view_of_a_replay_advertises_the_run(sim_log):
     cmd = ch[f"formation/{RUN}/cmd/1"]
     assert cmd["schemaName"] == "formation.Command"
     assert json.loads(cmd["schema"]) == SCHEMAS["formation.Command"]
+    origin = logread.time_origin_ns(logread.open_log(sim_log).meta)
+    assert origin > 1_600_000_000 * 10**9
     for sub_id, log_time, d in got["diagnostics"]:
         assert sub_id == 7
-        assert log_time == round(d["t"] * 1e9)  # log time is sim time
+        assert log_time == origin + round(d["t"] * 1e9)  # the replayed log's clock
         assert d["min_distance"] > 0 and d["step"] == round(d["t"] / 0.01)
     # Ctrl-C is how a viewer ends: exit 0, no traceback, the replay's params were used
     assert view.returncode == 0, view_err
@@ -150,11 +153,12 @@ def test_viewer_follows_restarts_and_switches_runs(sim_log, monkeypatch):
     from tools import logread, view
 
     scenario = json.loads(logread.open_log(sim_log).meta["scenario"])
+    origin = 1_700_000_000 * 10**9  # the run's clock, as its params give it
     asked = []
 
     def fake_fetch(session, keys, wait):
         asked.append(keys.run)
-        return scenario, {"mode": "simulate", "replay": True}
+        return scenario, {"mode": "simulate", "replay": True, "time_origin_ns": origin}
 
     monkeypatch.setattr(view, "fetch_params", fake_fetch)
     server = FakeServer()
@@ -167,7 +171,8 @@ def test_viewer_follows_restarts_and_switches_runs(sim_log, monkeypatch):
     topics = set(v.sink.channels)
     assert {"/scene", "/diagnostics", f"formation/{RUN}/cmd/1"} <= topics
     assert v.tr.counts["/diagnostics"] == 300  # the last state waits for a next one
-    assert server.times == sorted(server.times) and server.times[-1] <= round(3.0 * 1e9)
+    assert server.times == sorted(server.times)
+    assert origin <= server.times[0] and server.times[-1] <= origin + round(3.0 * 1e9)
 
     for k, p in wire[:50]:  # --loop: the log again from the start
         v.handle(k, p, 0)

@@ -22,10 +22,16 @@ from agent.protocol import (
     Status,
     WorldState,
 )
+from tools import diagnostics
 
 _VEC = {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}},
         "required": ["x", "y"], "additionalProperties": False}
 _INT = {"type": "integer"}
+# What a world puts in a status' info (docs/protocol.md); a field with no value is left out,
+# and a key not listed here is allowed (Foxglove's schema parser needs an object's properties).
+_STATUS_INFO = {"type": "object", "properties": {
+    "step": _INT, "steps": _INT, "t": {"type": "number"}, "rtf": {"type": "number"},
+    "min_distance": {"type": "number"}, "missed_deadline": _INT, "error": {"type": "string"}}}
 
 
 def _schema(title: str, props: dict[str, Any]) -> dict:
@@ -45,22 +51,15 @@ SCHEMAS: dict[str, dict] = {
         "agent": _INT, "step": _INT, "u": _VEC, "gamma": _VEC, "beta": _VEC,
         "amax": {"type": "boolean"}, "active": {"type": "array", "items": _INT}}),
     "formation.Status": _schema("formation.Status", {
-        "state": {"enum": list(Status.STATES)}, "step": _INT, "info": {"type": "object"}}),
+        "state": {"type": "string", "enum": list(Status.STATES)}, "step": _INT,
+        "info": _STATUS_INFO}),
     "formation.WorldState": _schema("formation.WorldState", {
         "step": _INT, "t": {"type": "number"},
         "agents": {"type": "array", "items": {
             "type": "object",
             "properties": {"id": _INT, "position": _VEC, "velocity": _VEC, "u": _VEC},
             "required": ["id", "position", "velocity", "u"], "additionalProperties": False}}}),
-    "formation.Diagnostics": _schema("formation.Diagnostics", {
-        "step": _INT, "t": {"type": "number"},
-        "min_distance": {"type": ["number", "null"]},
-        "min_distance_pair": {"type": ["array", "null"], "items": _INT},
-        "formation_error": {"type": "number"},
-        "active_pairs": {"type": "array", "items": {"type": "array", "items": _INT}},
-        "n_active_pairs": _INT,
-        "amax_agents": {"type": "array", "items": _INT},
-        "amax_acted": {"type": "boolean"}}),
+    "formation.Diagnostics": diagnostics.SCHEMA,  # not a wire message: tools/diagnostics.py
 }
 
 KIND_SCHEMA = {protocol.SENSE: "formation.Sense", protocol.HELLO: "formation.Hello",

@@ -59,18 +59,28 @@ def open_log(path: str | Path) -> Log:
     return Log(path, meta, sc)
 
 
+def time_origin_ns(meta: dict[str, str]) -> int:
+    """What the log adds to sim time in log_time (0 in logs older than the field)."""
+    return int(meta.get("time_origin_ns", "0"))
+
+
 def wire_messages(path: str | Path) -> Iterator[tuple[str, bytes, int]]:
-    """(key, payload, log_time ns) of every logged wire message, in log-time order, as the
+    """(key, payload, sim time ns) of every logged wire message, in log-time order, as the
     bytes that were on the wire (raw ones included)."""
     path = Path(path)
     with open(path, "rb") as f:
-        for schema, channel, message in _reader(f, path).iter_messages(log_time_order=True):
+        reader = _reader(f, path)
+        origin = 0
+        for m in reader.iter_metadata():
+            if m.name == META_NAME:
+                origin = time_origin_ns(m.metadata)
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
             topic = channel.topic
             if topic.startswith(UNDECODED_PREFIX):
-                yield topic[len(UNDECODED_PREFIX):], message.data, message.log_time
+                yield topic[len(UNDECODED_PREFIX):], message.data, message.log_time - origin
             elif topic.startswith("formation/") and schema is not None:
                 msg = log_schema.from_json(schema.name, json.loads(message.data))
-                yield topic, msg.encode(), message.log_time
+                yield topic, msg.encode(), message.log_time - origin
 
 
 def trajectory(log: Log) -> Trajectory:

@@ -39,7 +39,8 @@ def run_recorder(run: str, conf: zenoh.Config, out: str | Path, *,
         except scenario_mod.ScenarioError as exc:
             raise RecorderError(str(exc)) from None
         writer = LogWriter(out, sc, run=run, mode=info.get("mode", "?"),
-                           scenario_file=scenario_file, overwrite=overwrite)
+                           scenario_file=scenario_file, overwrite=overwrite,
+                           time_origin_ns=info.get("time_origin_ns"))  # the world's clock
         events: queue.Queue = queue.Queue()
         declared.append(session.declare_subscriber(
             keys.everything,

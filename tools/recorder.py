@@ -7,11 +7,13 @@ reference simulator's tap, so both kinds of run give the same channels.
 
 Channels:
 - one per wire key (``formation/<run>/sense/3`` ...), JSON with a JSON Schema
-  (tools/log_schema.py); log_time is the message's sim time, publish_time the wall-clock time
-  it was received;
+  (tools/log_schema.py); log_time is the run's time origin (its wall-clock start in whole
+  seconds, metadata ``time_origin_ns``) + the message's sim time, so Foxglove's clock reads the
+  run's own date and time; publish_time is the wall-clock time it was received;
 - ``/scene``: foxglove.SceneUpdate (protobuf, foxglove-sdk), every ``scene_period`` of sim
-  time;
-- ``/diagnostics``: formation.Diagnostics (JSON), every step;
+  time, and ``/tf``: foxglove.FrameTransform of the frame that follows the formation, at the
+  same times (tools/scene.py);
+- ``/diagnostics``: formation.Diagnostics (JSON, tools/diagnostics.py), every step;
 - ``_undecoded/<key>``: any payload that is not a message of the protocol, raw.
 
 Safety: the file is opened in exclusive mode unless overwriting was asked for; a chunk is
@@ -31,13 +33,14 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from agent.protocol import CommandMsg, ProtocolError, Status, WorldState
-from tools import log_schema
+from tools import diagnostics, log_schema
+from tools import scene as scene_mod
 from tools.scene import SceneBuilder
-from world.metrics import pairwise_distances
 from world.scenario import Scenario, formation_offsets, laplacian
 
 SCENE_TOPIC = "/scene"
 DIAGNOSTICS_TOPIC = "/diagnostics"
+TF_TOPIC = "/tf"
 UNDECODED_PREFIX = "_undecoded/"
 META_NAME = "formation-lab"
 CHUNK_SIM_SECONDS = 1.0
@@ -51,6 +54,11 @@ def ns(t: float) -> int:
     return int(round(t * 1e9))
 
 
+def wall_origin() -> int:
+    """A time origin for a run starting now: the wall clock in whole seconds [ns]."""
+    return int(time.time()) * 1_000_000_000
+
+
 class Transcriber:
     """Turns wire messages into the log's channels and hands them to a sink.
 
@@ -60,14 +68,16 @@ class Transcriber:
     another.
     """
 
-    def __init__(self, scenario: Scenario, sink, *, scene_period: float = 0.1) -> None:
+    def __init__(self, scenario: Scenario, sink, *, scene_period: float = 0.1,
+                 time_origin_ns: int = 0) -> None:
         self.sc = scenario
+        self.origin = time_origin_ns  # log_time = origin + sim time
         self.sink = sink
         self.counts: dict[str, int] = {}
         self.undecoded = 0
         self.now = 0.0  # sim time of the newest message with one
         self.last_flush = 0.0
-        self.scene = SceneBuilder(scenario)
+        self.scene = SceneBuilder(scenario, time_origin_ns)
         self.scene_every = max(1, int(round(scene_period / scenario.dt)))
         self.lap, self.c = laplacian(scenario), formation_offsets(scenario)
         self.cmds: dict[int, dict[int, CommandMsg]] = {}  # step -> agent -> command
@@ -75,7 +85,7 @@ class Transcriber:
 
     def _write(self, topic: str, schema: str | None, encoding: str, data: bytes, t: float,
                recv_ns: int) -> None:
-        self.sink.write(topic, schema, encoding, data, ns(t), recv_ns)
+        self.sink.write(topic, schema, encoding, data, self.origin + ns(t), recv_ns)
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
     def wire(self, key: str, payload: bytes, recv_ns: int | None = None) -> None:
@@ -119,34 +129,20 @@ class Transcriber:
 
     def _derived(self, st: WorldState, recv_ns: int) -> None:
         """Diagnostics (every step) and the scene (every few steps) for one world state."""
-        ids = self.sc.ids
+        diag, pairs = diagnostics.of_step(self.sc, self.lap, self.c, st,
+                                          self.cmds.pop(st.step, {}))
         z = np.array([a.z for a in st.agents])
-        cmds = self.cmds.pop(st.step, {})
-        pairs = sorted({(min(a, j), max(a, j)) for a, c in cmds.items() for j in c.active})
-        amax = sorted(a for a, c in cmds.items() if c.amax)
-        dist = pairwise_distances(z[None])[0]
-        if dist.size:
-            q = int(np.argmin(dist))
-            iu, ju = np.triu_indices(len(ids), k=1)
-            dmin, pair = float(dist[q]), [ids[iu[q]], ids[ju[q]]]
-        else:
-            dmin, pair = None, None
-        err = self.lap @ z - self.c
-        diag = {"step": st.step, "t": st.t, "min_distance": dmin, "min_distance_pair": pair,
-                "formation_error": float(np.max(np.abs(err))) if err.size else 0.0,
-                "active_pairs": [list(p) for p in pairs], "n_active_pairs": len(pairs),
-                "amax_agents": amax, "amax_acted": bool(amax)}
         self._write(DIAGNOSTICS_TOPIC, "formation.Diagnostics", "json",
                     log_schema.dumps(diag), st.t, recv_ns)
         if st.step % self.scene_every == 0 or st.step >= self.sc.steps:
+            tf = self.scene.frame(st.t, z.tolist()).encode()  # first: the scene's frame
+            self._write(TF_TOPIC, "foxglove.FrameTransform", "protobuf", tf, st.t, recv_ns)
             scene = self.scene.update(st.t, z.tolist(), pairs).encode()
             self._write(SCENE_TOPIC, "foxglove.SceneUpdate", "protobuf", scene, st.t, recv_ns)
 
 
 def scene_schema():
-    from foxglove.messages import SceneUpdate
-
-    return SceneUpdate.get_schema()
+    return scene_mod.protobuf_schema("foxglove.SceneUpdate")
 
 
 class McapSink:
@@ -198,8 +194,8 @@ class McapSink:
 
     def _schema(self, name: str) -> int:
         if name not in self.schema_ids:
-            if name == "foxglove.SceneUpdate":
-                s = scene_schema()
+            if scene_mod.is_protobuf(name):
+                s = scene_mod.protobuf_schema(name)
                 sid = self.writer.register_schema(name=s.name, encoding=s.encoding, data=s.data)
             else:
                 sid = self.writer.register_schema(
@@ -247,10 +243,14 @@ class LogWriter(Transcriber):
 
     def __init__(self, path: str | Path, scenario: Scenario, *, run: str, mode: str,
                  scenario_file: str | Path | None = None, overwrite: bool = False,
-                 scene_period: float = 0.1, extra_meta: dict[str, str] | None = None) -> None:
+                 scene_period: float = 0.1, extra_meta: dict[str, str] | None = None,
+                 time_origin_ns: int | None = None) -> None:
+        origin = wall_origin() if time_origin_ns is None else int(time_origin_ns)
         self.mcap = McapSink(path, scenario, run=run, mode=mode, scenario_file=scenario_file,
-                             overwrite=overwrite, extra_meta=extra_meta)
-        super().__init__(scenario, self.mcap, scene_period=scene_period)
+                             overwrite=overwrite,
+                             extra_meta={"time_origin_ns": str(origin), **(extra_meta or {})})
+        super().__init__(scenario, self.mcap, scene_period=scene_period,
+                         time_origin_ns=origin)
         self.path = self.mcap.path
 
     @property

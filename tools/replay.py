@@ -51,10 +51,11 @@ class Replay:
         self.publishers: dict[str, zenoh.Publisher] = {}
         self.declared: list = []
         self.published = 0
-        self.end_time = _end_time(self.path)
+        self.end_time = _end_time(self.path, logread.time_origin_ns(self.log.meta))
         self.params = encode_params(json.loads(self.log.meta["scenario"]),
                                     {"mode": self.log.meta.get("mode", "?"), "replay": True,
-                                     "log": str(self.path)})
+                                     "log": str(self.path), "time_origin_ns":
+                                     logread.time_origin_ns(self.log.meta)})
 
     # --- Zenoh ----------------------------------------------------------------------------
 
@@ -126,8 +127,8 @@ class Replay:
         return count
 
 
-def _end_time(path: Path) -> float | None:
-    """The log's last log time in seconds, from its summary (None without one)."""
+def _end_time(path: Path, origin_ns: int = 0) -> float | None:
+    """The log's last sim time in seconds, from its summary (None without one)."""
     from mcap.reader import make_reader
 
     try:
@@ -137,7 +138,7 @@ def _end_time(path: Path) -> float | None:
         return None
     if summary is None or summary.statistics is None:
         return None
-    return summary.statistics.message_end_time / 1e9
+    return (summary.statistics.message_end_time - origin_ns) / 1e9
 
 
 def terminal_progress() -> Callable[[float, float | None, int], None] | None:

@@ -1,8 +1,16 @@
-"""The 3D scene of a run in Foxglove's own schema (foxglove.SceneUpdate, from foxglove-sdk).
+"""The 3D scene of a run in Foxglove's own schemas (foxglove.SceneUpdate, foxglove.FrameTransform).
 
 Per agent: a disc of its radius, its sensing circle D and safety circle d, its trail, its
-formation target z_i* (eq. 5) and its id; the formation graph's edges; the pairs whose
-repulsion is active drawn in red. Everything is in the frame "world", in metres.
+formation target z_i* (eq. 5) and its id beside the disc; the formation graph's edges; the
+pairs whose repulsion is active. Everything is in the frame "world", in metres. A second frame,
+"formation", sits at the agents' centroid (a foxglove.FrameTransform on /tf at the scene's
+times): a 3D panel that follows it keeps the whole formation in view however far it drifts.
+
+Colours: every agent has one of ``PALETTE`` (saturated hues); circles, graph edges and
+repulsion segments use greys and red, which no agent colour comes near (tests check the
+CIE76 distance), so a disc is never mistaken for a circle or a segment.
+Drawing order, bottom to top (z in metres; the 3D panel looks down): trails and circles, the
+repulsion segments, the graph edges (opaque, so trails never hide them), the discs, the labels.
 """
 
 from __future__ import annotations
@@ -11,9 +19,11 @@ import math
 from collections import deque
 from collections.abc import Sequence
 
+from foxglove import Schema
 from foxglove.messages import (
     Color,
     CylinderPrimitive,
+    FrameTransform,
     LinePrimitive,
     LinePrimitiveLineType,
     Point3,
@@ -30,16 +40,46 @@ from foxglove.messages import (
 from world.scenario import Scenario
 
 FRAME = "world"
+FOLLOW_FRAME = "formation"  # child of FRAME at the agents' centroid
 TRAIL_POINTS = 300  # trail length in scene updates (30 s at the default 10 Hz)
 _IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-_PALETTE = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16),
-            (0.58, 0.4, 0.74), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.5, 0.5, 0.5),
-            (0.74, 0.74, 0.13), (0.09, 0.75, 0.81)]
+RGB = tuple[float, float, float]
+
+# Ten hues at least 29 CIE76 units from each other and 33 from every colour below (as given
+# and as drawn on the panel's light background); agents beyond ten reuse them in turn.
+PALETTE: tuple[RGB, ...] = (
+    (0.12, 0.47, 0.71),  # blue
+    (1.0, 0.5, 0.05),  # orange
+    (0.17, 0.63, 0.17),  # green
+    (0.8, 0.0, 0.6),  # magenta
+    (0.09, 0.75, 0.81),  # cyan
+    (0.74, 0.74, 0.13),  # olive
+    (0.58, 0.4, 0.74),  # purple
+    (0.55, 0.85, 0.2),  # lime
+    (0.1, 0.15, 0.55),  # navy
+    (0.0, 0.5, 0.45),  # teal
+)
+# (rgb, alpha) of what is not an agent
+D_CIRCLE = ((0.6, 0.6, 0.6), 0.7)  # sensing distance D: light grey
+SAFETY_CIRCLE = ((0.35, 0.35, 0.35), 0.9)  # safety distance d: dark grey
+GRAPH_EDGE = ((0.2, 0.2, 0.2), 1.0)  # formation graph: near black, opaque
+REPULSION = ((0.85, 0.05, 0.05), 0.9)  # active repulsion: red
+LABEL_TEXT = ((0.0, 0.0, 0.0), 1.0)  # black: Foxglove boxes dark text in white
+# heights [m] of each kind, bottom to top (discs are 0.05 m tall, centred on z = 0)
+Z_TRAIL, Z_REPULSION, Z_GRAPH, Z_LABEL = 0.0, 0.005, 0.012, 0.3
 
 
-def _color(k: int, a: float = 1.0) -> Color:
-    r, g, b = _PALETTE[k % len(_PALETTE)]
-    return Color(r=r, g=g, b=b, a=a)
+def agent_rgb(k: int) -> RGB:
+    """The colour of the k-th agent (in scenario order)."""
+    return PALETTE[k % len(PALETTE)]
+
+
+def agent_hex(k: int) -> str:
+    return "#" + "".join(f"{round(255 * v):02x}" for v in agent_rgb(k))
+
+
+def _color(rgb: RGB, a: float = 1.0) -> Color:
+    return Color(r=rgb[0], g=rgb[1], b=rgb[2], a=a)
 
 
 def _pose(x: float, y: float, z: float = 0.0) -> Pose:
@@ -48,59 +88,92 @@ def _pose(x: float, y: float, z: float = 0.0) -> Pose:
 
 def _circle(x: float, y: float, radius: float, color: Color, n: int = 48) -> LinePrimitive:
     pts = [Point3(x=x + radius * math.cos(2 * math.pi * k / n),
-                  y=y + radius * math.sin(2 * math.pi * k / n), z=0.0) for k in range(n)]
+                  y=y + radius * math.sin(2 * math.pi * k / n), z=Z_TRAIL) for k in range(n)]
     return LinePrimitive(type=LinePrimitiveLineType.LineLoop, pose=_pose(0.0, 0.0),
                          thickness=0.02, scale_invariant=False, points=pts, color=color)
 
 
-def _timestamp(t: float) -> Timestamp:
-    sec = int(math.floor(t))
-    return Timestamp(sec=sec, nsec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+def timestamp(ns: int) -> Timestamp:
+    return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+
+_PROTOBUF = {"foxglove.SceneUpdate": SceneUpdate, "foxglove.FrameTransform": FrameTransform}
+
+
+def protobuf_schema(name: str) -> Schema:
+    """Foxglove's published protobuf schema of one of the scene's message types."""
+    return _PROTOBUF[name].get_schema()
+
+
+def is_protobuf(name: str | None) -> bool:
+    return name in _PROTOBUF
 
 
 class SceneBuilder:
-    def __init__(self, scenario: Scenario) -> None:
+    """Scene updates and the formation frame of one run.
+
+    ``time_origin_ns`` is added to sim time in every header stamp, as in the log's log_time,
+    so the 3D panel finds the transform of each entity's time.
+    """
+
+    def __init__(self, scenario: Scenario, time_origin_ns: int = 0) -> None:
         self.sc = scenario
+        self.origin = time_origin_ns
         self.ids = scenario.ids
         self.index = {a: k for k, a in enumerate(self.ids)}
         self.trails = {a: deque(maxlen=TRAIL_POINTS) for a in self.ids}
         self.neighbours = {a: scenario.neighbours_of(a) for a in self.ids}
 
+    def _stamp(self, t: float) -> Timestamp:
+        return timestamp(self.origin + int(round(t * 1e9)))
+
+    def frame(self, t: float, z: Sequence[Sequence[float]]) -> FrameTransform:
+        """The formation frame at sim time t: at the centroid of the positions z, unrotated."""
+        n = max(len(z), 1)
+        cx, cy = sum(p[0] for p in z) / n, sum(p[1] for p in z) / n
+        return FrameTransform(timestamp=self._stamp(t), parent_frame_id=FRAME,
+                              child_frame_id=FOLLOW_FRAME,
+                              translation=Vector3(x=cx, y=cy, z=0.0), rotation=_IDENTITY)
+
     def update(self, t: float, z: Sequence[Sequence[float]],
                active_pairs: Sequence[tuple[int, int]]) -> SceneUpdate:
         """The scene at sim time t; z[k] is the position of agent ids[k]."""
         p = self.sc.control
-        ts = _timestamp(t)
+        r = self.sc.agent_radius
+        ts = self._stamp(t)
         entities = []
         for k, a in enumerate(self.ids):
             x, y = z[k]
-            self.trails[a].append(Point3(x=x, y=y, z=0.0))
+            rgb = agent_rgb(k)
+            self.trails[a].append(Point3(x=x, y=y, z=Z_TRAIL))
             target = self._target(a, z)
             spheres = []
             if target is not None:
-                spheres.append(SpherePrimitive(pose=_pose(*target), color=_color(k, 0.5),
+                spheres.append(SpherePrimitive(pose=_pose(*target), color=_color(rgb, 0.5),
                                                size=Vector3(x=0.12, y=0.12, z=0.12)))
+            # the label (in metres, so it keeps its place by the disc at any zoom) sits above
+            # and to the right of the disc, its white box clear of the disc
+            off = r + 0.3
             entities.append(SceneEntity(
                 timestamp=ts, frame_id=FRAME, id=f"agent/{a}",
                 cylinders=[CylinderPrimitive(
-                    pose=_pose(x, y), size=Vector3(x=2 * self.sc.agent_radius,
-                                                   y=2 * self.sc.agent_radius, z=0.05),
-                    bottom_scale=1.0, top_scale=1.0, color=_color(k))],
-                lines=[_circle(x, y, p.D, Color(r=1.0, g=0.0, b=0.0, a=0.35)),
-                       _circle(x, y, p.d, Color(r=1.0, g=0.0, b=1.0, a=0.6)),
+                    pose=_pose(x, y), size=Vector3(x=2 * r, y=2 * r, z=0.05),
+                    bottom_scale=1.0, top_scale=1.0, color=_color(rgb))],
+                lines=[_circle(x, y, p.D, _color(*D_CIRCLE)),
+                       _circle(x, y, p.d, _color(*SAFETY_CIRCLE)),
                        LinePrimitive(type=LinePrimitiveLineType.LineStrip,
                                      pose=_pose(0.0, 0.0), thickness=0.03,
                                      scale_invariant=False, points=list(self.trails[a]),
-                                     color=_color(k, 0.6))],
+                                     color=_color(rgb, 0.6))],
                 spheres=spheres,
-                texts=[TextPrimitive(pose=_pose(x, y, 0.3), billboard=True, font_size=14.0,
-                                     scale_invariant=True, color=Color(r=1, g=1, b=1, a=1),
-                                     text=str(a))]))
+                texts=[TextPrimitive(pose=_pose(x + off, y + off, Z_LABEL), billboard=True,
+                                     font_size=0.3, scale_invariant=False,
+                                     color=_color(*LABEL_TEXT), text=str(a))]))
         entities.append(self._segments(
-            ts, "graph", [(e.src, e.dst) for e in self.sc.edges], z, 0.0, 0.015,
-            Color(r=0.6, g=0.6, b=0.6, a=0.5)))
-        entities.append(self._segments(ts, "active_repulsion", active_pairs, z, 0.01, 0.06,
-                                       Color(r=1.0, g=0.1, b=0.1, a=0.9)))
+            ts, "graph", [(e.src, e.dst) for e in self.sc.edges], z, Z_GRAPH, 0.03,
+            _color(*GRAPH_EDGE)))
+        entities.append(self._segments(ts, "active_repulsion", active_pairs, z, Z_REPULSION,
+                                       0.07, _color(*REPULSION)))
         return SceneUpdate(entities=entities)
 
     def _segments(self, ts: Timestamp, entity: str, pairs, z, height: float,

@@ -5,8 +5,9 @@ the same ``tools.recorder.Transcriber`` as the MCAP recorder, with a sink that l
 foxglove-sdk channels instead of a file. So Foxglove shows the very channels of a log: one per
 wire key (JSON, with the JSON Schemas of tools/log_schema.py), ``/diagnostics`` (JSON) and
 ``/scene`` (foxglove.SceneUpdate: the protobuf bytes the Transcriber makes, logged on a channel
-that carries Foxglove's published protobuf schema, ``SceneUpdate.get_schema()``). Log time is
-sim time, and the server broadcasts sim time as its clock (capability Time).
+that carries Foxglove's published protobuf schema, ``SceneUpdate.get_schema()``) and ``/tf``.
+Log time is the run's time origin (from its params: the world's start, or the replayed log's)
++ sim time, as in a log, and the server broadcasts it as its clock (capability Time).
 
 The Transcriber needs the run's scenario: the viewer asks the run's params queryable, which the
 world answers in a live run and ``formation replay`` answers for a replayed one.
@@ -34,7 +35,8 @@ from agent.bus import undeclare_all
 from agent.node import fetch_params
 from agent.protocol import ROOT, Keys, ProtocolError, Status
 from tools import log_schema
-from tools.recorder import Transcriber, scene_schema
+from tools import scene as scene_mod
+from tools.recorder import Transcriber, wall_origin
 from world import scenario as scenario_mod
 
 SILENT_SWITCH = 5.0  # [s] a run silent this long may be replaced by another
@@ -47,7 +49,8 @@ class ViewError(RuntimeError):
 
 
 class FoxgloveSink:
-    """A Transcriber sink: one foxglove channel per topic, logged with log_time = sim time."""
+    """A Transcriber sink: one foxglove channel per topic, logged with the Transcriber's
+    log_time (time origin + sim time)."""
 
     def __init__(self, context: foxglove.Context) -> None:
         self.ctx = context
@@ -57,9 +60,9 @@ class FoxgloveSink:
     def _channel(self, topic: str, schema: str) -> foxglove.Channel:
         ch = self.channels.get(topic)
         if ch is None:
-            if schema == "foxglove.SceneUpdate":
-                ch = foxglove.Channel(topic, schema=scene_schema(), message_encoding="protobuf",
-                                      context=self.ctx)
+            if scene_mod.is_protobuf(schema):
+                ch = foxglove.Channel(topic, schema=scene_mod.protobuf_schema(schema),
+                                      message_encoding="protobuf", context=self.ctx)
             else:
                 ch = foxglove.Channel(topic, schema=foxglove.Schema(
                     name=schema, encoding="jsonschema",
@@ -113,6 +116,7 @@ class Viewer:
         self.declared: list = []
         self.run: str | None = None
         self.mode = ""
+        self.origin = 0
         self.sc = None
         self.sink: FoxgloveSink | None = None
         self.tr: Transcriber | None = None
@@ -164,6 +168,8 @@ class Viewer:
         if self.sink is not None:
             self.sink.close()  # unadvertise the previous run's channels
         self.run, self.sc, self.mode = run, sc, str(info.get("mode", "?"))
+        # the run's clock: the world's (or the replayed log's) origin, else now
+        self.origin = int(info.get("time_origin_ns") or wall_origin())
         self.sink = FoxgloveSink(self.ctx)
         self._fresh()
         source = "a replay" if info.get("replay") else f"mode {self.mode}"
@@ -175,7 +181,7 @@ class Viewer:
         """A new Transcriber (the run started, or started over): clients reset their state."""
         if self.tr is not None:
             self.tr.finish()
-        self.tr = Transcriber(self.sc, self.sink)
+        self.tr = Transcriber(self.sc, self.sink, time_origin_ns=self.origin)
         self.ended = False
         self.last_time_sent = -1
         self.server.clear_session()
@@ -216,7 +222,7 @@ class Viewer:
                 self.ended = True
         self.tr.wire(key, payload, recv_ns)
         self.messages += 1
-        stamp = int(round(self.tr.now * 1e9))
+        stamp = self.origin + int(round(self.tr.now * 1e9))
         if stamp > self.last_time_sent and (self.ended or now - self.last_time_wall >= 0.05):
             self.last_time_sent, self.last_time_wall = stamp, now
             self.server.broadcast_time(stamp)

@@ -69,7 +69,10 @@ class WorldNode:
         self.gone: set[int] = set()  # agents whose liveliness token disappeared
         self.current_step = 0
         self.params_payload = protocol.encode_params(
-            dict(sc.resolved), {"mode": mode, "host": socket.gethostname()})
+            dict(sc.resolved), {"mode": mode, "host": socket.gethostname(),
+                                # the run's clock in logs and live views: wall-clock start,
+                                # whole seconds, + sim time
+                                "time_origin_ns": int(time.time()) * 1_000_000_000})
 
     # --- Zenoh ----------------------------------------------------------------------------
 
@@ -110,6 +113,8 @@ class WorldNode:
         undeclare_all(self.declared)
 
     def publish_status(self, state: str, step: int, info: dict[str, Any]) -> None:
+        # a value not known (None) is left out: the logs' JSON Schemas have no null type
+        info = {k: v for k, v in info.items() if v is not None}
         self.status_pub.put(Status(state, step, info).encode())
 
     # --- events ---------------------------------------------------------------------------

@@ -1,0 +1,161 @@
+"""Every JSON channel of real logs parses in Foxglove Studio 1.48 and Lichtblick (issue 12).
+
+Their schema parser (parseJsonSchema in both code bases) accepts only a subset of JSON Schema:
+one type per field (a type list such as ["number", "null"] is "Unsupported type" and the whole
+channel is dropped), no "null" type, an "enum" only with a "type", an object only with its
+"properties", array items of a scalar or object type (no arrays of arrays). The rules are
+walked over every schema of logs written by the real commands, and every message of those
+logs is validated against its channel's schema with jsonschema; the schemas the issue found
+broken are checked to fail the same rules, so the rules can fail.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from collections import Counter
+
+import jsonschema
+import pytest
+from mcap.reader import make_reader
+
+from . import procs
+from .conftest import TWO, run_formation
+
+
+def studio_problems(schema: dict, where: str = "") -> list[str]:
+    """What Foxglove Studio 1.48's JSON Schema parser would reject in ``schema``."""
+    out = []
+    kind = schema.get("type")
+    if "type" not in schema and "enum" in schema:
+        out.append(f"{where or '<root>'}: enum without a type")
+    if "type" not in schema and "enum" not in schema and "oneOf" not in schema:
+        out.append(f"{where or '<root>'}: no type")
+    if isinstance(kind, list):
+        out.append(f"{where or '<root>'}: type list {kind}")
+        return out
+    if kind == "null":
+        out.append(f"{where or '<root>'}: null type")
+    for bad in ("anyOf", "allOf", "$ref"):
+        if bad in schema:
+            out.append(f"{where or '<root>'}: {bad}")
+    if "oneOf" in schema and not all(isinstance(a.get("const"), int | float)
+                                     for a in schema["oneOf"]):
+        out.append(f"{where or '<root>'}: oneOf with non-number alternatives")
+    if kind == "object":
+        if not isinstance(schema.get("properties"), dict):
+            out.append(f"{where or '<root>'}: object without properties")
+        else:
+            for name, sub in schema["properties"].items():
+                out += studio_problems(sub, f"{where}.{name}" if where else name)
+    if kind == "array":
+        items = schema.get("items")
+        if not isinstance(items, dict):
+            out.append(f"{where}: array without items")
+        elif items.get("type") not in ("boolean", "string", "number", "integer", "object"):
+            out.append(f"{where}[]: array item type {items.get('type')!r}")
+        else:
+            out += studio_problems(items, f"{where}[]")
+    return out
+
+
+def channels_and_messages(path):
+    """{topic: (schema name, schema dict)} of the JSON channels, and their messages."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        json_channels = {}
+        for ch in summary.channels.values():
+            sch = summary.schemas.get(ch.schema_id)
+            if ch.message_encoding == "json":
+                assert sch is not None and sch.encoding == "jsonschema", ch.topic
+                json_channels[ch.topic] = (sch.name, json.loads(sch.data))
+        messages = [(ch.topic, json.loads(m.data)) for _, ch, m in reader.iter_messages()
+                    if ch.topic in json_channels]
+    return json_channels, messages
+
+
+def check_log(path) -> Counter:
+    channels, messages = channels_and_messages(path)
+    assert channels
+    for topic, (name, schema) in channels.items():
+        assert studio_problems(schema) == [], (topic, name)
+    validators = {t: jsonschema.Draft202012Validator(s) for t, (_, s) in channels.items()}
+    for v in validators.values():
+        jsonschema.Draft202012Validator.check_schema(v.schema)
+    seen = Counter()
+    for topic, d in messages:
+        errors = [e.message for e in validators[topic].iter_errors(d)]
+        assert errors == [], (topic, d, errors)
+        seen[channels[topic][0]] += 1
+    return seen
+
+
+def test_the_rules_catch_the_schemas_studio_dropped():
+    old_diagnostics = {"type": "object", "properties": {
+        "min_distance": {"type": ["number", "null"]},
+        "min_distance_pair": {"type": ["array", "null"], "items": {"type": "integer"}},
+        "active_pairs": {"type": "array", "items": {"type": "array",
+                                                    "items": {"type": "integer"}}}}}
+    old_status = {"type": "object", "properties": {
+        "state": {"enum": ["running", "done", "error"]}, "info": {"type": "object"}}}
+    assert len(studio_problems(old_diagnostics)) == 3
+    assert studio_problems(old_status) == ["state: enum without a type",
+                                           "info: object without properties"]
+    assert studio_problems({"type": "object", "properties": {"x": {"type": "null"}}})
+
+
+def test_every_channel_of_a_simulated_log(sim_log):
+    seen = check_log(sim_log)
+    assert {"formation.Sense", "formation.Beacon", "formation.Command", "formation.WorldState",
+            "formation.Diagnostics"} <= set(seen)  # the simulator sends no hello
+
+
+def test_every_channel_of_a_ten_agent_launch(ten_launch):
+    seen = check_log(ten_launch["mcap"])
+    assert seen["formation.Status"] > 0  # the world's progress and its "done"
+    assert seen["formation.Diagnostics"] == ten_launch["summary"]["steps"] + 1
+
+
+def test_a_lone_agent_leaves_out_what_it_has_not(tmp_path):
+    """One agent: no pair, no nearest neighbour, no min distance; the fields are left out,
+    never null, in the diagnostics and in the world's status (a real launch)."""
+    text = TWO.read_text()
+    first, second = text.index("[[agents]]"), text.index("[[agents]]", text.index("[[agents]]")
+                                                          + 1)
+    one = tmp_path / "one.toml"
+    one.write_text(text[:second].replace('name = "paper_two_agents"', 'name = "lone"'))
+    assert first < second
+    log = tmp_path / "one.mcap"
+    launcher = procs.start("launch", one, "--set", "scenario.duration=1", "--record", log)
+    try:
+        out, err = launcher.communicate(timeout=120)
+    finally:
+        if launcher.poll() is None:
+            os.killpg(launcher.pid, signal.SIGKILL)
+            launcher.wait()
+    assert launcher.returncode == 0, err
+    seen = check_log(log)
+    assert seen["formation.Status"] > 0
+    _, messages = channels_and_messages(log)
+    diags = [d for t, d in messages if t == "/diagnostics"]
+    assert diags and all("min_distance" not in d and "nearest" not in d["agents"][0]
+                         for d in diags)
+    statuses = [d for t, d in messages if t.endswith("/status")]
+    assert all("min_distance" not in d["info"] for d in statuses)
+
+
+@pytest.mark.parametrize("config", [TWO], ids=["two"])
+def test_simulate_record_then_report_still_agree(tmp_path, config):
+    """The diagnostics' new form still gives report what the live run printed."""
+    log = tmp_path / "s.mcap"
+    r = run_formation("simulate", config, "--set", "scenario.duration=8", "--record", log,
+                      "--json")
+    assert r.returncode == 0, r.stderr
+    rep = run_formation("report", log, "--json")
+    assert rep.returncode == 0, rep.stderr
+    assert json.loads(rep.stdout)["min_distance"] == json.loads(r.stdout)["min_distance"]
+    _, messages = channels_and_messages(log)
+    dmin = min(d["min_distance"] for t, d in messages if t == "/diagnostics")
+    assert dmin == pytest.approx(json.loads(r.stdout)["min_distance"])
