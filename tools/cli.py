@@ -193,6 +193,13 @@ def build_parser() -> argparse.ArgumentParser:
     viw.add_argument("--wait", type=_positive_float, default=10.0, metavar="S",
                      help="how long to wait for a run's scenario (params) answer (default 10 s)")
 
+    lay = sub.add_parser("layout", help="write the Foxglove layout of a run (from its log) or "
+                         "of a scenario")
+    lay.add_argument("source", help="an MCAP log, or a scenario file (TOML)")
+    lay.add_argument("--set", dest="overrides", action="append", default=[],
+                     metavar="KEY=VALUE", help="override a scenario key (scenario only)")
+    lay.add_argument("--out", metavar="PATH.json", help="where to write it (default: stdout)")
+
     bnd = sub.add_parser("bound", help="the epsilon bounds of Theorems 2 and 3")
     bnd.add_argument("--D", type=_positive_float, required=True, help="sensing distance")
     bnd.add_argument("--d", type=_positive_float, required=True, help="safety distance")
@@ -227,7 +234,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             log_stats = writer.close()
     summary = metrics.summarize(traj, sc)
     if writer is not None:
-        summary["log"] = log_stats
+        summary["log"] = {**log_stats, **_layout_beside(args.record)}
     if args.save:
         traj.save(args.save)
     if args.plots:
@@ -292,6 +299,8 @@ def format_summary(s: dict[str, Any]) -> str:
         extra = (f" ({s['log']['messages']} messages, {s['log']['bytes']} bytes)"
                  if "messages" in s["log"] else "")
         lines.append(f"  log               {s['log']['path']}{extra}")
+        if s["log"].get("layout"):
+            lines.append(f"  layout            {s['log']['layout']} (Foxglove: Import from file)")
     if s.get("plots"):
         lines.append(f"  figures           {len(s['plots'])} written to "
                      f"{_common_dir(s['plots'])}")
@@ -392,6 +401,17 @@ def _log_writer(path, sc, **kw):
         raise UsageError(f"--record {path}: cannot write: {exc.strerror}") from None
 
 
+def _layout_beside(log) -> dict[str, str]:
+    """The Foxglove layout of a recorded run, written beside its log (tools/layout.py)."""
+    from tools import layout
+
+    try:
+        return {"layout": str(layout.write_beside(log))}
+    except layout.LayoutError as exc:
+        print(f"formation: warning: no layout written: {exc}", file=sys.stderr)
+        return {}
+
+
 def _check_run(run: str | None) -> None:
     from agent.protocol import ProtocolError, check_run
 
@@ -445,6 +465,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
     except LaunchFailed as exc:
         print(f"formation: error: the run failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    if record is not None and summary.get("log"):
+        summary["log"].update(_layout_beside(record))
     print(json.dumps(summary) if args.json else format_summary(summary))
     return 0
 
@@ -641,9 +663,20 @@ def cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_layout(args: argparse.Namespace) -> int:
+    from tools import layout
+
+    try:
+        text = layout.command(args.source, args.overrides, args.out)
+    except layout.LayoutError as exc:
+        raise UsageError(str(exc)) from None
+    print(text, end="")
+    return 0
+
+
 COMMANDS = {"simulate": cmd_simulate, "bound": cmd_bound, "launch": cmd_launch,
             "world": cmd_world, "agent": cmd_agent, "record": cmd_record, "report": cmd_report,
-            "sweep": cmd_sweep, "replay": cmd_replay, "view": cmd_view}
+            "sweep": cmd_sweep, "replay": cmd_replay, "view": cmd_view, "layout": cmd_layout}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,231 @@
+"""Foxglove layouts (issues 4 and 12): tools/layout.py, ``formation layout`` and the shipped
+configs/foxglove_layout.json.
+
+The format is the one Foxglove's and Lichtblick's "Import from file" read: {"configById",
+"globalVariables", "userNodes", "playbackConfig", "layout"}, ``layout`` a binary tree of panel
+ids ("<PanelType>!<id>") split by "row" or "column". Every topic a layout names is checked
+against real logs (read with mcap's own reader), every message path against the JSON Schema the
+log embeds for its channel and against the messages themselves (the agent filter
+``agents[:]{id==K}`` must select exactly one entry); the camera must hold every agent of the
+run, followed by its centroid, at every logged step.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from tools import layout as layout_mod
+from tools import logread
+from tools.scene import FOLLOW_FRAME, agent_hex
+
+from .conftest import CONFIGS, TEN, TWO, run_formation
+
+SHIPPED = CONFIGS / "foxglove_layout.json"
+FILTER = re.compile(r"^(?P<field>\w+)\[:\]\{id==(?P<id>\d+)\}$")
+
+
+def panel_ids(node) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    assert set(node) <= {"first", "second", "direction", "splitPercentage"}, node
+    assert node["direction"] in ("row", "column")
+    assert 0 < node.get("splitPercentage", 50) < 100
+    return panel_ids(node["first"]) + panel_ids(node["second"])
+
+
+def message_paths(layout) -> list[str]:
+    """Every Plot series that is a message path (a number would be a reference line)."""
+    out = []
+    for pid, cfg in layout["configById"].items():
+        if pid.startswith("Plot!"):
+            for p in cfg["paths"]:
+                try:
+                    float(p["value"])
+                except ValueError:
+                    out.append(p["value"])
+    return out
+
+
+def topics(layout) -> set[str]:
+    names = {re.match(r"^[\w/-]+", path).group(0) for path in message_paths(layout)}
+    for pid, cfg in layout["configById"].items():
+        if pid.startswith("3D!"):
+            names |= {t for t, c in cfg.get("topics", {}).items() if c.get("visible")}
+    return names
+
+
+def read_log(path):
+    """{topic: (schema name, schema data)} and {topic: [decoded JSON messages]}."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        channels = {ch.topic: summary.schemas.get(ch.schema_id)
+                    for ch in summary.channels.values()}
+        json_msgs: dict[str, list] = {}
+        for _, ch, m in reader.iter_messages(topics=["/diagnostics"]):
+            json_msgs.setdefault(ch.topic, []).append(json.loads(m.data))
+    return channels, json_msgs
+
+
+def resolve(schema: dict, msg, fields: list[str]):
+    """Follow a message path's fields through the schema and one message; returns the values
+    (and the leaf schema) it selects."""
+    values, node = [msg], schema
+    for name in fields:
+        m = FILTER.match(name)
+        field = m.group("field") if m else name
+        assert field in node.get("properties", {}), (fields, field)
+        node = node["properties"][field]
+        values = [v[field] for v in values if field in v]
+        if m:
+            assert node["type"] == "array"
+            node = node["items"]
+            values = [e for v in values for e in v if e["id"] == int(m.group("id"))]
+            assert len(values) == 1, (fields, values)  # exactly one agent entry
+    return values, node
+
+
+def check_against_log(layout, log) -> None:
+    channels, json_msgs = read_log(log)
+    for topic in topics(layout):
+        assert topic in channels, topic
+    three_d = layout["configById"]["3D!formation"]
+    assert three_d["followTf"] == FOLLOW_FRAME
+    assert channels["/tf"].name == "foxglove.FrameTransform"
+    assert channels["/scene"].name == "foxglove.SceneUpdate"
+    for path in message_paths(layout):
+        topic, rest = path.split(".", 1)
+        fields = re.findall(r"\w+\[:\]\{id==\d+\}|\w+", rest)
+        schema = json.loads(channels[topic].data)
+        for msg in json_msgs[topic][::97] + json_msgs[topic][-1:]:
+            values, leaf = resolve(schema, msg, fields)
+            assert leaf["type"] == "number", path
+            assert len(values) == 1 and isinstance(values[0], float | int), (path, msg)
+
+
+def world_positions(log) -> np.ndarray:
+    rows = []
+    with open(log, "rb") as f:
+        for schema, _, m in make_reader(f).iter_messages():
+            if schema is not None and schema.name == "formation.WorldState":
+                d = json.loads(m.data)
+                rows.append([(a["position"]["x"], a["position"]["y"]) for a in d["agents"]])
+    return np.array(rows)
+
+
+def check_camera(layout, log) -> None:
+    """Every agent, with its D circle, inside the view centred on the centroid, at every step,
+    for any 3D panel at least ASPECT_MIN as wide as it is high."""
+    three_d = layout["configById"]["3D!formation"]
+    cam = three_d["cameraState"]
+    assert cam["perspective"] is False and three_d["followMode"] == "follow-position"
+    assert cam["target"] == [0, 0, 0] and cam["targetOffset"] == [0, 0, 0]
+    half_h = cam["distance"] / 2
+    half_w = half_h * layout_mod.ASPECT_MIN
+    z = world_positions(log)
+    off = np.abs(z - z.mean(axis=1, keepdims=True))
+    D = logread.open_log(log).scenario.control.D
+    assert np.all(off[..., 0] + D <= half_w) and np.all(off[..., 1] + D <= half_h)
+    grid = three_d["layers"]["grid"]
+    cx, cy, _ = grid["position"]
+    s = grid["size"] / 2
+    assert np.all(np.abs(z[..., 0] - cx) < s) and np.all(np.abs(z[..., 1] - cy) < s)
+
+
+def test_shipped_layout_is_the_generators_for_the_two_agent_scenario():
+    """configs/foxglove_layout.json is what `formation layout` writes for the two-agent
+    scenario: regenerate it rather than edit it."""
+    r = run_formation("layout", TWO)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout) == json.loads(SHIPPED.read_text())
+
+
+def test_layout_format():
+    layout = json.loads(SHIPPED.read_text())
+    assert set(layout) == {"configById", "globalVariables", "userNodes", "playbackConfig",
+                           "layout"}
+    assert layout["playbackConfig"]["speed"] == 1.0
+    ids = panel_ids(layout["layout"])
+    assert len(ids) == len(set(ids))
+    assert ids == list(layout["configById"])  # panels top to bottom in configById order
+    assert ids[0].startswith("3D!") and all(i.startswith("Plot!") for i in ids[1:])
+    for pid, cfg in layout["configById"].items():
+        if pid.startswith("Plot!"):
+            assert cfg["xAxisVal"] == "timestamp"
+            assert cfg["legendDisplay"] != "floating" and not cfg["showPlotValuesInLegend"]
+            assert all(p["timestampMethod"] == "receiveTime" and p["enabled"]
+                       for p in cfg["paths"])
+            colours = [p["color"] for p in cfg["paths"]]
+            assert len(set(colours)) == len(colours)  # series told apart by colour too
+    assert not any("paper_two_agents" in p for p in message_paths(layout))  # no run id
+
+
+def test_shipped_layout_fits_a_simulated_and_a_launched_run(sim_log, tmp_path):
+    layout = json.loads(SHIPPED.read_text())
+    check_against_log(layout, sim_log)
+    log = tmp_path / "launch.mcap"
+    r = run_formation("launch", TWO, "--set", "scenario.duration=2", "--record", log,
+                      "--json")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    check_against_log(layout, log)  # another run id: the same layout
+    # and launch wrote the layout of its run beside the log
+    beside = tmp_path / "launch.layout.json"
+    assert summary["log"]["layout"] == str(beside)
+    assert json.loads(beside.read_text())["configById"].keys() == layout["configById"].keys()
+
+
+def test_ten_agent_launch_gets_its_layout_beside_the_log(ten_launch):
+    log = ten_launch["mcap"]
+    beside = log.with_name(log.stem + ".layout.json")
+    assert ten_launch["summary"]["log"]["layout"] == str(beside)
+    layout = json.loads(beside.read_text())
+    check_against_log(layout, log)
+    check_camera(layout, log)
+    plots = [p for p in layout["configById"] if p.startswith("Plot!")]
+    assert plots == ["Plot!distance", "Plot!nearest", "Plot!formation", "Plot!ux", "Plot!uy"]
+    ux = layout["configById"]["Plot!ux"]["paths"]
+    assert [p["label"] for p in ux] == [f"agent {a} u_x" for a in range(1, 11)]
+    assert [p["color"] for p in ux] == [agent_hex(k) for k in range(10)]  # the discs' colours
+    # `formation layout LOG` gives the same file
+    r = run_formation("layout", log)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout) == layout
+
+
+def test_two_agent_camera_holds_the_run(sim_log):
+    check_camera(json.loads(SHIPPED.read_text()), sim_log)
+
+
+def test_layout_scales_with_the_number_of_agents():
+    """A swarm: aggregates instead of one series per agent, and a view that holds the spread."""
+    ids = tuple(range(1, 101))
+    f = layout_mod.RunFacts(ids=ids, D=1.0, spread=12.0, bounds=(-20.0, -15.0, 30.0, 15.0))
+    d = layout_mod.layout(f)
+    plots = [p for p in d["configById"] if p.startswith("Plot!")]
+    assert plots == ["Plot!distance", "Plot!formation", "Plot!umax"]
+    cam = d["configById"]["3D!formation"]["cameraState"]
+    assert cam["distance"] * layout_mod.ASPECT_MIN / 2 >= 12.0 + 1.0
+    grid = d["configById"]["3D!formation"]["layers"]["grid"]
+    assert grid["size"] >= 50 and grid["position"][:2] == [5.0, 0.0]
+    small = layout_mod.layout(layout_mod.RunFacts(ids=(1, 2, 3), D=1.0, spread=1.0,
+                                                  bounds=(0.0, 0.0, 1.0, 1.0)))
+    assert "Plot!nearest" in small["configById"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["layout", "nope.mcap"], "nope.mcap: cannot open"),
+    (["layout", "configs/nope.toml"], "no such file"),
+    (["layout", str(TEN), "--set", "controller.D=-1"], "controller.D"),
+    (["layout", "x.mcap", "--set", "a=1"], "--set applies to a scenario"),
+])
+def test_layout_mistakes_are_one_line(args, message, tmp_path):
+    r = run_formation(*args)
+    assert r.returncode == 2, r.stderr
+    assert message in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1

@@ -1,0 +1,126 @@
+"""The 3D scene (issue 12): colours told apart, labels beside the discs, graph above trails,
+and a frame at the formation's centroid stamped like the scene.
+
+Colours are compared in CIE76 (Lab distance), as given and as drawn with their alpha on the
+3D panel's light background (244, 244, 245): below about 25 a person can hardly tell two apart.
+The scene is read from a real log with mcap's reader and mcap-protobuf-support's decoder.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from tools import scene
+
+BACKGROUND = (244, 244, 245)
+CLASH = 25.0
+
+
+def _lin(v: float) -> float:
+    v /= 255
+    return v / 12.92 if v <= 0.04045 else ((v + 0.055) / 1.055) ** 2.4
+
+
+def lab(rgb255) -> tuple[float, float, float]:
+    r, g, b = (_lin(v) for v in rgb255)
+
+    def f(t: float) -> float:
+        return t ** (1 / 3) if t > 216 / 24389 else (24389 / 27 * t + 16) / 116
+
+    x = f((0.4124 * r + 0.3576 * g + 0.1805 * b) / 0.95047)
+    y = f(0.2126 * r + 0.7152 * g + 0.0722 * b)
+    z = f((0.0193 * r + 0.1192 * g + 0.9505 * b) / 1.08883)
+    return (116 * y - 16, 500 * (x - y), 200 * (y - z))
+
+
+def delta_e(p, q) -> float:
+    return math.dist(lab(p), lab(q))
+
+
+def drawn(rgb, a: float = 1.0):
+    return [a * 255 * v + (1 - a) * bg for v, bg in zip(rgb, BACKGROUND, strict=True)]
+
+
+NOT_AGENTS = {"D circle": scene.D_CIRCLE, "d circle": scene.SAFETY_CIRCLE,
+              "graph edge": scene.GRAPH_EDGE, "repulsion": scene.REPULSION,
+              "label box (white)": ((1.0, 1.0, 1.0), 1.0), "label text": scene.LABEL_TEXT,
+              "background": (tuple(v / 255 for v in BACKGROUND), 1.0)}
+
+
+@pytest.mark.parametrize("k", range(len(scene.PALETTE)))
+def test_no_agent_colour_is_that_of_a_circle_edge_or_repulsion(k):
+    rgb = scene.agent_rgb(k)
+    for what, (other, alpha) in NOT_AGENTS.items():
+        given = delta_e(drawn(rgb), drawn(other))
+        as_drawn = delta_e(drawn(rgb), drawn(other, alpha))
+        assert min(given, as_drawn) >= CLASH, (k, what, given, as_drawn)
+
+
+def test_agent_colours_differ_from_each_other():
+    pairs = itertools.combinations(range(len(scene.PALETTE)), 2)
+    worst = min((delta_e(drawn(scene.agent_rgb(i)), drawn(scene.agent_rgb(j))), i, j)
+                for i, j in pairs)
+    assert worst[0] >= CLASH, worst
+    assert len(scene.PALETTE) >= 10  # the ten-agent scenario: one colour each
+    assert scene.agent_hex(0) == "#1f78b5" and scene.agent_rgb(10) == scene.agent_rgb(0)
+
+
+def test_the_clash_check_catches_the_old_palette():
+    """The tab10 red and grey that the issue found: the check above would have failed."""
+    red, grey = (0.84, 0.15, 0.16), (0.5, 0.5, 0.5)
+    assert delta_e(drawn(red), drawn(scene.REPULSION[0])) < CLASH
+    assert delta_e(drawn(grey), drawn(*scene.D_CIRCLE)) < CLASH
+
+
+def _decoded(path, topics):
+    decoder = DecoderFactory()
+    out = []
+    with open(path, "rb") as f:
+        for schema, ch, m in make_reader(f).iter_messages(topics=topics, log_time_order=True):
+            if ch.message_encoding == "protobuf":
+                out.append((ch.topic, m.log_time, decoder.decoder_for("protobuf", schema)(m.data)))
+            else:
+                out.append((ch.topic, m.log_time, json.loads(m.data)))
+    return out
+
+
+def test_scene_of_a_real_log(sim_log):
+    msgs = _decoded(sim_log, ["/scene", "/tf", "formation/paper_two_agents/state"])
+    scenes = [(t, m) for topic, t, m in msgs if topic == "/scene"]
+    frames = {t: m for topic, t, m in msgs if topic == "/tf"}
+    states = {t: m for topic, t, m in msgs if topic.endswith("/state")}
+    assert len(scenes) == len(frames) > 20
+    palette = {tuple(round(v, 6) for v in c) for c in scene.PALETTE}
+    for t, update in scenes:
+        tf = frames[t]  # a frame at the very time of each scene
+        assert (tf.parent_frame_id, tf.child_frame_id) == (scene.FRAME, scene.FOLLOW_FRAME)
+        assert tf.timestamp.seconds * 10**9 + tf.timestamp.nanos == t
+        z = [(a["position"]["x"], a["position"]["y"]) for a in states[t]["agents"]]
+        assert tf.translation.x == pytest.approx(sum(p[0] for p in z) / len(z))
+        assert tf.translation.y == pytest.approx(sum(p[1] for p in z) / len(z))
+        by_id = {e.id: e for e in update.entities}
+        for k, (x, y) in enumerate(z):
+            e = by_id[f"agent/{k + 1}"]
+            assert e.timestamp.seconds * 10**9 + e.timestamp.nanos == t
+            disc = e.cylinders[0]
+            c = (disc.color.r, disc.color.g, disc.color.b)
+            assert tuple(round(v, 6) for v in c) in palette
+            for line in e.lines:  # circles and trail: never the disc's colour at full alpha
+                assert line.color.a < 1 or (line.color.r, line.color.g, line.color.b) != c
+            label = e.texts[0]
+            r = disc.size.x / 2
+            gap = math.hypot(label.pose.position.x - x, label.pose.position.y - y)
+            assert gap > r + label.font_size / 2, "the label's box would cover its disc"
+            assert label.text == str(k + 1) and not label.scale_invariant
+        graph = by_id["graph"].lines[0]
+        assert graph.color.a == 1.0 and all(p.z == scene.Z_GRAPH for p in graph.points)
+        trail_z = {p.z for a in (1, 2) for p in by_id[f"agent/{a}"].lines[2].points}
+        assert trail_z == {scene.Z_TRAIL} and scene.Z_TRAIL < scene.Z_REPULSION < scene.Z_GRAPH
+        for line in by_id["active_repulsion"].lines:
+            assert all(p.z == scene.Z_REPULSION for p in line.points)

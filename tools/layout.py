@@ -1,0 +1,255 @@
+"""A Foxglove / Lichtblick layout for a run: ``formation layout LOG|SCENARIO``.
+
+``layout(facts)`` is a pure function from what a layout needs to know about a run
+(``RunFacts``: the agents, D, how far the agents spread around their centroid and where
+they went) to the layout file Foxglove's "Import from file" reads: {"configById",
+"globalVariables", "userNodes", "playbackConfig", "layout"}, ``layout`` a tree of panel ids.
+
+Every channel it names is one that does not depend on the run id (``/scene``, ``/tf``,
+``/diagnostics``), so the layout of a scenario serves all its runs, simulated, launched,
+replayed or live. It depends on the number of agents (one series per agent) and on the spread
+(the camera's zoom):
+
+- a 3D panel that follows the frame "formation" (at the agents' centroid, tools/scene.py),
+  top-down and orthographic, zoomed out far enough that the whole spread stays on screen, on a
+  1 m grid that covers everywhere the agents went;
+- the smallest pairwise distance, with the run's d and D (from /diagnostics) beside it;
+- with 3 to ``PER_AGENT_MAX`` agents, each agent's nearest-neighbour distance;
+- the formation error max |ztilde_i|;
+- each agent's applied input, u_x and u_y in two plots, one series per agent in its scene
+  colour; beyond ``PER_AGENT_MAX`` agents one series of max |u| over the agents instead.
+
+Legends sit beside the plots (never over them), without values, so labels are whole.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tools.recorder import DIAGNOSTICS_TOPIC, SCENE_TOPIC
+from tools.scene import FOLLOW_FRAME, FRAME, agent_hex
+from world.scenario import Scenario
+
+PER_AGENT_MAX = 10  # more agents than this: plots of aggregates, not one series per agent
+ASPECT_MIN = 0.75  # the narrowest 3D panel (width / height) the zoom is chosen for
+MARGIN = 0.6  # [m] beyond the D circles: the id labels
+LAYOUT_SUFFIX = ".layout.json"
+
+
+class LayoutError(ValueError):
+    """The layout cannot be made (unreadable log or scenario); str() is one line."""
+
+
+@dataclass(frozen=True)
+class RunFacts:
+    """What a layout needs to know about a run."""
+
+    ids: tuple[int, ...]
+    D: float  # sensing distance [m]: the circles the view must hold
+    spread: float  # the largest distance of an agent from the centroid, over the run [m]
+    bounds: tuple[float, float, float, float]  # xmin, ymin, xmax, ymax of every position [m]
+    name: str = ""
+
+
+def facts(sc: Scenario, z: np.ndarray) -> RunFacts:
+    """The facts of a run of ``sc`` whose positions were z[k, i] = (x, y)."""
+    z = np.asarray(z, dtype=float).reshape(-1, len(sc.ids), 2)
+    centre = z.mean(axis=1, keepdims=True)
+    spread = float(np.max(np.linalg.norm(z - centre, axis=2))) if z.size else 0.0
+    lo, hi = z.reshape(-1, 2).min(axis=0), z.reshape(-1, 2).max(axis=0)
+    return RunFacts(ids=tuple(sc.ids), D=sc.control.D, spread=spread,
+                    bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
+                    name=sc.name)
+
+
+# --- the layout -----------------------------------------------------------------------------
+
+
+def _path(value: str, label: str, color: str) -> dict[str, Any]:
+    return {"value": value, "enabled": True, "timestampMethod": "receiveTime", "label": label,
+            "color": color}
+
+
+def _plot(title: str, paths: list[dict], *, min_y: float | None = None) -> dict[str, Any]:
+    cfg: dict[str, Any] = {
+        "paths": paths, "showXAxisLabels": True, "showYAxisLabels": True, "showLegend": True,
+        # beside the plot: a floating legend covers its top left and cuts the labels short
+        "legendDisplay": "left", "showPlotValuesInLegend": False, "sidebarDimension": 150,
+        "isSynced": True, "xAxisVal": "timestamp",
+        "foxglovePanelTitle": title, "lichtblickPanelTitle": title}
+    if min_y is not None:
+        cfg["minYValue"] = min_y
+    return cfg
+
+
+def _agent(a: int) -> str:
+    """A message path to agent a's entry of /diagnostics.agents (found by id, not position)."""
+    return f"{DIAGNOSTICS_TOPIC}.agents[:]{{id=={a}}}"
+
+
+def _three_d(f: RunFacts) -> dict[str, Any]:
+    radius = f.spread + f.D + MARGIN
+    height = 2 * radius / ASPECT_MIN  # an orthographic view shows `distance` metres top to bottom
+    x0, y0, x1, y1 = f.bounds
+    size = int(math.ceil(max(x1 - x0, y1 - y0) + 2 * (f.D + 2)))
+    size += size % 2  # even: grid lines on whole metres
+    centre = [float(round((x0 + x1) / 2)), float(round((y0 + y1) / 2)), 0.0]
+    n = len(f.ids)
+    title = f"{n} agents, following their centroid (frame {FOLLOW_FRAME}), top-down"
+    return {
+        "cameraState": {"perspective": False, "distance": round(height, 2), "phi": 0.01,
+                        "thetaOffset": 0, "targetOffset": [0, 0, 0], "target": [0, 0, 0],
+                        "targetOrientation": [0, 0, 0, 1], "fovy": 45, "near": 0.01,
+                        "far": 5000},
+        "followMode": "follow-position",
+        "followTf": FOLLOW_FRAME,
+        "scene": {"enableStats": False, "transforms": {"showLabel": False}},
+        # no axes drawn at the frames' origins: they would cover the agents
+        "transforms": {f"frame:{FRAME}": {"visible": False},
+                       f"frame:{FOLLOW_FRAME}": {"visible": False}},
+        "topics": {SCENE_TOPIC: {"visible": True}},
+        "layers": {"grid": {
+            "visible": True, "frameLocked": True, "label": "Grid (1 m)", "instanceId": "grid",
+            "layerId": "foxglove.Grid", "frameId": FRAME, "size": size, "divisions": size,
+            "lineWidth": 1, "color": "#248eff40", "position": centre, "rotation": [0, 0, 0],
+            "order": 1}},
+        "imageMode": {},
+        "foxglovePanelTitle": title, "lichtblickPanelTitle": title}
+
+
+def _column(ids: list[str]) -> Any:
+    """Panels one above the other, equal heights."""
+    if len(ids) == 1:
+        return ids[0]
+    return {"direction": "column", "first": ids[0], "second": _column(ids[1:]),
+            "splitPercentage": round(100 / len(ids), 2)}
+
+
+def layout(f: RunFacts) -> dict[str, Any]:
+    """The layout of a run with these facts (a JSON-ready dict)."""
+    n = len(f.ids)
+    per_agent = n <= PER_AGENT_MAX
+    plots: dict[str, dict] = {}
+    # d and D come from the log, not from the layout: one layout fits any values
+    plots["Plot!distance"] = _plot("Smallest distance between two agents [m]", [
+        _path(f"{DIAGNOSTICS_TOPIC}.min_distance", "min distance", "#1f77b4"),
+        _path(f"{DIAGNOSTICS_TOPIC}.safety_distance", "d (safety)", "#d62728"),
+        _path(f"{DIAGNOSTICS_TOPIC}.sensing_distance", "D (sensing)", "#ff7f0e")], min_y=0)
+    if per_agent and n >= 3:  # with two agents it is the min distance twice over
+        plots["Plot!nearest"] = _plot("Each agent's nearest-neighbour distance [m]", [
+            _path(f"{_agent(a)}.nearest", f"agent {a}", agent_hex(k))
+            for k, a in enumerate(f.ids)], min_y=0)
+    plots["Plot!formation"] = _plot("Formation error max |ztilde_i| [m]", [
+        _path(f"{DIAGNOSTICS_TOPIC}.formation_error", "max |ztilde_i| [m]", "#2ca02c")],
+        min_y=0)
+    if per_agent:
+        for axis in ("x", "y"):
+            plots[f"Plot!u{axis}"] = _plot(f"Applied input u_{axis} per agent [m/s^2]", [
+                _path(f"{_agent(a)}.u.{axis}", f"agent {a} u_{axis}", agent_hex(k))
+                for k, a in enumerate(f.ids)])
+    else:
+        plots["Plot!umax"] = _plot(f"Largest input component over the {n} agents [m/s^2]", [
+            _path(f"{DIAGNOSTICS_TOPIC}.max_abs_u", "max over agents of |u_x|, |u_y|",
+                  "#9467bd")], min_y=0)
+    config = {"3D!formation": _three_d(f), **plots}
+    return {
+        "configById": config,
+        "globalVariables": {},
+        "userNodes": {},
+        "playbackConfig": {"speed": 1.0},
+        "layout": {"direction": "row", "first": "3D!formation", "second": _column(list(plots)),
+                   "splitPercentage": 55},
+    }
+
+
+def dumps(d: dict[str, Any]) -> str:
+    return json.dumps(d, indent=2) + "\n"
+
+
+# --- facts from a log or a scenario -----------------------------------------------------------
+
+
+def facts_of_log(path: str | Path) -> RunFacts:
+    """The facts of a logged run, from its world states (a log cut short gives what it has)."""
+    from mcap.exceptions import McapError
+
+    from tools import logread
+
+    try:
+        log = logread.open_log(path)
+    except logread.LogError as exc:
+        raise LayoutError(str(exc)) from None
+    sc = log.scenario
+    index = {a: k for k, a in enumerate(sc.ids)}
+    rows = []
+    try:
+        from mcap.reader import make_reader
+
+        with open(log.path, "rb") as fh:
+            for schema, _ch, message in make_reader(fh).iter_messages():
+                if schema is None or schema.name != "formation.WorldState":
+                    continue
+                row = np.zeros((len(sc.ids), 2))
+                for a in json.loads(message.data)["agents"]:
+                    if a["id"] in index:
+                        row[index[a["id"]]] = (a["position"]["x"], a["position"]["y"])
+                rows.append(row)
+    except (McapError, ValueError, KeyError, OSError) as exc:
+        raise LayoutError(f"{log.path}: unreadable MCAP: {exc}") from None
+    if not rows:
+        raise LayoutError(f"{log.path}: no world state in the log: nothing to frame")
+    return facts(sc, np.array(rows))
+
+
+def facts_of_scenario(sc: Scenario) -> RunFacts:
+    """The facts of a scenario, from its run on the reference simulator (a few seconds at
+    most for the shipped ones); a distributed run of it spreads the same, up to latency."""
+    from world import simulator
+
+    return facts(sc, simulator.simulate(sc).z)
+
+
+def layout_path_for(log: str | Path) -> Path:
+    """Where the layout of a log goes: beside it, ``<log name>.layout.json``."""
+    log = Path(log)
+    return log.with_name(log.stem + LAYOUT_SUFFIX)
+
+
+def write_beside(log: str | Path) -> Path:
+    """Write the layout of a log beside it; returns its path."""
+    out = layout_path_for(log)
+    try:
+        out.write_text(dumps(layout(facts_of_log(log))))
+    except OSError as exc:
+        raise LayoutError(f"{out}: cannot write: {exc.strerror}") from None
+    return out
+
+
+def command(source: str, overrides: list[str], out: str | None) -> str:
+    """``formation layout``: what to print (the layout, or where it was written)."""
+    from world import scenario as scenario_mod
+
+    if source.endswith(".mcap"):
+        if overrides:
+            raise LayoutError("--set applies to a scenario, not to a log")
+        f = facts_of_log(source)
+    else:
+        try:
+            f = facts_of_scenario(scenario_mod.load(source, overrides))
+        except scenario_mod.ScenarioError as exc:
+            raise LayoutError(str(exc)) from None
+    d = layout(f)
+    if out is None:
+        return dumps(d)
+    try:
+        Path(out).write_text(dumps(d))
+    except OSError as exc:
+        raise LayoutError(f"--out {out}: cannot write: {exc.strerror}") from None
+    view = d["configById"]["3D!formation"]["cameraState"]["distance"]
+    return f"layout: {len(f.ids)} agents, a view {view:g} m high, written to {out}\n"
