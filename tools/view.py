@@ -260,13 +260,20 @@ def _connect(conf: zenoh.Config, where: str) -> zenoh.Session:
 def run_view(conf: zenoh.Config, *, port: int, run: str | None = None, where: str = "",
              wait: float = 10.0) -> None:
     """Serve until interrupted (KeyboardInterrupt propagates, after everything is closed)."""
+    from tools.foxglove_ws import Front, FrontError
+
     context = foxglove.Context()
-    server = start_server(port, context)
+    server = start_server(0, context)  # private; clients come through the front
+    try:  # the front accepts foxglove.websocket.v1 clients too (tools/foxglove_ws.py)
+        front = Front(server.port, port).start()
+    except FrontError as exc:
+        server.stop()
+        raise ViewError(f"--port {port}: {exc}") from None
     session = None
     viewer = None
     try:
-        print(f"view: Foxglove WebSocket server on ws://127.0.0.1:{server.port}",
-              file=sys.stderr, flush=True)
+        print(f"view: Foxglove WebSocket server on ws://127.0.0.1:{front.port} (subprotocol "
+              "foxglove.websocket.v1 or foxglove.sdk.v1)", file=sys.stderr, flush=True)
         session = _connect(conf, where)
         viewer = Viewer(session, server, context, run=run, wait=wait)
         key = viewer.declare()
@@ -279,4 +286,5 @@ def run_view(conf: zenoh.Config, *, port: int, run: str | None = None, where: st
             viewer.close()
         if session is not None:
             session.close()
+        front.stop()
         server.stop()
