@@ -68,7 +68,7 @@ def test_agent_colours_differ_from_each_other():
                 for i, j in pairs)
     assert worst[0] >= CLASH, worst
     assert len(scene.PALETTE) >= 10  # the ten-agent scenario: one colour each
-    assert scene.agent_hex(0) == "#1f78b5" and scene.agent_rgb(10) == scene.agent_rgb(0)
+    assert scene.agent_hex(0) == "#002bff" and scene.agent_rgb(10) == scene.agent_rgb(0)
 
 
 def test_the_clash_check_catches_the_old_palette():
@@ -105,10 +105,14 @@ def test_scene_of_a_real_log(sim_log):
         assert tf.translation.x == pytest.approx(sum(p[0] for p in z) / len(z))
         assert tf.translation.y == pytest.approx(sum(p[1] for p in z) / len(z))
         by_id = {e.id: e for e in update.entities}
-        for k, (x, y) in enumerate(z):
+        for k, (wx, wy) in enumerate(z):
             e = by_id[f"agent/{k + 1}"]
             assert e.timestamp.seconds * 10**9 + e.timestamp.nanos == t
+            assert e.frame_id == scene.FOLLOW_FRAME
             disc = e.cylinders[0]
+            x, y = disc.pose.position.x, disc.pose.position.y  # in the frame "formation"
+            # through the frame's transform: exactly where the world had the agent
+            assert (x + tf.translation.x, y + tf.translation.y) == pytest.approx((wx, wy))
             c = (disc.color.r, disc.color.g, disc.color.b)
             assert tuple(round(v, 6) for v in c) in palette
             for line in e.lines:  # circles and trail: never the disc's colour at full alpha
@@ -124,3 +128,14 @@ def test_scene_of_a_real_log(sim_log):
         assert trail_z == {scene.Z_TRAIL} and scene.Z_TRAIL < scene.Z_REPULSION < scene.Z_GRAPH
         for line in by_id["active_repulsion"].lines:
             assert all(p.z == scene.Z_REPULSION for p in line.points)
+
+
+def test_a_trail_reaches_back_to_the_start_in_bounded_size():
+    trail = scene.Trail()
+    for k in range(5000):
+        trail.add((float(k), 0.0))
+    xs = [x for x, _ in trail.xy()]
+    assert len(xs) <= scene.TRAIL_POINTS + 1
+    assert xs[0] == 0.0 and xs[-1] == 4999.0 and xs == sorted(xs)
+    gaps = {b - a for a, b in zip(xs[:-2], xs[1:-1], strict=True)}
+    assert len(gaps) == 1  # evenly thinned

@@ -11,13 +11,15 @@ replayed or live. It depends on the number of agents (one series per agent) and 
 (the camera's zoom):
 
 - a 3D panel that follows the frame "formation" (at the agents' centroid, tools/scene.py),
-  top-down and orthographic, zoomed out far enough that the whole spread stays on screen, on a
+  top-down and orthographic, zoomed out to hold every agent and its target, on a
   1 m grid that covers everywhere the agents went;
 - the smallest pairwise distance, with the run's d and D (from /diagnostics) beside it;
-- with 3 to ``PER_AGENT_MAX`` agents, each agent's nearest-neighbour distance;
 - the formation error max |ztilde_i|;
-- each agent's applied input, u_x and u_y in two plots, one series per agent in its scene
-  colour; beyond ``PER_AGENT_MAX`` agents one series of max |u| over the agents instead.
+- each agent's applied input, u_x and u_y in separate plots of at most ``PER_PLOT`` agents,
+  one series per agent in its scene colour; beyond ``PER_AGENT_MAX`` agents one series of
+  max |u| over the agents instead.
+(Each agent's nearest-neighbour distance is in /diagnostics too, ``agents[:]{id==K}.nearest``,
+but not plotted: mutual nearest neighbours draw the very same curve, one hiding the other.)
 
 Legends sit beside the plots (never over them), without values, so labels are whole.
 """
@@ -37,6 +39,9 @@ from tools.scene import FOLLOW_FRAME, FRAME, agent_hex
 from world.scenario import Scenario
 
 PER_AGENT_MAX = 10  # more agents than this: plots of aggregates, not one series per agent
+# series per plot: Foxglove draws the first on top, and with more, the last ones (quiet agents
+# near zero) vanish under the others
+PER_PLOT = 5
 ASPECT_MIN = 0.75  # the narrowest 3D panel (width / height) the zoom is chosen for
 MARGIN = 0.6  # [m] beyond the D circles: the id labels
 LAYOUT_SUFFIX = ".layout.json"
@@ -55,17 +60,33 @@ class RunFacts:
     spread: float  # the largest distance of an agent from the centroid, over the run [m]
     bounds: tuple[float, float, float, float]  # xmin, ymin, xmax, ymax of every position [m]
     name: str = ""
+    target_spread: float = 0.0  # the same for the formation targets z_i* (eq. 5) [m]
 
 
 def facts(sc: Scenario, z: np.ndarray) -> RunFacts:
     """The facts of a run of ``sc`` whose positions were z[k, i] = (x, y)."""
     z = np.asarray(z, dtype=float).reshape(-1, len(sc.ids), 2)
     centre = z.mean(axis=1, keepdims=True)
-    spread = float(np.max(np.linalg.norm(z - centre, axis=2))) if z.size else 0.0
-    lo, hi = z.reshape(-1, 2).min(axis=0), z.reshape(-1, 2).max(axis=0)
+    targets = _targets(sc, z)
+    spread = float(np.max(np.linalg.norm(z - centre, axis=2)))
+    target_spread = float(np.max(np.linalg.norm(targets - centre, axis=2)))
+    both = np.concatenate([z, targets], axis=1).reshape(-1, 2)
+    lo, hi = both.min(axis=0), both.max(axis=0)
     return RunFacts(ids=tuple(sc.ids), D=sc.control.D, spread=spread,
                     bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
-                    name=sc.name)
+                    name=sc.name, target_spread=target_spread)
+
+
+def _targets(sc: Scenario, z: np.ndarray) -> np.ndarray:
+    """z_i* = mean over N_i of (z_j + c_ji) at every step (an agent without neighbours: z_i)."""
+    index = {a: k for k, a in enumerate(sc.ids)}
+    out = z.copy()
+    for i, a in enumerate(sc.ids):
+        nb = sc.neighbours_of(a)
+        if nb:
+            out[:, i] = np.mean([z[:, index[j]] + np.asarray(c, dtype=float) for j, c in nb],
+                                axis=0)
+    return out
 
 
 # --- the layout -----------------------------------------------------------------------------
@@ -94,7 +115,8 @@ def _agent(a: int) -> str:
 
 
 def _three_d(f: RunFacts) -> dict[str, Any]:
-    radius = f.spread + f.D + MARGIN
+    # every agent with its D circle, and every formation target (they are drawn too)
+    radius = max(f.spread + f.D, f.target_spread + 0.3) + MARGIN
     height = 2 * radius / ASPECT_MIN  # an orthographic view shows `distance` metres top to bottom
     x0, y0, x1, y1 = f.bounds
     size = int(math.ceil(max(x1 - x0, y1 - y0) + 2 * (f.D + 2)))
@@ -141,18 +163,19 @@ def layout(f: RunFacts) -> dict[str, Any]:
         _path(f"{DIAGNOSTICS_TOPIC}.min_distance", "min distance", "#1f77b4"),
         _path(f"{DIAGNOSTICS_TOPIC}.safety_distance", "d (safety)", "#d62728"),
         _path(f"{DIAGNOSTICS_TOPIC}.sensing_distance", "D (sensing)", "#ff7f0e")], min_y=0)
-    if per_agent and n >= 3:  # with two agents it is the min distance twice over
-        plots["Plot!nearest"] = _plot("Each agent's nearest-neighbour distance [m]", [
-            _path(f"{_agent(a)}.nearest", f"agent {a}", agent_hex(k))
-            for k, a in enumerate(f.ids)], min_y=0)
     plots["Plot!formation"] = _plot("Formation error max |ztilde_i| [m]", [
         _path(f"{DIAGNOSTICS_TOPIC}.formation_error", "max |ztilde_i| [m]", "#2ca02c")],
         min_y=0)
     if per_agent:
+        groups = [list(enumerate(f.ids))[g:g + PER_PLOT] for g in range(0, n, PER_PLOT)]
         for axis in ("x", "y"):
-            plots[f"Plot!u{axis}"] = _plot(f"Applied input u_{axis} per agent [m/s^2]", [
-                _path(f"{_agent(a)}.u.{axis}", f"agent {a} u_{axis}", agent_hex(k))
-                for k, a in enumerate(f.ids)])
+            for g, group in enumerate(groups):
+                who = (f", agents {group[0][1]}-{group[-1][1]}" if len(groups) > 1 else
+                       " per agent")
+                plots[f"Plot!u{axis}" + (f"{g + 1}" if len(groups) > 1 else "")] = _plot(
+                    f"Applied input u_{axis}{who} [m/s^2]",
+                    [_path(f"{_agent(a)}.u.{axis}", f"agent {a} u_{axis}", agent_hex(k))
+                     for k, a in group])
     else:
         plots["Plot!umax"] = _plot(f"Largest input component over the {n} agents [m/s^2]", [
             _path(f"{DIAGNOSTICS_TOPIC}.max_abs_u", "max over agents of |u_x|, |u_y|",

@@ -2,9 +2,13 @@
 
 Per agent: a disc of its radius, its sensing circle D and safety circle d, its trail, its
 formation target z_i* (eq. 5) and its id beside the disc; the formation graph's edges; the
-pairs whose repulsion is active. Everything is in the frame "world", in metres. A second frame,
-"formation", sits at the agents' centroid (a foxglove.FrameTransform on /tf at the scene's
-times): a 3D panel that follows it keeps the whole formation in view however far it drifts.
+pairs whose repulsion is active, in metres. The frame "formation" sits at the agents' centroid,
+unrotated, in the frame "world" (a foxglove.FrameTransform on /tf at the scene's times): a 3D
+panel that follows it keeps the whole formation in view however far it drifts. The entities
+are written in "formation" (world coordinates minus the centroid of that moment), so a panel
+showing that frame draws them even before it has any transform (Studio 1.48, opening a log at
+its first instant, may draw its first frame before the /tf message is in); shown in "world"
+they land exactly where the agents were.
 
 Colours: every agent has one of ``PALETTE`` (saturated hues); circles, graph edges and
 repulsion segments use greys and red, which no agent colour comes near (tests check the
@@ -16,7 +20,6 @@ repulsion segments, the graph edges (opaque, so trails never hide them), the dis
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
 
 from foxglove import Schema
@@ -41,23 +44,25 @@ from world.scenario import Scenario
 
 FRAME = "world"
 FOLLOW_FRAME = "formation"  # child of FRAME at the agents' centroid
-TRAIL_POINTS = 300  # trail length in scene updates (30 s at the default 10 Hz)
+TRAIL_POINTS = 300  # at most this many points per trail; it always reaches back to t = 0
 _IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
 RGB = tuple[float, float, float]
 
-# Ten hues at least 29 CIE76 units from each other and 33 from every colour below (as given
-# and as drawn on the panel's light background); agents beyond ten reuse them in turn.
+# Ten hues, HSL lightness 0.45-0.55, at least 38 CIE76 units from each other and 30 from every
+# colour below (as given and as drawn on the panel's light background). Not darker: Foxglove's
+# Plot draws each sample as a point of the series' colour darkened by 30 % lightness, and a
+# darker hue would turn those points black, alike for every agent. Agents beyond ten reuse them.
 PALETTE: tuple[RGB, ...] = (
-    (0.12, 0.47, 0.71),  # blue
-    (1.0, 0.5, 0.05),  # orange
-    (0.17, 0.63, 0.17),  # green
-    (0.8, 0.0, 0.6),  # magenta
-    (0.09, 0.75, 0.81),  # cyan
-    (0.74, 0.74, 0.13),  # olive
-    (0.58, 0.4, 0.74),  # purple
-    (0.55, 0.85, 0.2),  # lime
-    (0.1, 0.15, 0.55),  # navy
-    (0.0, 0.5, 0.45),  # teal
+    (0.0, 0.167, 1.0),  # blue
+    (0.9, 0.6, 0.0),  # orange
+    (0.135, 0.765, 0.293),  # green
+    (0.833, 0.068, 0.45),  # crimson pink
+    (0.075, 0.783, 0.925),  # cyan
+    (0.713, 0.765, 0.135),  # olive
+    (0.812, 0.235, 0.865),  # violet
+    (0.5, 1.0, 0.0),  # lime
+    (0.168, 0.486, 0.932),  # sky blue
+    (0.075, 0.925, 0.713),  # aquamarine
 )
 # (rgb, alpha) of what is not an agent
 D_CIRCLE = ((0.6, 0.6, 0.6), 0.7)  # sensing distance D: light grey
@@ -109,6 +114,41 @@ def is_protobuf(name: str | None) -> bool:
     return name in _PROTOBUF
 
 
+def centroid(z: Sequence[Sequence[float]]) -> tuple[float, float]:
+    n = max(len(z), 1)
+    return sum(p[0] for p in z) / n, sum(p[1] for p in z) / n
+
+
+class Trail:
+    """Where an agent has been since the start, in at most TRAIL_POINTS points: when full,
+    every other point goes and only every second update is kept from then on. (A trail of the
+    last few seconds would vanish under a formation that has converged.)"""
+
+    def __init__(self) -> None:
+        self.pts: list[tuple[float, float]] = []
+        self.stride = 1
+        self.seen = 0
+        self.last: tuple[float, float] | None = None
+
+    def add(self, p: tuple[float, float]) -> None:
+        if self.seen % self.stride == 0:
+            self.pts.append(p)
+            if len(self.pts) > TRAIL_POINTS:
+                self.pts = self.pts[::2]
+                self.stride *= 2
+        self.seen += 1
+        self.last = p
+
+    def xy(self) -> list[tuple[float, float]]:
+        """The kept points and the newest one (the trail ends at the disc)."""
+        if self.last is not None and (not self.pts or self.pts[-1] is not self.last):
+            return [*self.pts, self.last]
+        return list(self.pts)
+
+    def points(self, dx: float = 0.0, dy: float = 0.0) -> list[Point3]:
+        return [Point3(x=x + dx, y=y + dy, z=Z_TRAIL) for x, y in self.xy()]
+
+
 class SceneBuilder:
     """Scene updates and the formation frame of one run.
 
@@ -121,7 +161,7 @@ class SceneBuilder:
         self.origin = time_origin_ns
         self.ids = scenario.ids
         self.index = {a: k for k, a in enumerate(self.ids)}
-        self.trails = {a: deque(maxlen=TRAIL_POINTS) for a in self.ids}
+        self.trails = {a: Trail() for a in self.ids}
         self.neighbours = {a: scenario.neighbours_of(a) for a in self.ids}
 
     def _stamp(self, t: float) -> Timestamp:
@@ -129,8 +169,7 @@ class SceneBuilder:
 
     def frame(self, t: float, z: Sequence[Sequence[float]]) -> FrameTransform:
         """The formation frame at sim time t: at the centroid of the positions z, unrotated."""
-        n = max(len(z), 1)
-        cx, cy = sum(p[0] for p in z) / n, sum(p[1] for p in z) / n
+        cx, cy = centroid(z)
         return FrameTransform(timestamp=self._stamp(t), parent_frame_id=FRAME,
                               child_frame_id=FOLLOW_FRAME,
                               translation=Vector3(x=cx, y=cy, z=0.0), rotation=_IDENTITY)
@@ -141,21 +180,24 @@ class SceneBuilder:
         p = self.sc.control
         r = self.sc.agent_radius
         ts = self._stamp(t)
+        cx, cy = centroid(z)
+        for k, a in enumerate(self.ids):
+            self.trails[a].add((z[k][0], z[k][1]))
+        z = [(p[0] - cx, p[1] - cy) for p in z]  # in the frame "formation" from here on
         entities = []
         for k, a in enumerate(self.ids):
             x, y = z[k]
             rgb = agent_rgb(k)
-            self.trails[a].append(Point3(x=x, y=y, z=Z_TRAIL))
             target = self._target(a, z)
             spheres = []
             if target is not None:
                 spheres.append(SpherePrimitive(pose=_pose(*target), color=_color(rgb, 0.5),
-                                               size=Vector3(x=0.12, y=0.12, z=0.12)))
+                                               size=Vector3(x=0.2, y=0.2, z=0.2)))
             # the label (in metres, so it keeps its place by the disc at any zoom) sits above
             # and to the right of the disc, its white box clear of the disc
             off = r + 0.3
             entities.append(SceneEntity(
-                timestamp=ts, frame_id=FRAME, id=f"agent/{a}",
+                timestamp=ts, frame_id=FOLLOW_FRAME, id=f"agent/{a}",
                 cylinders=[CylinderPrimitive(
                     pose=_pose(x, y), size=Vector3(x=2 * r, y=2 * r, z=0.05),
                     bottom_scale=1.0, top_scale=1.0, color=_color(rgb))],
@@ -163,7 +205,8 @@ class SceneBuilder:
                        _circle(x, y, p.d, _color(*SAFETY_CIRCLE)),
                        LinePrimitive(type=LinePrimitiveLineType.LineStrip,
                                      pose=_pose(0.0, 0.0), thickness=0.03,
-                                     scale_invariant=False, points=list(self.trails[a]),
+                                     scale_invariant=False,
+                                     points=self.trails[a].points(-cx, -cy),
                                      color=_color(rgb, 0.6))],
                 spheres=spheres,
                 texts=[TextPrimitive(pose=_pose(x + off, y + off, Z_LABEL), billboard=True,
@@ -186,7 +229,7 @@ class SceneBuilder:
         lines = [LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_pose(0.0, 0.0),
                                thickness=thickness, scale_invariant=False, points=pts,
                                color=color)] if pts else []
-        return SceneEntity(timestamp=ts, frame_id=FRAME, id=entity, lines=lines)
+        return SceneEntity(timestamp=ts, frame_id=FOLLOW_FRAME, id=entity, lines=lines)
 
     def _target(self, a: int, z) -> tuple[float, float] | None:
         """z_a* = mean over N_a of (z_j + c_ja)   (eq. 5)."""
