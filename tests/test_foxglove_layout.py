@@ -188,8 +188,9 @@ def test_ten_agent_launch_gets_its_layout_beside_the_log(ten_launch):
     check_against_log(layout, log)
     check_camera(layout, log)
     plots = [p for p in layout["configById"] if p.startswith("Plot!")]
-    assert plots == ["Plot!distance", "Plot!nearest", "Plot!formation", "Plot!ux", "Plot!uy"]
-    ux = layout["configById"]["Plot!ux"]["paths"]
+    assert plots == ["Plot!distance", "Plot!formation", "Plot!ux1", "Plot!ux2", "Plot!uy1",
+                     "Plot!uy2"]
+    ux = layout["configById"]["Plot!ux1"]["paths"] + layout["configById"]["Plot!ux2"]["paths"]
     assert [p["label"] for p in ux] == [f"agent {a} u_x" for a in range(1, 11)]
     assert [p["color"] for p in ux] == [agent_hex(k) for k in range(10)]  # the discs' colours
     # `formation layout LOG` gives the same file
@@ -215,7 +216,11 @@ def test_layout_scales_with_the_number_of_agents():
     assert grid["size"] >= 50 and grid["position"][:2] == [5.0, 0.0]
     small = layout_mod.layout(layout_mod.RunFacts(ids=(1, 2, 3), D=1.0, spread=1.0,
                                                   bounds=(0.0, 0.0, 1.0, 1.0)))
-    assert "Plot!nearest" in small["configById"]
+    assert [p for p in small["configById"] if p.startswith("Plot!u")] == ["Plot!ux", "Plot!uy"]
+    seven = layout_mod.layout(layout_mod.RunFacts(ids=tuple(range(1, 8)), D=1.0, spread=1.0,
+                                                  bounds=(0.0, 0.0, 1.0, 1.0)))
+    assert [len(c["paths"]) for p, c in seven["configById"].items() if p.startswith("Plot!u")] \
+        == [5, 2, 5, 2]  # at most PER_PLOT series a plot
 
 
 @pytest.mark.parametrize("args, message", [
