@@ -164,6 +164,7 @@ def test_a_whole_log_is_read_by_its_index_exactly_as_mcap_reads_it(sim_log):
 # --- truncation ------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # real processes, or a cut at hundreds of offsets
 def test_a_log_cut_anywhere_recovers_a_monotone_number_of_steps(sim1, tmp_path):
     """Every offset in the last 2 KB, every 16th in the 2 KB before the data section ends, the
     bytes around every chunk boundary and a sample across the file: nothing raised but the
@@ -464,6 +465,7 @@ def test_an_unchunked_mcap_is_read_record_by_record(tmp_path):
 # --- a recorder killed outright in a real launch ---------------------------------------------
 
 
+@pytest.mark.slow  # real processes, or a cut at hundreds of offsets
 def test_sigkill_of_the_recorder_mid_launch(tmp_path):
     path = tmp_path / "kill.mcap"
     launcher = procs.start("launch", TWO, "--record", path, "--json")

@@ -71,18 +71,27 @@ def partial(log: Log) -> dict | None:
     return log.partial
 
 
+def time_origin_ns(meta: dict[str, str] | None) -> int:
+    """What the log adds to sim time in log_time (0 in logs older than the field)."""
+    try:
+        return int((meta or {}).get("time_origin_ns", "0"))
+    except ValueError:
+        return 0
+
+
 def wire_messages(log: Log | str | Path) -> Iterator[tuple[str, bytes, int]]:
-    """(key, payload, log_time ns) of every logged wire message, in log-time order, as the
+    """(key, payload, sim time ns) of every logged wire message, in log-time order, as the
     bytes that were on the wire (raw ones included)."""
     rec = log.recovery if isinstance(log, Log) else logrecover.scan(log)
+    origin = time_origin_ns(rec.meta(META_NAME))
     with rec.reading() as reading:
         for schema, channel, message in reading.iter_messages(log_time_order=True):
             topic = channel.topic
             if topic.startswith(UNDECODED_PREFIX):
-                yield topic[len(UNDECODED_PREFIX):], message.data, message.log_time
+                yield topic[len(UNDECODED_PREFIX):], message.data, message.log_time - origin
             elif topic.startswith("formation/") and schema is not None:
                 msg = protocol.from_json(schema.name, json.loads(message.data))
-                yield topic, msg.encode(), message.log_time
+                yield topic, msg.encode(), message.log_time - origin
 
 
 def trajectory(log: Log) -> Trajectory:

@@ -30,13 +30,14 @@ def run_recorder(run: str, bus: Bus, out: str | Path, *, scenario_file: str | No
     except (NoWorld, scenario_mod.ScenarioError) as exc:
         raise RecorderError(str(exc)) from exc
     writer = LogWriter(out, sc, run=run, mode=params.run.get("mode", "?"),
-                       scenario_file=scenario_file, overwrite=overwrite)
+                       scenario_file=scenario_file, overwrite=overwrite,
+                       time_origin_ns=params.run.get("time_origin_ns"))  # the world's clock
     try:
         channel = bus.channel(keys.everything)
         bus.watch(keys.world_alive, "world")
         bus.token(keys.recorder_ready)
         try:
-            _record(bus, channel, writer, keys, sc.steps)
+            _record(bus, channel, writer, keys, sc.n, sc.steps)
         except KeyboardInterrupt:
             # Ctrl-C or SIGTERM: keep what has already arrived, then finish the file.
             while (got := bus.try_recv(channel)) is not None:
@@ -48,17 +49,25 @@ def run_recorder(run: str, bus: Bus, out: str | Path, *, scenario_file: str | No
             writer.close()  # Ctrl-C, SIGTERM, an error: the file is still finished properly
 
 
-def _record(bus: Bus, channel, writer: LogWriter, keys: Keys, steps: int) -> None:
-    """Write what arrives until the world is done (and its last state is in) or gone."""
+def _record(bus: Bus, channel, writer: LogWriter, keys: Keys, n: int, steps: int) -> None:
+    """Write what arrives until the world is done, its last state is in and every agent's
+    report (or 2 s after the world was done or gone)."""
     done_at = None
     final_seen = False
+    reports: set[str] = set()
+    report_prefix = keys.report("")
     while True:
+        complete = final_seen and len(reports) >= n
+        if done_at is not None and complete:
+            while (rest := bus.try_recv(channel)) is not None:
+                writer.wire(*rest)
+            return
         got = bus.recv(channel, timeout=0.5)
         for ev in bus.events():
             if ev.tag == "world" and not ev.data and done_at is None:  # the world left
                 done_at = time.monotonic()
         if got is None:
-            if done_at is not None and (final_seen or time.monotonic() - done_at > 2.0):
+            if done_at is not None and time.monotonic() - done_at > 2.0:
                 return
             continue
         key, payload = got
@@ -73,10 +82,8 @@ def _record(bus: Bus, channel, writer: LogWriter, keys: Keys, steps: int) -> Non
         elif key == keys.state and writer.pending is not None \
                 and writer.pending.step >= steps:
             final_seen = True
-        if done_at is not None and final_seen:
-            while (rest := bus.try_recv(channel)) is not None:
-                writer.wire(*rest)
-            return
+        elif key.startswith(report_prefix):
+            reports.add(key)
 
 
 def main_line(stats: dict) -> None:

@@ -53,11 +53,13 @@ class Replay:
         self.progress = progress
         self.publishers: dict[str, Publisher] = {}
         self.published = 0
-        self.end_time = self.log.recovery.end_time
+        origin = logread.time_origin_ns(self.log.meta)
+        end = self.log.recovery.end_time
+        self.end_time = None if end is None else end - origin / 1e9  # in sim time
         self.params = encode_params(self.log.scenario.run_spec(),
                                     json.loads(self.log.meta["scenario"]),
                                     {"mode": self.log.meta.get("mode", "?"), "replay": True,
-                                     "log": str(self.path)})
+                                     "log": str(self.path), "time_origin_ns": origin})
 
     # --- the bus --------------------------------------------------------------------------
 

@@ -80,7 +80,10 @@ class WorldNode:
         k, bus = self.keys, self.bus
         bus.serve(k.params, protocol.encode_params(
             self.sc.run_spec(), self.sc.resolved,
-            {"mode": self.mode, "host": socket.gethostname()}))
+            {"mode": self.mode, "host": socket.gethostname(),
+             # the run's clock in logs and live views: wall-clock start, whole seconds,
+             # + sim time
+             "time_origin_ns": int(time.time()) * 1_000_000_000}))
         self.cmd_ch = bus.channel(k.cmd("*"))
         bus.watch(k.agent_ready("*"), "ready")
         bus.watch(k.agent_alive("*"), "alive")
@@ -92,6 +95,8 @@ class WorldNode:
         bus.token(k.world_alive)
 
     def publish_status(self, state: str, step: int, info: dict[str, Any]) -> None:
+        # a value not known (None) is left out: the logs' JSON Schemas have no null type
+        info = {k: v for k, v in info.items() if v is not None}
         self.status_pub.put(Status(state, step, info).encode())
 
     # --- what arrives ---------------------------------------------------------------------

@@ -70,6 +70,8 @@ def _run(s: dict[str, Any]) -> list[str]:
         extra = (f" ({s['log']['messages']} messages, {s['log']['bytes']} bytes)"
                  if "messages" in s["log"] else "")
         lines.append(f"  log               {s['log']['path']}{extra}")
+        if s["log"].get("layout"):
+            lines.append(f"  layout            {s['log']['layout']} (Foxglove: Import from file)")
     if s.get("plots"):
         lines.append(f"  figures           {len(s['plots'])} written to "
                      f"{os.path.dirname(s['plots'][0])}")

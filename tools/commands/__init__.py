@@ -9,6 +9,7 @@ from tools.commands import (
     agent,
     bound,
     launch,
+    layout,
     record,
     recover,
     replay,
@@ -23,5 +24,5 @@ from tools.commands import (
 COMMANDS: dict[str, ModuleType] = {
     "simulate": simulate, "launch": launch, "world": world, "record": record,
     "report": report, "agent": agent, "sweep": sweep, "replay": replay, "view": view,
-    "recover": recover, "bound": bound, "ring": ring,
+    "recover": recover, "layout": layout, "bound": bound, "ring": ring,
 }

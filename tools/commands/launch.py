@@ -49,5 +49,9 @@ def run(args: argparse.Namespace) -> int:
     except LaunchFailed as exc:
         print(f"formation: error: the run failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    if record is not None and summary.get("log"):
+        from tools.commands.layout import beside
+
+        summary["log"].update(beside(record))
     print(json.dumps(summary) if args.json else format_summary(summary))
     return 0

@@ -42,7 +42,9 @@ def run(args: argparse.Namespace) -> int:
             log_stats = writer.close()
     summary = metrics.summarize(traj, sc)
     if writer is not None:
-        summary["log"] = log_stats
+        from tools.commands.layout import beside
+
+        summary["log"] = {**log_stats, **beside(args.record)}
     if args.save:
         traj.save(args.save)
     if args.plots:
