@@ -70,6 +70,10 @@ def make_config(mode: str, *, listen: Sequence[str] = (), connect: Sequence[str]
         conf = zenoh.Config()
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("scouting/gossip/enabled", "false")
+        # Zenoh maps a 16 MB shared-memory segment per session by default, which our small
+        # messages never need: it cost every agent process 16 MB of resident memory
+        # (measured: 50 -> 34 MB per agent of a 50-agent run).
+        conf.insert_json5("transport/shared_memory/enabled", "false")
     conf.insert_json5("mode", json.dumps(mode))
     if listen or config_file is None:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))

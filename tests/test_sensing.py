@@ -150,3 +150,15 @@ def test_the_shipped_swarm_scenarios_are_what_they_say():
         assert all(len(sc.hears(a)) == 2 for a in sc.ids)  # small in-degree
         assert not any(w.startswith("Assumption") for w in sc.warnings)  # 1, 2 and 3 hold
         assert sc.control.epsilon > 28.59  # above Theorem 2, so above Theorem 3 for any rho
+
+
+def test_launch_refuses_more_agents_than_the_machine_holds_in_one_line(monkeypatch, capsys):
+    from tools import capacity, cli
+
+    n, why = capacity.max_agents()
+    assert n > 100 and why  # this machine holds swarm_100
+    monkeypatch.setattr(capacity, "AGENT_MB", 1e9)  # as if every agent needed a petabyte
+    rc = cli.main(["launch", str(CONFIGS / "swarm_25.toml"), "--no-record"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1
+    assert "25 agents are more than this machine holds in one launch: at most 0" in err[0]

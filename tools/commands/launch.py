@@ -28,12 +28,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from tools.capacity import max_agents
     from tools.launch import LaunchFailed, launch
     from tools.recorder import default_log_path
     from world.summary import format_summary
 
     sc = load_scenario(args)  # a bad scenario is reported before any process starts
     warn(sc)
+    cap, why = max_agents()
+    if sc.n > cap:
+        raise UsageError(f"{args.config}: {sc.n} agents are more than this machine holds in "
+                         f"one launch: at most {cap} ({why})")
     record = None
     if not args.no_record:
         record = Path(args.record) if args.record else default_log_path(sc.name)
