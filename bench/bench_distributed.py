@@ -536,7 +536,8 @@ class Watch:
             self.sample()
 
 
-PROGRESS_RE = re.compile(r"step (\d+)/(\d+)")
+# the launcher's progress bar (tqdm): "run:  42%|####      | 2520/6000 [00:05<...]"
+PROGRESS_RE = re.compile(r"run:\s+\d+%\|.*?\|\s*(\d+)/(\d+)")
 
 
 def read_pty(fd: int, watch: Watch, lines: list[str]) -> None:
@@ -611,10 +612,15 @@ class RunResult:
     per_thread: dict = field(default_factory=dict)
 
 
+LAST_SUMMARY: dict[str, dict] = {}  # label -> the summary of its last launch
+
+
 def launch_once(label: str, config: Path, overrides: list[str], env: dict,
-                timeout: float, record: Path | None = None) -> RunResult:
-    """One ``formation launch``; ``record``: the MCAP log to write (None: no recorder)."""
-    cmd = [*formation_cmd(), "launch", str(config), "--json", "--start-timeout", "180"]
+                timeout: float, record: Path | None = None,
+                args: tuple[str, ...] = ()) -> RunResult:
+    """One ``formation launch``; ``record``: the MCAP log to write (None: no recorder);
+    ``args``: more of launch's options (``--mode realtime``, say)."""
+    cmd = [*formation_cmd(), "launch", str(config), "--json", "--start-timeout", "180", *args]
     if record is not None:
         cmd += ["--record", str(record), "--overwrite"]
     elif launch_has_no_record():
@@ -658,6 +664,7 @@ def launch_once(label: str, config: Path, overrides: list[str], env: dict,
         raise RuntimeError(f"{label}: exit status {proc.returncode}: {' '.join(cmd)}\n"
                            + "\n".join(other[-10:]))
     summary = json.loads(out.strip().splitlines()[-1])
+    LAST_SUMMARY[label] = summary
     steps, loop_s = summary["steps"], summary["wall_time"]
     # CPU per step: the slope of CPU ticks against the step the launcher reported, fitted
     # over the loop's progress reports. The launcher may draw a report late when the CPUs

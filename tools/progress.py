@@ -3,6 +3,7 @@ a terminal, nothing otherwise (logs and pipes stay clean)."""
 
 from __future__ import annotations
 
+import shutil
 import sys
 from collections.abc import Callable
 
@@ -11,8 +12,14 @@ from tqdm import tqdm
 
 def bar(total: float | None, desc: str, unit: str, **kw) -> tqdm:
     """A bar on stderr, disabled when stderr is not a terminal."""
+    tty = sys.stderr.isatty()
+    # A pseudo-terminal nobody sized (a script's, say) says it has 0 columns and 0 lines, and
+    # tqdm then draws nothing (it hides bars below the last line): give it 100 x 24.
+    size = shutil.get_terminal_size((0, 0)) if tty else None
+    sizing = {"dynamic_ncols": True} if size and size.columns > 0 and size.lines > 0 else \
+        {"ncols": 100, "nrows": 24}
     return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False,
-                dynamic_ncols=True, disable=not sys.stderr.isatty(), **kw)
+                disable=not tty, **sizing, **kw)
 
 
 def counter(b: tqdm) -> Callable[[int, int], None]:

@@ -221,8 +221,10 @@ class WorldNode:
         """Serve, wait for the agents, run every step; the trajectory, or RunFailed."""
         self.declare()
         self.report({"event": "listening"})
+        listening = time.monotonic()
         self.wait_for_agents()
         self.t_wall0 = time.monotonic()
+        self.start_up = self.t_wall0 - listening  # until every agent (and recorder) was ready
         self.next_report = self.t_wall0
         self.dmin: float | None = None  # min distance so far, for progress reports
         self.reported = 0  # states up to this index are in dmin
@@ -332,6 +334,7 @@ class WorldNode:
         sc = self.sc
         self.traj.stats = {"lost": sc.lost_counts(),
                            "wall_time": time.monotonic() - self.t_wall0,
+                           "start_up": self.start_up,
                            "malformed_messages": self.malformed}
         if self.mode == "realtime":
             rt = self.rt
@@ -355,7 +358,7 @@ def serve_run(node: WorldNode, report: Callable[[dict], None],
     summary = metrics.summarize(traj, sc)
     summary["mode"] = node.mode
     summary["run"] = node.keys.run
-    for key in ("wall_time", "malformed_messages", "realtime"):
+    for key in ("wall_time", "start_up", "malformed_messages", "realtime"):
         if key in traj.stats:
             summary[key] = traj.stats[key]
     if save:

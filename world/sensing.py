@@ -2,11 +2,13 @@
 
 The search is a uniform grid with cells of the sensor's range, in numpy: each agent is
 compared only with the agents of its own and the eight surrounding cells, so a step costs
-O(n log n) (the sort) plus the pairs that are near, instead of O(n^2). The accept test is
-the agent's own (``agent.sensing.within``, i.e. the controller's d_ij): numpy's hypot may
-differ from Python's in the last bit, so pairs within a relative 1e-12 of the range are
-decided by the agent's formula, and the sensor never disagrees with the controller at the
-edge.
+O(n log n) (the sort) plus the pairs that are near, instead of O(n^2). Below ``DENSE``
+agents every pair is compared at once, which is faster there; both give the same pairs.
+
+The accept test is the agent's own (``agent.sensing.within``, i.e. the controller's d_ij):
+numpy's hypot may differ from Python's in the last bit, so pairs within a relative 1e-12 of
+the range are decided by the agent's formula, and the sensor never disagrees with the
+controller at the edge.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from agent.spec import RunSpec
 
 Reading = tuple[tuple[int, tuple[float, float]], ...]  # (id, measured position), by id
 _EDGE = 1e-12  # relative band around the range where the exact formula decides
+DENSE = 32  # up to this many agents, all pairs are compared (faster than the grid, measured)
 _OFFSETS = [(dx, dy) for dx in (-1.0, 0.0, 1.0) for dy in (-1.0, 0.0, 1.0)]
 
 
@@ -28,6 +31,9 @@ def near_pairs(z: np.ndarray, rng: float) -> tuple[np.ndarray, np.ndarray]:
     if ok.size < 2:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty
+    if ok.size <= DENSE:  # few agents: every pair at once is cheaper than the grid's sorting
+        i, j = np.meshgrid(ok, ok, indexing="ij")
+        return _accept(z, i.ravel(), j.ravel(), rng)
     with np.errstate(over="ignore", invalid="ignore"):
         cells = np.floor(z[ok] / rng)
         lo = cells.min(axis=0) - 1.0

@@ -55,7 +55,13 @@ def _run(s: dict[str, Any]) -> list[str]:
     if "mode" in s:
         lines.append(f"  run               {s['run']}, {s['mode']}, {s['wall_time']:.1f} s of "
                      f"wall-clock time ({s['duration'] / max(s['wall_time'], 1e-9):.2f}x real "
-                     "time)")
+                     "time)" + (f" after {s['start_up']:.1f} s for every agent to be ready"
+                                if "start_up" in s else ""))
+    d = s.get("deliveries")
+    if d:
+        lines.append(f"  messages          {d['per_step']:.4g} deliveries per step: "
+                     f"{d['sense']} senses, {d['beacon']} beacons, {d['command']} commands, "
+                     "counted where received")
     rt = s.get("realtime")
     if rt:
         lines.append(f"  deadlines         {rt['missed_deadline']} agent-steps missed their "
