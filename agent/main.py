@@ -21,10 +21,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from agent.bus import BusError
     from agent.discovery import NoWorld, fetch_params
+    from agent.lifeline import bind_to_parent, watch_stops
     from agent.node import AgentError, AgentNode, Timing
     from agent.protocol import Keys
     from agent.zenoh_bus import ZenohBus
 
+    bind_to_parent()
+    watch_stops()
+    options.use_credentials(args, f"agent-{args.id}")
     conf = options.client_setup(args)
     keys = Keys(args.run)
     bus = None

@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from agent import protocol
+from agent import lifeline, protocol
 from agent.brain import AgentBrain, Beacon, Known, make_brain
 from agent.bus import Bus, Event
 from agent.delivery import Contiguous, Inbox
@@ -87,6 +87,11 @@ class AgentNode:
         self.missing: set[int] = set()  # lockstep: peers whose beacon for it is awaited
         self.malformed = 0
         self.world_alive = False
+        self.others = set(spec.ids) - {agent_id}
+        # the largest SENSE this run can send (every other agent within range): anything
+        # bigger is not one, and is refused before it is decoded
+        self.max_sense = Sense(0, 0, 0.0, 0, (0.0, 0.0), (0.0, 0.0),
+                               tuple((0, (0.0, 0.0)) for _ in self.others)).encode().__len__()
 
     def declare(self) -> None:
         k, bus = self.keys, self.bus
@@ -173,7 +178,15 @@ class AgentNode:
                 return got
             if (self.step >= 0 and not self.world_alive
                     and time.monotonic() - since >= self.timing.silence):
-                raise AgentError(f"the world left the run at step {self.step}")
+                raise AgentError(self._gone())
+
+    def _gone(self) -> str:
+        """Why the world is out of reach, as truthfully as this agent can tell."""
+        if lifeline.resumed_within(self.timing.silence * 4):
+            return (f"this agent was stopped (SIGSTOP or Ctrl-Z) and continued at step "
+                    f"{self.step}; meanwhile its link to the world expired, so it has left the "
+                    "run (the world counts it as gone and goes on if it is a realtime run)")
+        return f"the world left the run at step {self.step}"
 
     def _handle_events(self) -> None:
         for event in self.bus.events():
@@ -190,7 +203,7 @@ class AgentNode:
             if not event.data and self.step >= 0:
                 if self.step == self.spec.steps - 1 and self.waiting is None:
                     return 0  # the world finished; its "done" may have been overtaken
-                raise AgentError(f"the world left the run at step {self.step}")
+                raise AgentError(self._gone())
         elif event.tag == "status":
             try:
                 st = Status.decode(event.data)
@@ -232,8 +245,10 @@ class AgentNode:
         try:
             sender = protocol.agent_of(key)
             msg = BeaconMsg.decode(data)
-            if msg.agent != sender or msg.step < 0:
+            if msg.agent != sender:
                 raise ProtocolError("beacon does not match its key")
+            if not (0 <= msg.step < self.spec.steps and -1 <= msg.sensed_step <= msg.step):
+                raise ProtocolError(f"beacon of step {msg.step}, outside the run")
         except ProtocolError:
             self._malformed(key, "beacon")
             return
@@ -256,9 +271,16 @@ class AgentNode:
 
     def on_sense(self, data: bytes) -> None:
         try:
+            if len(data) > self.max_sense:
+                raise ProtocolError(f"sense of {len(data)} bytes")
             msg = Sense.decode(data)
             if msg.agent != self.id:
                 raise ProtocolError("sense for another agent")
+            if not 0 <= msg.step < self.spec.steps:
+                raise ProtocolError(f"sense of step {msg.step}, outside the run")
+            seen = [j for j, _ in msg.sensed]
+            if any(j not in self.others for j in seen) or seen != sorted(set(seen)):
+                raise ProtocolError("sense: readings of agents the run does not have")
         except ProtocolError:
             self._malformed(self.keys.sense(self.id), "sense")
             return
@@ -282,16 +304,21 @@ class AgentNode:
         self._try_finish()
 
     def _newest_sense(self, data: bytes) -> bytes:
-        """Realtime: of ``data`` and the senses queued behind it, the one of the newest step;
-        the older ones are stale."""
-        newest, best = data, _sense_step(data)
+        """Realtime: of ``data`` and the senses queued behind it, the one of the newest step
+        within the run; the older ones are stale (what cannot be a sense of the run is passed
+        on, to be counted as malformed)."""
+        newest, best = data, self._sense_step(data)
         while (item := self.bus.try_recv(self.sense_ch)) is not None:
-            step = _sense_step(item[1])
+            step = self._sense_step(item[1])
             if step is None:
                 self._malformed(item[0], "sense")
             elif best is None or step > best:
                 newest, best = item[1], step
         return newest
+
+    def _sense_step(self, data: bytes) -> int | None:
+        step = _sense_step(data)
+        return step if step is not None and 0 <= step < self.spec.steps else None
 
     def _try_finish(self) -> None:
         k = self.waiting
@@ -316,3 +343,4 @@ def _sense_step(data: bytes) -> int | None:
         return Sense.decode(data).step
     except ProtocolError:
         return None
+

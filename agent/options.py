@@ -11,6 +11,7 @@ import argparse
 import math
 import signal
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any, NoReturn
 
 from agent.errors import FormationError
@@ -60,9 +61,31 @@ def add_zenoh_args(p: argparse.ArgumentParser, *, listen_default: bool) -> None:
     if listen_default:
         p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                        help=f"Zenoh endpoint to listen on (default {DEFAULT_ENDPOINT})")
-    p.add_argument("--zenoh-config", metavar="FILE",
-                   help="Zenoh configuration file (JSON5); endpoints given as options "
-                   "override its own")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--credentials", metavar="DIR",
+                       help="the run's credentials, made by formation credentials: the "
+                       "session is authenticated and the run access-controlled "
+                       "(docs/security.md)")
+    where.add_argument("--zenoh-config", metavar="FILE",
+                       help="Zenoh configuration file (JSON5); endpoints given as options "
+                       "override its own")
+
+
+def principal_file(directory: str, principal: str) -> Path:
+    """The Zenoh configuration of one principal of a closed run ("world", "agent-<i>",
+    "recorder", "viewer") in a directory of credentials."""
+    return Path(directory) / f"{principal}.json5"
+
+
+def use_credentials(args: argparse.Namespace, principal: str) -> None:
+    """With --credentials DIR, the principal's own configuration file becomes the session's
+    (as with --zenoh-config)."""
+    if getattr(args, "credentials", None):
+        path = principal_file(args.credentials, principal)
+        if not path.is_file():
+            raise UsageError(f"--credentials {args.credentials}: no {path.name} there (make "
+                             "the run's credentials with formation credentials)")
+        args.zenoh_config = str(path)
 
 
 def add_client_args(p: argparse.ArgumentParser, *, wait: float, waits_for: str) -> None:

@@ -87,23 +87,32 @@ def run_processes(launcher: subprocess.Popen, n_agents: int, timeout: float = 30
                 agents[int(cl[cl.index("--id") + 1])] = pid
         if world and len(agents) == n_agents:
             cl = cmdline(next(iter(agents.values())))
+            creds = cl[cl.index("--credentials") + 1] if "--credentials" in cl else None
             return {"world": world, "agents": agents, "run": cl[cl.index("--run") + 1],
-                    "endpoint": cl[cl.index("--connect") + 1]}
+                    "endpoint": cl[cl.index("--connect") + 1], "credentials": creds}
         return None
 
     return wait_for(found, timeout, f"a world and {n_agents} agent processes")
 
 
-def client_config(endpoint: str) -> zenoh.Config:
-    c = zenoh.Config()
+def client_config(endpoint: str, credentials: str | None = None,
+                  principal: str = "recorder") -> zenoh.Config:
+    """A client of ``endpoint``; with the run's ``credentials`` (a launch makes them in its
+    temporary directory) as one of its principals, else with none."""
+    if credentials:
+        c = zenoh.Config.from_file(str(Path(credentials) / f"{principal}.json5"))
+    else:
+        c = zenoh.Config()
+        c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("mode", '"client"')
-    c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("connect/endpoints", json.dumps([endpoint]))
     return c
 
 
-def wait_running(endpoint: str, run: str, min_step: int = 1, timeout: float = 30.0) -> int:
-    """Block until the world of ``run`` reports a step >= min_step; return that step."""
+def wait_running(endpoint: str, run: str, min_step: int = 1, timeout: float = 30.0,
+                 credentials: str | None = None) -> int:
+    """Block until the world of ``run`` reports a step >= min_step; return that step (as
+    the run's recorder, when the run is closed)."""
     from agent.protocol import Keys, ProtocolError, Status
 
     steps: list[int] = []
@@ -118,7 +127,7 @@ def wait_running(endpoint: str, run: str, min_step: int = 1, timeout: float = 30
 
     def connect():
         try:
-            return zenoh.open(client_config(endpoint))
+            return zenoh.open(client_config(endpoint, credentials))
         except zenoh.ZError:  # the world is not listening yet
             return None
 
@@ -129,6 +138,12 @@ def wait_running(endpoint: str, run: str, min_step: int = 1, timeout: float = 30
         finally:
             sub.undeclare()
     return steps[-1]
+
+
+def wait_step(found: dict, min_step: int = 1, timeout: float = 30.0) -> int:
+    """``wait_running`` for the run ``run_processes`` found (closed or open)."""
+    return wait_running(found["endpoint"], found["run"], min_step, timeout,
+                        credentials=found.get("credentials"))
 
 
 def stop(proc: subprocess.Popen) -> None:

@@ -163,7 +163,7 @@ def test_sigkill_of_an_agent_ends_a_lockstep_run():
     launcher = procs.start("launch", TEN, "--json", "--no-record")
     try:
         found = procs.run_processes(launcher, 10)
-        procs.wait_running(found["endpoint"], found["run"], min_step=50)
+        procs.wait_step(found, min_step=50)
         os.kill(found["agents"][3], signal.SIGKILL)
         killed = time.monotonic()
         out, err = launcher.communicate(timeout=30)
@@ -183,7 +183,7 @@ def test_ctrl_c_of_the_launcher_stops_everything():
     launcher = procs.start("launch", TEN, "--json", "--no-record")
     try:
         found = procs.run_processes(launcher, 10)
-        procs.wait_running(found["endpoint"], found["run"], min_step=20)
+        procs.wait_step(found, min_step=20)
         os.kill(launcher.pid, signal.SIGINT)
         sent = time.monotonic()
         launcher.communicate(timeout=30)
@@ -237,7 +237,7 @@ def test_realtime_run_goes_on_without_a_dead_agent():
                            "--json", "--no-record")
     try:
         found = procs.run_processes(launcher, 2)
-        procs.wait_running(found["endpoint"], found["run"], min_step=100)
+        procs.wait_step(found, min_step=100)
         os.kill(found["agents"][2], signal.SIGKILL)
         out, err = launcher.communicate(timeout=60)
     finally:
@@ -256,7 +256,7 @@ def test_garbage_on_the_run_keys_changes_nothing(tmp_path):
     from agent.protocol import Keys
 
     saved = tmp_path / "g.npz"
-    launcher = procs.start("launch", TWO, "--save", saved, "--json", "--no-record")
+    launcher = procs.start("launch", TWO, "--save", saved, "--json", "--no-record", "--insecure")
     try:
         found = procs.run_processes(launcher, 2)
         keys = Keys(found["run"])
@@ -266,7 +266,7 @@ def test_garbage_on_the_run_keys_changes_nothing(tmp_path):
         targets = [keys.beacon(1), keys.beacon(2), keys.beacon(99), keys.beacon("x"),
                    keys.cmd(1), keys.cmd(2), keys.sense(1), keys.sense(2), keys.status]
         with zenoh.open(procs.client_config(found["endpoint"])) as session:
-            procs.wait_running(found["endpoint"], found["run"], min_step=1)
+            procs.wait_step(found, min_step=1)
             for _ in range(3):
                 for key in targets:
                     for payload in garbage:

@@ -474,7 +474,7 @@ def test_sigkill_of_the_recorder_mid_launch(tmp_path):
         recorder = procs.wait_for(
             lambda: next((p for p in procs.children(launcher.pid)
                           if "record" in procs.cmdline(p)), None), 30, "the recorder")
-        reached = procs.wait_running(found["endpoint"], found["run"], min_step=1500)
+        reached = procs.wait_step(found, min_step=1500)
         os.kill(recorder, signal.SIGKILL)
         _, err = launcher.communicate(timeout=60)
     finally:

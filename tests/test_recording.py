@@ -199,7 +199,7 @@ def test_sigint_mid_run_leaves_a_complete_file(tmp_path):
     launcher = procs.start("launch", TEN, "--record", path, "--json")
     try:
         found = procs.run_processes(launcher, 10)
-        procs.wait_running(found["endpoint"], found["run"], min_step=150)
+        procs.wait_step(found, min_step=150)
         os.kill(launcher.pid, signal.SIGINT)
         launcher.communicate(timeout=30)
     finally:
@@ -219,7 +219,7 @@ def test_sigkill_of_the_recorder_keeps_all_but_the_last_chunk(tmp_path):
         found = procs.run_processes(launcher, 2)
         recorder = next(p for p in procs.children(launcher.pid)
                         if "record" in procs.cmdline(p))
-        reached = procs.wait_running(found["endpoint"], found["run"], min_step=1200)
+        reached = procs.wait_step(found, min_step=1200)
         os.kill(recorder, signal.SIGKILL)
         out, err = launcher.communicate(timeout=60)
     finally:
@@ -256,6 +256,23 @@ def test_undecodable_messages_are_written_raw_and_counted(tmp_path):
     raw = [(ch.topic, m.data) for _, ch, m in messages]
     assert raw == [("_undecoded/formation/r/beacon/1", b"garbage"),
                    ("_undecoded/formation/r/cmd/2", b"FL\x01\x04short")]
+
+
+def test_a_flood_of_garbage_is_counted_but_cannot_grow_the_log(tmp_path):
+    from agent.protocol import Keys
+    from tools.recorder import UNDECODED_BYTES, UNDECODED_KEEP, LogWriter
+    from world import scenario
+
+    sc = scenario.load(TWO, ["scenario.duration=1"])
+    w = LogWriter(tmp_path / "flood.mcap", sc, run="r", mode="test")
+    for _ in range(10 * UNDECODED_KEEP):
+        w.wire(Keys("r").cmd(1), b"x" * 100_000)
+    stats = w.close()
+    assert stats["undecoded"] == 10 * UNDECODED_KEEP
+    _, messages, _, _ = read_all(tmp_path / "flood.mcap")
+    assert len(messages) == UNDECODED_KEEP
+    assert all(m.data == b"x" * UNDECODED_BYTES for _, _, m in messages)
+    assert stats["bytes"] < 100_000  # a hundred megabytes of garbage: a few kilobytes kept
 
 
 def test_report_on_a_bad_file_is_one_line(tmp_path, formation):

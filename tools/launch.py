@@ -1,33 +1,44 @@
 """``formation launch``: the world and one process per agent, supervised.
 
-The launcher owns its children: each is started in a session of its own (so a Ctrl-C on the
-terminal reaches the launcher, which then stops them in order) and is stopped by its pid when
-the run ends, when the user interrupts, or when one of them dies. Nothing outlives it.
+The launcher owns its children. Each is started in a session of its own (so a Ctrl-C on the
+terminal reaches the launcher only), with the launcher's pid in its environment: a child asks
+the kernel for SIGTERM if the launcher dies, even by SIGKILL (agent/lifeline.py). The launcher
+stops its children by pid when the run ends, when the user interrupts it (Ctrl-C or SIGTERM),
+or when one of them dies; a signal that lands while a child is being started waits until the
+child is registered, so none is orphaned. Its temporary directory goes with it.
 
-It needs no Zenoh session itself: the world reports progress and its summary as JSON lines
-on its stdout.
+By default the run is closed (tools/security.py): the launcher makes per-run credentials in
+its private temporary directory, the world requires them and enforces an access-control
+policy, and every child gets only its own. ``insecure`` opens the run as before.
+
+It needs no Zenoh session itself: the world reports progress and its summary as JSON lines on
+its stdout.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
-import secrets
+import shutil
 import signal
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from agent.errors import FormationError
+from agent.lifeline import ENV as PARENT_ENV
+from agent.protocol import run_id_for
 from agent.zenoh_bus import free_port, loopback
 
 STOP_GRACE = 3.0  # [s] between SIGTERM and SIGKILL
+EXIT_LOG_FAILED = 3  # the run completed, but its log did not
 
 
 class LaunchFailed(FormationError, RuntimeError):
@@ -66,6 +77,36 @@ def _indent(text: str) -> str:
     return "\n".join("    " + line for line in text.splitlines())
 
 
+class Signals:
+    """SIGINT and SIGTERM unwind the launcher (KeyboardInterrupt), except inside
+    ``critical()``, where they wait until the block is over."""
+
+    def __init__(self) -> None:
+        self.depth = 0
+        self.pending = False
+
+    def install(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handler)
+
+    def _handler(self, signum, frame) -> None:
+        if self.depth:
+            self.pending = True
+        else:
+            raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def critical(self) -> Iterator[None]:
+        self.depth += 1
+        try:
+            yield
+        finally:
+            self.depth -= 1
+            if not self.depth and self.pending:
+                self.pending = False
+                raise KeyboardInterrupt
+
+
 @dataclass
 class Launch:
     config: str
@@ -78,31 +119,52 @@ class Launch:
     record: str | None = None
     overwrite: bool = False
     listen: str | None = None  # the world's endpoint; None: a free port on 127.0.0.1
+    insecure: bool = False  # an open run, as before credentials
+    credentials: str | None = None  # credentials made by formation credentials
     run: str = ""
     children: list[Child] = field(default_factory=list)
-    tmpdir: tempfile.TemporaryDirectory | None = None
+    tmpdir: Path | None = None
+    signals: Signals = field(default_factory=Signals)
+    secret: str | None = None  # the directory of the run's credentials
 
     def _spawn(self, name: str, args: list[str], stdout=None, agent: int | None = None) -> Child:
         assert self.tmpdir is not None
-        err_path = Path(self.tmpdir.name) / f"{name.replace(' ', '-')}.stderr"
-        err = open(err_path, "wb")  # noqa: SIM115 - the child owns it; closed below
-        try:
-            proc = subprocess.Popen(
-                [sys.executable, *args], stdout=stdout, stderr=err, stdin=subprocess.DEVNULL,
-                start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        finally:
-            err.close()
-        child = Child(name, proc, err_path, agent)
-        self.children.append(child)
+        err_path = self.tmpdir / f"{name.replace(' ', '-')}.stderr"
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid())}
+        with self.signals.critical():  # a Ctrl-C now waits until the child is registered
+            with open(err_path, "wb") as err:
+                proc = subprocess.Popen([sys.executable, *args], stdout=stdout, stderr=err,
+                                        stdin=subprocess.DEVNULL, start_new_session=True,
+                                        env=env)
+            child = Child(name, proc, err_path, agent)
+            self.children.append(child)
         return child
 
-    def start_world(self, name: str) -> tuple[Child, str]:
-        self.tmpdir = tempfile.TemporaryDirectory(prefix="formation-launch-")
-        self.run = f"{name}-{secrets.token_hex(4)}"
+    def prepare(self, sc) -> str:
+        """The run's id, its temporary directory, its credentials; the world's endpoint."""
+        self.tmpdir = Path(tempfile.mkdtemp(prefix="formation-launch-"))  # 0700
+        if self.credentials:
+            from tools.security import run_info
+
+            info = run_info(self.credentials)
+            self.run, self.secret = info["run"], self.credentials
+            return self.listen or info["endpoint"]
+        self.run = f"{run_id_for(sc.name)}-{os.urandom(4).hex()}"
         endpoint = self.listen or loopback(free_port())
+        if not self.insecure:
+            from tools.security import for_scenario
+
+            self.secret = str(self.tmpdir / "credentials")
+            for_scenario(sc, self.run, self.secret, endpoint, listeners=("recorder",))
+        return endpoint
+
+    def _zenoh(self) -> list[str]:
+        return ["--credentials", self.secret] if self.secret else []
+
+    def start_world(self, endpoint: str) -> Child:
         world_args = ["-m", "world", self.config, "--run", self.run, "--listen", endpoint,
                       "--mode", self.mode, "--events",
-                      "--start-timeout", str(self.start_timeout)]
+                      "--start-timeout", str(self.start_timeout), *self._zenoh()]
         for o in self.overrides:
             world_args += ["--set", o]
         if self.method:
@@ -111,13 +173,14 @@ class Launch:
             world_args += ["--save", self.save]
         if self.record:
             world_args += ["--expect-recorder"]
-        return self._spawn("world", world_args, stdout=subprocess.PIPE), endpoint
+        return self._spawn("world", world_args, stdout=subprocess.PIPE)
 
     def start_recorder(self, endpoint: str) -> Child | None:
         if not self.record:
             return None
         args = ["-m", "tools", "record", "--run", self.run, "--connect", endpoint, "--out",
-                self.record, "--scenario-file", self.config, "--wait", str(self.start_timeout)]
+                self.record, "--scenario-file", self.config, "--wait", str(self.start_timeout),
+                *self._zenoh()]
         if self.overwrite:
             args.append("--overwrite")
         return self._spawn("recorder", args, stdout=subprocess.PIPE)
@@ -126,7 +189,8 @@ class Launch:
         for a in ids:
             self._spawn(f"agent {a}", ["-m", "agent", "--run", self.run, "--id", str(a),
                                        "--connect", endpoint,
-                                       "--wait", str(self.start_timeout)], agent=a)
+                                       "--wait", str(self.start_timeout), *self._zenoh()],
+                        agent=a)
 
     def stop_all(self) -> None:
         """SIGTERM every child still running, by pid; SIGKILL those that do not exit.
@@ -151,9 +215,10 @@ class Launch:
                 c.proc.stdout.close()
 
     def close(self) -> None:
-        self.stop_all()
-        if self.tmpdir is not None:
-            self.tmpdir.cleanup()
+        with self.signals.critical():  # a second Ctrl-C does not leave children behind
+            self.stop_all()
+            if self.tmpdir is not None:
+                shutil.rmtree(self.tmpdir, ignore_errors=True)
 
 
 def _signal(proc: subprocess.Popen, sig: int) -> None:
@@ -169,16 +234,20 @@ def _reader(stream, out: queue.Queue) -> None:
     out.put(None)
 
 
-def launch(config: str, *, ids: Sequence[int], name: str, overrides: Sequence[str] = (),
-           method: str | None = None, mode: str = "lockstep", save: str | None = None,
-           show_progress: bool = True, start_timeout: float = 60.0, record: str | None = None,
-           overwrite: bool = False, listen: str | None = None) -> dict:
-    """Run a scenario as N + 1 processes (N + 2 with the recorder); return the summary."""
+def launch(config: str, *, sc, overrides: Sequence[str] = (), method: str | None = None,
+           mode: str = "lockstep", save: str | None = None, show_progress: bool = True,
+           start_timeout: float = 60.0, record: str | None = None, overwrite: bool = False,
+           listen: str | None = None, insecure: bool = False,
+           credentials: str | None = None) -> dict:
+    """Run scenario ``sc`` (loaded from ``config``) as N + 1 processes (N + 2 with the
+    recorder); return the summary. LaunchFailed names what failed; on any end, ``save``
+    gets what the world holds of the trajectory."""
     job = Launch(config, overrides, method, mode, save, show_progress, start_timeout,
-                 record, overwrite, listen)
-    sup = _Supervisor(job, ids, _Progress(enabled=show_progress))
+                 record, overwrite, listen, insecure, credentials)
+    job.signals.install()
+    sup = _Supervisor(job, sc.ids, _Progress(enabled=show_progress))
     try:
-        return sup.run(name)
+        return sup.run(sc)
     finally:
         sup.progress.clear()
         job.close()
@@ -191,11 +260,13 @@ class _Supervisor:
     def __init__(self, job: Launch, ids: Sequence[int], progress: _Progress) -> None:
         self.job, self.ids, self.progress = job, ids, progress
         self.recorder: Child | None = None
+        self.recorder_failed: str | None = None
         self.summary: dict | None = None
         self.reported_dead: set[int] = set()
 
-    def run(self, name: str) -> dict:
-        world, self.endpoint = self.job.start_world(name)
+    def run(self, sc) -> dict:
+        self.endpoint = self.job.prepare(sc)
+        world = self.job.start_world(self.endpoint)
         lines: queue.Queue = queue.Queue()
         threading.Thread(target=_reader, args=(world.proc.stdout, lines), daemon=True).start()
         while True:
@@ -236,11 +307,15 @@ class _Supervisor:
             self.progress.clear()
 
     def check_children(self) -> None:
-        """A dead recorder ends the run, so does a dead agent in lockstep; in realtime an
-        agent's death is reported once and the run goes on."""
-        if self.recorder is not None and self.recorder.proc.poll() not in (None, 0):
+        """A dead agent ends a lockstep run; in realtime it is reported once and the run goes
+        on. A recorder that dies is reported and the run goes on without its log."""
+        rec = self.recorder
+        if rec is not None and self.recorder_failed is None and rec.proc.poll() not in (None, 0):
             self.progress.clear()
-            raise LaunchFailed(self.recorder.describe_exit())
+            self.recorder_failed = rec.describe_exit()
+            print(f"formation: warning: {self.recorder_failed}; the run goes on, its log holds "
+                  "what the recorder wrote (formation report and recover read it)",
+                  file=sys.stderr)
         for c in self.job.children:
             if c.agent is None or c.proc.poll() is None or c.proc.returncode == 0:
                 continue
@@ -270,11 +345,22 @@ class _Supervisor:
                 pass
         summary = self.summary
         if self.recorder is not None:
-            summary["log"] = _recorder_result(self.recorder)
+            summary["log"] = self._log()
         summary["processes"] = {"world": world.proc.pid,
                                 "agents": {str(c.agent): c.proc.pid for c in children
                                            if c.agent is not None}}
+        summary["security"] = ("open (--insecure): anyone who reaches the endpoint can take "
+                               "part" if self.job.insecure else
+                               "closed: authenticated sessions, per-agent access control")
         return summary
+
+    def _log(self) -> dict:
+        if self.recorder_failed is None:
+            try:
+                return _recorder_result(self.recorder)
+            except LaunchFailed as exc:
+                self.recorder_failed = str(exc)
+        return {"path": self.job.record, "error": self.recorder_failed}
 
 
 def _recorder_result(recorder: Child) -> dict:
@@ -328,6 +414,8 @@ class _Progress:
                 "min distance": "-" if dmin is None else f"{dmin:.3f} m"}
         if "missed_deadline" in ev:
             post["missed deadlines"] = ev["missed_deadline"]
+        if ev.get("late_agents"):
+            post["late agents"] = ev["late_agents"]
         self.bar.set_postfix(post, refresh=False)
         self.bar.update(ev["step"] - self.bar.n)
 

@@ -950,11 +950,7 @@ def contiguous(seen) -> int:
 
 def truncate(traj, steps: int):
     """The trajectory cut to its first ``steps`` steps (states 0..steps)."""
-    from world.trajectory import Trajectory
-
-    return Trajectory(ids=traj.ids, dt=traj.dt, z=traj.z[:steps + 1], v=traj.v[:steps + 1],
-                      u=traj.u[:steps], gamma=traj.gamma[:steps], beta=traj.beta[:steps],
-                      active=traj.active[:steps], amax=traj.amax[:steps], stats=traj.stats)
+    return traj.truncated(steps)
 
 
 def warnings(rec: Recovery, partial: dict | None) -> list[str]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -87,6 +88,9 @@ def _record(bus: Bus, channel, writer: LogWriter, keys: Keys, n: int, steps: int
 
 
 def main_line(stats: dict) -> None:
-    print(json.dumps({"event": "recorded", **stats}), flush=True)
+    try:
+        print(json.dumps({"event": "recorded", **stats}), flush=True)
+    except BrokenPipeError:  # nobody reads it any more (the launcher is gone)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     print(f"recorder: wrote {stats['messages']} messages ({stats['bytes']} bytes) to "
           f"{stats['path']}", file=sys.stderr)

@@ -14,7 +14,9 @@ Channels:
   time, and ``/tf``: foxglove.FrameTransform of the frame that follows the formation, at the
   same times (tools/scene.py);
 - ``/diagnostics``: formation.Diagnostics (JSON, tools/diagnostics.py), every step;
-- ``_undecoded/<key>``: any payload that is not a message of the protocol, raw.
+- ``_undecoded/<key>``: a payload that is not a message of the protocol: its first
+  ``UNDECODED_BYTES`` bytes, for the first ``UNDECODED_KEEP`` such payloads of a key (a
+  flood of garbage cannot grow the log); all of them are counted.
 
 Safety: the file is opened in exclusive mode unless overwriting was asked for; a chunk is
 closed and flushed to disk at least every second of sim time, so a recorder killed outright
@@ -44,6 +46,8 @@ SCENE_TOPIC = "/scene"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 TF_TOPIC = "/tf"
 UNDECODED_PREFIX = "_undecoded/"
+UNDECODED_BYTES = 64  # of an undecodable payload kept in the log
+UNDECODED_KEEP = 100  # undecodable payloads kept per key
 META_NAME = "formation-lab"
 CHUNK_SIM_SECONDS = 1.0
 
@@ -79,6 +83,7 @@ class Transcriber:
         self.sink = sink
         self.counts: dict[str, int] = {}
         self.undecoded = 0
+        self.undecoded_by_key: dict[str, int] = {}
         self.now = 0.0  # sim time of the newest message with one
         self.last_flush = 0.0
         self.scene = SceneBuilder(scenario, time_origin_ns)
@@ -99,8 +104,10 @@ class Transcriber:
             msg = protocol.decode(payload)
         except ProtocolError:
             self.undecoded += 1
-            self._write(UNDECODED_PREFIX + key, None, "application/octet-stream", payload,
-                        self.now, recv_ns)
+            seen = self.undecoded_by_key[key] = self.undecoded_by_key.get(key, 0) + 1
+            if seen <= UNDECODED_KEEP:
+                self._write(UNDECODED_PREFIX + key, None, "application/octet-stream",
+                            payload[:UNDECODED_BYTES], self.now, recv_ns)
             return
         t = sim_time(msg, self.sc.dt)
         if t is not None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 
@@ -27,15 +28,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from agent.bus import BusError
-    from agent.protocol import Keys
+    from agent.lifeline import bind_to_parent
+    from agent.protocol import Keys, run_id_for
     from agent.zenoh_bus import ZenohBus
     from world.node import WorldNode, WorldTiming, serve_run
     from world.summary import format_summary
 
+    bind_to_parent()
     sc = load_scenario(args)
     warn(sc)
-    run_id = args.run or sc.name
+    run_id = args.run or run_id_for(sc.name)
     options.check_run(run_id)
+    options.use_credentials(args, "world")
     conf, where = options.listener_setup(args)
     if not args.events:
         print(f"world: run '{run_id}', {sc.n} agents, mode {args.mode}, listening on "
@@ -43,8 +47,14 @@ def run(args: argparse.Namespace) -> int:
               "--connect ENDPOINT", file=sys.stderr)
 
     def report(ev: dict) -> None:
-        if args.events:
-            print(json.dumps(ev), flush=True)
+        if args.events and not lost[0]:
+            try:
+                print(json.dumps(ev), flush=True)
+            except (BrokenPipeError, ValueError):  # the launcher is gone: stop telling it
+                lost[0] = True
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+
+    lost = [False]
 
     try:
         bus = ZenohBus.open(conf)

@@ -96,8 +96,45 @@ def shape_error(z_final: np.ndarray, scenario: Scenario) -> float:
     return float(np.max(np.abs((z_final - z_final.mean(axis=0)) - target)))
 
 
+def _closest(traj: Trajectory, d: float, t: np.ndarray) -> dict[str, Any]:
+    """The closest approach (its first occurrence) and every pair that came within d."""
+    ids = traj.ids
+    dist = pairwise_distances(traj.z)
+    prs = pairs(len(ids))
+    if not dist.shape[1]:
+        return {"min_distance": None, "min_distance_time": None, "min_distance_pair": None,
+                "collisions": []}
+    k, q = np.unravel_index(int(np.argmin(dist)), dist.shape)
+    collisions = []
+    for q2, (a, b) in enumerate(prs):
+        inside = np.flatnonzero(dist[:, q2] <= d)
+        if inside.size:
+            collisions.append({"pair": [ids[a], ids[b]], "first_time": float(t[inside[0]]),
+                               "min_distance": float(dist[:, q2].min())})
+    return {"min_distance": float(dist[k, q]), "min_distance_time": float(t[k]),
+            "min_distance_pair": [ids[prs[q][0]], ids[prs[q][1]]], "collisions": collisions}
+
+
+def finite_steps(traj: Trajectory) -> int | None:
+    """The number of steps before the first non-finite state or input (None: all finite)."""
+    bad_z = np.flatnonzero(~(np.isfinite(traj.z).all(axis=(1, 2))
+                             & np.isfinite(traj.v).all(axis=(1, 2))))
+    bad_u = np.flatnonzero(~np.isfinite(traj.u).all(axis=(1, 2)))
+    cuts = [int(bad_z[0]) - 1] if bad_z.size else []
+    cuts += [int(bad_u[0])] if bad_u.size else []
+    return max(min(cuts), 0) if cuts else None
+
+
 def summarize(traj: Trajectory, scenario: Scenario) -> dict[str, Any]:
-    """The run's summary: the keys of ``formation simulate --json``."""
+    """The run's summary: the keys of ``formation simulate --json``. A trajectory that holds
+    a NaN or an infinity is summarized up to it only, says so in ``error``, and never
+    counts as converged."""
+    k = finite_steps(traj)
+    if k is not None:
+        out = summarize(traj.truncated(k), scenario)
+        out.update(error=f"the trajectory is not finite from step {k + 1} on; only steps 0 to "
+                   f"{k} are summarized", converged=False, convergence_time=None)
+        return out
     ids, dt, p = traj.ids, traj.dt, scenario.control
     t = np.round(traj.t, 9)  # k dt, without the binary rounding noise in what users read
     out: dict[str, Any] = {
@@ -109,23 +146,7 @@ def summarize(traj: Trajectory, scenario: Scenario) -> dict[str, Any]:
         "duration": traj.steps * dt,
         "epsilon": p.epsilon,
     }
-    dist = pairwise_distances(traj.z)
-    prs = pairs(len(ids))
-    if dist.shape[1]:
-        k, q = np.unravel_index(int(np.argmin(dist)), dist.shape)
-        out["min_distance"] = float(dist[k, q])
-        out["min_distance_time"] = float(t[k])
-        out["min_distance_pair"] = [ids[prs[q][0]], ids[prs[q][1]]]
-        collisions = []
-        for q2, (a, b) in enumerate(prs):
-            inside = np.flatnonzero(dist[:, q2] <= p.d)
-            if inside.size:
-                collisions.append({"pair": [ids[a], ids[b]], "first_time": float(t[inside[0]]),
-                                   "min_distance": float(dist[:, q2].min())})
-        out["collisions"] = collisions
-    else:
-        out.update(min_distance=None, min_distance_time=None, min_distance_pair=None,
-                   collisions=[])
+    out.update(_closest(traj, p.d, t))
     err = formation_error(traj, scenario)
     conv = convergence_time(err, scenario.convergence_tol, dt)
     out["converged"] = conv is not None

@@ -18,6 +18,7 @@ from __future__ import annotations
 import socket
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -29,7 +30,7 @@ from agent.errors import FormationError
 from agent.protocol import CommandMsg, Keys, ProtocolError, Report, Sense, Status, world_state
 from world import metrics
 from world.scenario import Scenario
-from world.step import WorldStep
+from world.step import StateNotFinite, WorldStep
 from world.trajectory import Trajectory
 
 
@@ -66,6 +67,7 @@ class WorldNode:
         self.alive: set[int] = set()
         self.gone: set[int] = set()  # agents whose liveliness token disappeared
         self.malformed = 0
+        self.malformed_by_key: Counter[str] = Counter()
         self.current_step = 0
         self.traj = Trajectory.empty(self.ids, sc.steps, sc.dt)
         self.act = WorldStep(sc, self.traj)
@@ -74,6 +76,10 @@ class WorldNode:
         self.rt = RealtimeStats()
         self.commands_received = 0
         self.reports: dict[int, Report] = {}
+        self.others = {a: set(self.ids) - {a} for a in self.ids}
+        n = sc.n - 1  # the largest command this run can send: every other agent, twice
+        self.max_command = len(CommandMsg(0, 0, 0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), False,
+                                          (0,) * n, 0, ((0, 0),) * n).encode())
         self.idle: list[int] = []  # realtime: indices of the agents that left
 
     def declare(self) -> None:
@@ -143,9 +149,16 @@ class WorldNode:
     def on_command(self, key: str, data: bytes) -> None:
         a = self._agent(key)
         try:
+            if len(data) > self.max_command:
+                raise ProtocolError(f"command of {len(data)} bytes")
             msg = CommandMsg.decode(data)
-            if a is None or msg.agent != a or msg.step < 0:
+            if a is None or msg.agent != a:
                 raise ProtocolError("command does not match its key")
+            if not 0 <= msg.step < self.sc.steps or not -1 <= msg.sense_stamp <= msg.step:
+                raise ProtocolError(f"command of step {msg.step}, outside the run")
+            if not set(msg.active) <= self.others[a] or \
+                    not {j for j, _ in msg.heard} <= self.others[a]:
+                raise ProtocolError("command names agents the run does not have")
         except ProtocolError:
             self._malformed(key, "command")
             return
@@ -162,6 +175,7 @@ class WorldNode:
 
     def _malformed(self, key: str, what: str) -> None:
         self.malformed += 1
+        self.malformed_by_key[key] += 1
         if self.malformed <= 5:
             print(f"world: ignored a malformed {what} on {key}", file=sys.stderr)
 
@@ -251,7 +265,10 @@ class WorldNode:
                 self.rt.overruns += 1
             self._wait_until(self.t_wall0 + (k + 1) * dt)
             self.idle = self._realtime_bookkeeping(k)
-        self.act.advance(k, self.idle)
+        try:
+            self.act.advance(k, self.idle)
+        except StateNotFinite as exc:
+            raise RunFailed(str(exc)) from exc
         z_next, v_next = self.act.z.tolist(), self.act.v.tolist()
         if k + 1 < self.sc.steps:
             # First what the agents wait for; the bookkeeping below happens meanwhile.
@@ -326,9 +343,23 @@ class WorldNode:
             info["min_distance"] = self.dmin
         if self.mode == "realtime":
             info["missed_deadline"] = self.rt.missed_deadline
+            # late: no command for the last 10 steps (a paused or slow agent), gone or not
+            info["late_agents"] = sum(1 for m in self.latest if m is None or m.step < k - 10)
         self.report({"event": "progress", **info})
         self.publish_status("running", k + 1, info)
         self.next_report = now + self.timing.progress_period
+
+    def save_partial(self, path: str) -> None:
+        """What the world holds of a run that ended early: the states up to the step it was
+        at, and the inputs before it."""
+        k = self.current_step
+        try:
+            self.traj.truncated(k).save(path)
+            print(f"world: the trajectory up to step {k} of {self.sc.steps} is in {path}",
+                  file=sys.stderr, flush=True)
+        except OSError as exc:
+            print(f"world: cannot save the trajectory to {path}: {exc.strerror}",
+                  file=sys.stderr, flush=True)
 
     def _final_stats(self) -> None:
         sc = self.sc
@@ -336,6 +367,8 @@ class WorldNode:
                            "wall_time": time.monotonic() - self.t_wall0,
                            "start_up": self.start_up,
                            "malformed_messages": self.malformed}
+        if self.malformed:
+            self.traj.stats["malformed_by_key"] = dict(self.malformed_by_key.most_common(20))
         if self.mode == "realtime":
             rt = self.rt
             self.traj.stats["realtime"] = {
@@ -346,11 +379,16 @@ class WorldNode:
 
 def serve_run(node: WorldNode, report: Callable[[dict], None],
               save: str | None = None) -> tuple[int, dict | None]:
-    """Run the world's node to the end; (exit status, summary). The caller owns the bus."""
+    """Run the world's node to the end; (exit status, summary). The caller owns the bus.
+    Whatever ends the run, ``save`` gets what the world holds of the trajectory."""
     sc = node.sc
     try:
         traj = node.run()
-    except RunFailed as exc:
+    except (RunFailed, KeyboardInterrupt) as exc:
+        if save:
+            node.save_partial(save)
+        if isinstance(exc, KeyboardInterrupt):
+            raise
         node.publish_status("error", node.current_step, {"error": str(exc)})
         report({"event": "error", "error": str(exc)})
         print(f"world: error: {exc}", file=sys.stderr, flush=True)
@@ -358,7 +396,7 @@ def serve_run(node: WorldNode, report: Callable[[dict], None],
     summary = metrics.summarize(traj, sc)
     summary["mode"] = node.mode
     summary["run"] = node.keys.run
-    for key in ("wall_time", "start_up", "malformed_messages", "realtime"):
+    for key in ("wall_time", "start_up", "malformed_messages", "malformed_by_key", "realtime"):
         if key in traj.stats:
             summary[key] = traj.stats[key]
     if save:

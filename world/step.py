@@ -18,11 +18,16 @@ from collections.abc import Iterable
 import numpy as np
 
 from agent.delivery import Inbox
+from agent.errors import FormationError
 from agent.latency import WORLD
 from agent.spec import RunSpec
 from world import dynamics
 from world.sensing import RangeSensor, Reading
 from world.trajectory import Trajectory
+
+
+class StateNotFinite(FormationError, ArithmeticError):
+    """The world's state holds a NaN or an infinity; str() names the step and the agent."""
 
 
 class WorldStep:
@@ -62,4 +67,9 @@ class WorldStep:
             self.held[i] = 0.0
         self.traj.u[k] = self.held
         self.z, self.v = dynamics.step(self.z, self.v, self.held, self.dt)
+        if not (np.isfinite(self.z).all() and np.isfinite(self.v).all()):
+            bad = np.flatnonzero(~(np.isfinite(self.z).all(axis=1)
+                                   & np.isfinite(self.v).all(axis=1)))
+            raise StateNotFinite(f"the state of agent {self.traj.ids[int(bad[0])]} is not "
+                                 f"finite at step {k + 1}; the run cannot go on")
         self.traj.z[k + 1], self.traj.v[k + 1] = self.z, self.v

@@ -8,7 +8,10 @@ from typing import Any
 
 
 def format_summary(s: dict[str, Any]) -> str:
-    return "\n".join([*_outcome(s), *_run(s), *_notes(s)])
+    lines = [*_outcome(s), *_run(s), *_notes(s)]
+    if s.get("error"):
+        lines.insert(1, f"  ERROR             {s['error']}")
+    return "\n".join(lines)
 
 
 def _outcome(s: dict[str, Any]) -> list[str]:
@@ -70,14 +73,20 @@ def _run(s: dict[str, Any]) -> list[str]:
         for a, k in rt["dead_agents"].items():
             lines.append(f"  dead agent        agent {a} left at step {k}; integrated with zero "
                          "input from then on")
+    if s.get("security"):
+        lines.append(f"  security          {s['security']}")
     if s.get("malformed_messages"):
         lines.append(f"  malformed         {s['malformed_messages']} messages ignored")
     if s.get("log") and s["log"].get("path"):
         extra = (f" ({s['log']['messages']} messages, {s['log']['bytes']} bytes)"
                  if "messages" in s["log"] else "")
         lines.append(f"  log               {s['log']['path']}{extra}")
+        if s["log"].get("error"):
+            lines.append(f"  log failed        {s['log']['error']}")
         if s["log"].get("layout"):
             lines.append(f"  layout            {s['log']['layout']} (Foxglove: Import from file)")
+    if s.get("trajectory"):
+        lines.append(f"  trajectory        {s['trajectory']}")
     if s.get("plots"):
         lines.append(f"  figures           {len(s['plots'])} written to "
                      f"{os.path.dirname(s['plots'][0])}")

@@ -59,6 +59,14 @@ class Trajectory:
             if col is not None:
                 row[col] = True
 
+    def truncated(self, steps: int) -> Trajectory:
+        """The trajectory cut to its first ``steps`` steps (states 0..steps): what is known of
+        a run that ended early."""
+        return Trajectory(ids=self.ids, dt=self.dt, z=self.z[:steps + 1], v=self.v[:steps + 1],
+                          u=self.u[:steps], gamma=self.gamma[:steps], beta=self.beta[:steps],
+                          active=self.active[:steps], amax=self.amax[:steps],
+                          stats=dict(self.stats))
+
     @property
     def steps(self) -> int:
         return self.u.shape[0]

@@ -28,7 +28,7 @@ from agent.protocol.base import (
     dumps,
     kind_of,
 )
-from agent.protocol.keys import Keys, agent_of, check_run
+from agent.protocol.keys import Keys, agent_of, check_run, run_id_for
 from agent.protocol.messages import (
     MESSAGES,
     SCHEMAS,
@@ -49,7 +49,7 @@ from agent.protocol.params import Params, decode_params, encode_params, spec_fro
 
 __all__ = [
     "BEACON", "COMMAND", "HELLO", "MAGIC", "REPORT", "ROOT", "SENSE", "STATE", "STATUS",
-    "VERSION", "ProtocolError", "dumps", "kind_of", "Keys", "agent_of", "check_run",
+    "VERSION", "ProtocolError", "dumps", "kind_of", "Keys", "agent_of", "check_run", "run_id_for",
     "MESSAGES", "SCHEMAS", "AgentState", "BeaconMsg", "CommandMsg", "Hello", "Message",
     "Report", "Sense", "Status", "WorldState", "decode", "from_json", "world_state", "Params",
     "decode_params", "encode_params", "spec_from_json", "spec_to_json",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import struct
 from typing import Any
 
@@ -41,6 +42,13 @@ def kind_of(payload: bytes) -> int:
     if len(payload) < HEADER.size or payload[:2] != MAGIC:
         raise ProtocolError("not a formation-lab message")
     return payload[3]
+
+
+def finite(values, what: str) -> None:
+    """Every float of a message must be finite: a NaN or an infinity is never applied."""
+    for x in values:
+        if not math.isfinite(x):
+            raise ProtocolError(f"{what}: a non-finite value ({x!r})")
 
 
 def head(s: struct.Struct, body: bytes, what: str) -> tuple[tuple, bytes]:

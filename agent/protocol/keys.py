@@ -2,17 +2,32 @@
 
 from __future__ import annotations
 
+import hashlib
 import re
 
 from agent.protocol.base import ROOT, ProtocolError
 
 _RUN_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
+_NOT_RUN = re.compile(r"[^A-Za-z0-9_\-]+")
+RUN_ID_MAX = 64  # characters: a key expression stays short, a file name too
 
 
 def check_run(run: str) -> str:
-    if not _RUN_RE.match(run):
-        raise ProtocolError(f"run id {run!r}: use letters, digits, '_' and '-' only")
+    if not _RUN_RE.match(run) or len(run) > RUN_ID_MAX:
+        shown = run if len(run) <= 80 else run[:77] + "..."
+        raise ProtocolError(f"run id {shown!r}: use letters, digits, '_' and '-' only, at "
+                            f"most {RUN_ID_MAX} of them")
     return run
+
+
+def run_id_for(name: str) -> str:
+    """A valid run id for any scenario name: the name itself when it is one, else its letters,
+    digits, '_' and '-' (at most 40) and a short hash of the whole name, so different names
+    give different ids."""
+    if _RUN_RE.match(name) and len(name) <= 40:
+        return name
+    slug = _NOT_RUN.sub("-", name).strip("-")[:40].strip("-") or "run"
+    return f"{slug}-{hashlib.sha256(name.encode('utf-8', 'surrogatepass')).hexdigest()[:8]}"
 
 
 class Keys:

@@ -26,6 +26,7 @@ from agent.protocol.base import (
     VEC,
     ProtocolError,
     array,
+    finite,
     head,
     items,
     kind_of,
@@ -71,7 +72,9 @@ class Sense:
     def decode(cls, payload: bytes) -> Sense:
         (a, k, t, sent, zx, zy, vx, vy, n), rest = head(cls._HEAD, unpack(payload, SENSE),
                                                         "sense")
-        sensed = tuple((j, (x, y)) for j, x, y in items(cls._ITEM, rest, n, "sense"))
+        readings = items(cls._ITEM, rest, n, "sense")
+        finite((t, zx, zy, vx, vy, *(c for r in readings for c in r[1:])), "sense")
+        sensed = tuple((j, (x, y)) for j, x, y in readings)
         return cls(a, k, t, sent, (zx, zy), (vx, vy), sensed)
 
     def to_json(self) -> dict:
@@ -81,9 +84,11 @@ class Sense:
 
     @classmethod
     def from_json(cls, d: dict) -> Sense:
-        return cls(d["agent"], d["step"], float(d["t"]), d["sent_ns"], unvec(d["position"]),
-                   unvec(d["velocity"]),
-                   tuple((s["id"], unvec(s["position"])) for s in d["sensed"]))
+        msg = cls(d["agent"], d["step"], float(d["t"]), d["sent_ns"], unvec(d["position"]),
+                  unvec(d["velocity"]),
+                  tuple((s["id"], unvec(s["position"])) for s in d["sensed"]))
+        finite((msg.t, *msg.z, *msg.v, *(c for _, z in msg.sensed for c in z)), "sense")
+        return msg
 
 
 @dataclass(frozen=True)
@@ -144,6 +149,7 @@ class BeaconMsg:
         if len(body) != cls._S.size:
             raise ProtocolError(f"beacon of {len(body)} bytes, expected {cls._S.size}")
         a, k, s, sent, zx, zy, vx, vy = cls._S.unpack(body)
+        finite((zx, zy, vx, vy), "beacon")
         return cls(a, k, s, sent, (zx, zy), (vx, vy))
 
     def to_json(self) -> dict:
@@ -152,8 +158,10 @@ class BeaconMsg:
 
     @classmethod
     def from_json(cls, d: dict) -> BeaconMsg:
-        return cls(d["agent"], d["step"], d["sensed_step"], d["sent_ns"],
-                   unvec(d["position"]), unvec(d["velocity"]))
+        msg = cls(d["agent"], d["step"], d["sensed_step"], d["sent_ns"],
+                  unvec(d["position"]), unvec(d["velocity"]))
+        finite((*msg.z, *msg.v), "beacon")
+        return msg
 
 
 @dataclass(frozen=True)
@@ -200,6 +208,7 @@ class CommandMsg:
             cls._HEAD, unpack(payload, COMMAND), "command")
         if amax > 1 or len(rest) < 4 * n:
             raise ProtocolError("command: malformed flag or list of active agents")
+        finite((ux, uy, gx, gy, bx, by), "command")
         active = struct.unpack(f"<{n}I", rest[:4 * n])
         heard = tuple(items(cls._HEARD, rest[4 * n:], m, "command"))
         return cls(a, k, sent, (ux, uy), (gx, gy), (bx, by), bool(amax), active, stamp, heard)
@@ -212,9 +221,11 @@ class CommandMsg:
 
     @classmethod
     def from_json(cls, d: dict) -> CommandMsg:
-        return cls(d["agent"], d["step"], d["sent_ns"], unvec(d["u"]), unvec(d["gamma"]),
-                   unvec(d["beta"]), bool(d["amax"]), tuple(d["active"]), d["sense_stamp"],
-                   tuple((h["id"], h["step"]) for h in d["heard"]))
+        msg = cls(d["agent"], d["step"], d["sent_ns"], unvec(d["u"]), unvec(d["gamma"]),
+                  unvec(d["beta"]), bool(d["amax"]), tuple(d["active"]), d["sense_stamp"],
+                  tuple((h["id"], h["step"]) for h in d["heard"]))
+        finite((*msg.u, *msg.gamma, *msg.beta), "command")
+        return msg
 
 
 class _JsonMessage:
@@ -253,7 +264,7 @@ class Status(_JsonMessage):
         "state": {"type": "string", "enum": list(STATES)}, "step": INT,
         "info": {"type": "object", "properties": {
             "step": INT, "steps": INT, "t": NUM, "rtf": NUM, "min_distance": NUM,
-            "missed_deadline": INT, "agents_ready": INT, "error": {"type": "string"}}}})
+            "missed_deadline": INT, "late_agents": INT, "error": {"type": "string"}}}})
 
     def to_json(self) -> dict:
         return {"state": self.state, "step": self.step, "info": self.info}
@@ -336,6 +347,7 @@ class WorldState:
         (step, t, n), rest = head(cls._HEAD, unpack(payload, STATE), "state")
         agents = tuple(AgentState(a, (zx, zy), (vx, vy), (ux, uy), h)
                        for a, zx, zy, vx, vy, ux, uy, h in items(cls._A, rest, n, "state"))
+        finite((t, *(c for a in agents for c in (*a.z, *a.v, *a.u))), "state")
         return cls(step, t, agents)
 
     def to_json(self) -> dict:

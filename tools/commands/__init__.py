@@ -8,6 +8,7 @@ from types import ModuleType
 from tools.commands import (
     agent,
     bound,
+    credentials,
     launch,
     layout,
     record,
@@ -24,5 +25,6 @@ from tools.commands import (
 COMMANDS: dict[str, ModuleType] = {
     "simulate": simulate, "launch": launch, "world": world, "record": record,
     "report": report, "agent": agent, "sweep": sweep, "replay": replay, "view": view,
-    "recover": recover, "layout": layout, "bound": bound, "ring": ring,
+    "recover": recover, "layout": layout, "credentials": credentials, "bound": bound,
+    "ring": ring,
 }

@@ -25,12 +25,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rec.add_argument("--no-record", action="store_true", help="do not record the run")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing log at the --record path")
+    closed = p.add_mutually_exclusive_group()
+    closed.add_argument("--insecure", action="store_true",
+                        help="an open run: no credentials, no access control (for programs "
+                        "of your own that implement docs/protocol.md without them)")
+    closed.add_argument("--credentials", metavar="DIR",
+                        help="use these credentials (formation credentials) instead of new "
+                        "ones, e.g. to watch the run with formation view --credentials DIR")
 
 
 def run(args: argparse.Namespace) -> int:
     from tools.capacity import max_agents
-    from tools.launch import LaunchFailed, launch
+    from tools.launch import EXIT_LOG_FAILED, LaunchFailed, launch
     from tools.recorder import default_log_path
+    from tools.security import SecurityError
     from world.summary import format_summary
 
     sc = load_scenario(args)  # a bad scenario is reported before any process starts
@@ -45,18 +53,27 @@ def run(args: argparse.Namespace) -> int:
         if record.exists() and not args.overwrite:
             raise UsageError(f"--record {record}: a log is already there; choose another path "
                              "or add --overwrite")
+    # whatever ends the run, what the world holds of its trajectory goes beside the log
+    save = args.save or (str(record.with_suffix(".npz")) if record else None)
     try:
-        summary = launch(args.config, ids=sc.ids, name=sc.name, overrides=args.overrides,
-                         method=args.method, mode=args.mode, save=args.save,
-                         start_timeout=args.start_timeout,
+        summary = launch(args.config, sc=sc, overrides=args.overrides, method=args.method,
+                         mode=args.mode, save=save, start_timeout=args.start_timeout,
                          record=str(record) if record else None, overwrite=args.overwrite,
-                         listen=args.listen)
+                         listen=args.listen, insecure=args.insecure,
+                         credentials=args.credentials)
+    except SecurityError as exc:
+        raise UsageError(f"--credentials {args.credentials}: {exc}") from exc
     except LaunchFailed as exc:
         print(f"formation: error: the run failed: {exc}", file=sys.stderr)
+        if save and Path(save).exists():
+            print(f"formation: what the world holds of the trajectory is in {save}",
+                  file=sys.stderr)
         return EXIT_FAILED
-    if record is not None and summary.get("log"):
+    if save:
+        summary["trajectory"] = save
+    if record is not None and summary.get("log") and "error" not in summary["log"]:
         from tools.commands.layout import beside
 
         summary["log"].update(beside(record))
     print(json.dumps(summary) if args.json else format_summary(summary))
-    return 0
+    return EXIT_LOG_FAILED if "error" in summary.get("log", {}) else 0

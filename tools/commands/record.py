@@ -20,10 +20,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from agent.bus import BusError
+    from agent.lifeline import bind_to_parent
     from agent.zenoh_bus import ZenohBus
     from tools.record_node import RecorderError, main_line, run_recorder
     from tools.recorder import LogExists
 
+    bind_to_parent()
+    options.use_credentials(args, "recorder")
     conf = options.client_setup(args)
     bus = None
     try:

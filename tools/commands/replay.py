@@ -21,9 +21,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                        f"connect to (default {options.DEFAULT_ENDPOINT})")
     where.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                        help="join a Zenoh router or peer as a client instead")
-    p.add_argument("--zenoh-config", metavar="FILE",
-                   help="Zenoh configuration file (JSON5); endpoints given as options "
-                   "override its own")
+    creds = p.add_mutually_exclusive_group()
+    creds.add_argument("--credentials", metavar="DIR",
+                       help="credentials of a closed run (formation credentials): the replay "
+                       "then admits the run's principals only, as its world would")
+    creds.add_argument("--zenoh-config", metavar="FILE",
+                       help="Zenoh configuration file (JSON5); endpoints given as options "
+                       "override its own")
     p.add_argument("--wait-subscriber", action="store_true",
                    help="start publishing once a subscriber matches (gives up after 30 s)")
 
@@ -33,6 +37,7 @@ def run(args: argparse.Namespace) -> int:
     from tools import logread
     from tools.replay import ReplayError, run_replay
 
+    options.use_credentials(args, "world")
     if args.connect:
         conf = options.client_setup(args)
         where = "connected to " + ", ".join(args.connect)

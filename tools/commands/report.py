@@ -37,4 +37,4 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         summary["plots"] = write_plots(traj, log.scenario, args.out, "--out")
     print(json.dumps(summary) if args.json else format_summary(summary))
-    return 0
+    return 1 if summary.get("error") else 0

@@ -24,19 +24,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from agent.protocol import run_id_for
     from tools.progress import bar, counter
     from world import metrics, simulator
     from world.summary import format_summary
 
     sc = load_scenario(args)
     warn(sc)
-    writer = log_writer(args.record, sc, run=sc.name, mode="simulate",
+    run = run_id_for(sc.name)
+    writer = log_writer(args.record, sc, run=run, mode="simulate",
                         scenario_file=args.config, overwrite=args.overwrite) \
         if args.record else None
     try:
         with bar(sc.steps, "simulating", "step") as b:
             traj = simulator.simulate(sc, progress=counter(b),
-                                      tap=writer.wire if writer else None, run=sc.name)
+                                      tap=writer.wire if writer else None, run=run)
     finally:
         if writer is not None:
             log_stats = writer.close()
@@ -50,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plots:
         summary["plots"] = write_plots(traj, sc, args.plots, "--plots")
     print(json.dumps(summary) if args.json else format_summary(summary))
-    return 0
+    return 1 if summary.get("error") else 0
 
 
 def log_writer(path, sc, **kw):

@@ -23,6 +23,7 @@ def run(args: argparse.Namespace) -> int:
     from agent.bus import BusError
     from tools.view import ViewError, run_view
 
+    options.use_credentials(args, "viewer")
     conf = options.client_setup(args)
     try:
         run_view(conf, port=args.port, run=args.run, wait=args.wait,
