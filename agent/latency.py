@@ -74,6 +74,18 @@ class LatencyModel:
         every = [self.sense, self.peer, self.actuate, *self.links.values()]
         return max(m.delay + m.jitter for m in every)
 
+    def describe(self) -> str:
+        return f"communication latency up to {self.max_delay():g} s (and loss)"
+
+    def idle(self, step: int) -> tuple[int, ...]:
+        """Indices of the agents the world gives zero input at ``step``: none in the model
+        (a replayed realtime run has those that left; world/fates.py)."""
+        return ()
+
+    def lost(self, ids: tuple[int, ...], steps: int, dt: float,
+             peer_links: list[tuple[int, int]] | None = None) -> dict[str, int]:
+        return lost_counts(self, ids, steps, dt, peer_links)
+
     def to_dict(self) -> dict:
         return {
             "seed": self.seed,

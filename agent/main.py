@@ -20,6 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from agent.bus import BusError
+    from agent.delays import CLOCKS
     from agent.discovery import NoWorld, fetch_params
     from agent.lifeline import bind_to_parent, watch_stops
     from agent.node import AgentError, AgentNode, Timing
@@ -39,8 +40,12 @@ def run(args: argparse.Namespace) -> int:
         if mode not in MODES:
             raise AgentError(f"the world of run '{args.run}' runs in mode {mode!r}, which this "
                              f"agent does not know (it knows {', '.join(MODES)})")
+        clock = params.run.get("clock", "monotonic")
+        if clock not in CLOCKS:
+            raise AgentError(f"the world of run '{args.run}' times messages with the clock "
+                             f"{clock!r}, which this agent does not know ({', '.join(CLOCKS)})")
         node = AgentNode(bus, keys, args.id, params.spec, mode, _log,
-                         Timing(start_wait=max(args.wait, 60.0)))
+                         Timing(start_wait=max(args.wait, 60.0)), clock)
         return node.run()
     except (AgentError, BusError, NoWorld) as exc:
         print(f"agent {args.id}: error: {exc}", file=sys.stderr, flush=True)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from agent import lifeline, protocol
 from agent.brain import AgentBrain, Beacon, Known, make_brain
 from agent.bus import Bus, Event
+from agent.delays import DelayBook, now_ns
 from agent.delivery import Contiguous, Inbox
 from agent.errors import FormationError
 from agent.latency import WORLD
@@ -44,6 +45,7 @@ from agent.spec import RunSpec
 @dataclass(frozen=True)
 class Timing:
     hello_period: float = 0.05  # [s] between hellos while waiting for the run to start
+    report_period: float = 1.0  # [s] between reports of what arrived, in realtime runs
     start_wait: float = 60.0  # [s] for the run to start once the agent is declared
     # With no data for this long and the world's token gone (or never seen), the world has
     # left the run.
@@ -63,7 +65,8 @@ class _Finished(Exception):
 
 class AgentNode:
     def __init__(self, bus: Bus, keys: Keys, agent_id: int, spec: RunSpec, mode: str,
-                 log: Callable[[str], None], timing: Timing = Timing()) -> None:
+                 log: Callable[[str], None], timing: Timing = Timing(),
+                 clock: str = "monotonic") -> None:
         if agent_id not in spec.ids:
             raise AgentError(f"--id {agent_id}: the scenario of run '{keys.run}' has no agent "
                              f"{agent_id}; its ids are {', '.join(map(str, spec.ids))}")
@@ -78,7 +81,10 @@ class AgentNode:
         self.heard_from = {j: Contiguous() for j in self.peers}
         self.beacons_from = {j: 0 for j in self.peers}  # beacons received, by sender
         self.senses_received = 0
-        self.computed = 0  # steps it sent a command for
+        self.computed = 0  # steps it sent a command (and a beacon) for
+        self.delays = DelayBook(clock)  # real delays of what arrives (agent/delays.py)
+        self.clock = clock
+        self.next_report = 0.0
         self.hello_from: set[int] = set()
         self.senses = Inbox()
         self.beacons = Inbox()
@@ -108,10 +114,12 @@ class AgentNode:
         self.channels = list({id(c): c for c in self.beacon_chs.values()}.values())
         bus.listen(k.status, "status")
         bus.watch(k.world_alive, "world")
-        # Beacons are not express: the world can then batch the ones it forwards to each agent,
-        # which made ten-agent lockstep runs 1.5-1.8x faster (measured; docs/performance.md).
+        # In lockstep beacons are not express: the world can then batch the ones it forwards to
+        # each agent, which made ten-agent lockstep runs 1.5-1.8x faster (measured;
+        # docs/performance.md). In realtime, what matters is how soon a beacon arrives.
         # remote_only: our own beacon is of no use to us; it would only cost a delivery.
-        self.beacon_pub = bus.publisher(k.beacon(self.id), remote_only=True)
+        self.beacon_pub = bus.publisher(k.beacon(self.id), remote_only=True,
+                                        express=self.mode == "realtime")
         self.cmd_pub = bus.publisher(k.cmd(self.id), express=True)
         self.hello_pub = bus.publisher(k.hello(self.id))
         self.report_pub = bus.publisher(k.report(self.id))
@@ -218,10 +226,18 @@ class AgentNode:
                 return 1
         return None
 
-    def report(self) -> Report:
-        """What this agent received and computed, for the world's summary."""
+    def report(self, final: bool = True) -> Report:
+        """What this agent received, sent and measured, for the world's summary and the log."""
         return Report(self.id, self.computed, self.senses_received,
-                      tuple(sorted(self.beacons_from.items())), self.malformed)
+                      tuple(sorted(self.beacons_from.items())), self.malformed,
+                      tuple(self.delays.to_json()), self.computed, final)
+
+    def _report_now_and_then(self) -> None:
+        """Realtime: what has arrived so far, every ``report_period`` (the log plots it)."""
+        now = time.monotonic()
+        if now >= self.next_report:
+            self.next_report = now + self.timing.report_period
+            self.report_pub.put(self.report(final=False).encode())
 
     def _malformed(self, key: str, what: str) -> None:
         self.malformed += 1
@@ -258,6 +274,9 @@ class AgentNode:
         self.heard_from[sender].add(msg.step)
         self.beacons_from[sender] += 1
         due = self.lat.delivery("peer", sender, self.id, msg.step, self.dt)
+        # late: it comes after the step it was due at had been computed
+        self.delays.arrived("peer", sender, msg.sent_ns, late=due is not None and (
+            due < self.step or (due == self.step and self.waiting is None)))
         if due is not None:
             beacon = Beacon(sender, msg.step, Known(msg.sensed_step, msg.z, msg.v))
             if due <= self.step and self.mode == "realtime":
@@ -285,6 +304,7 @@ class AgentNode:
             self._malformed(self.keys.sense(self.id), "sense")
             return
         self.senses_received += 1
+        self.delays.arrived("sense", WORLD, msg.sent_ns, late=msg.step <= self.step)
         if msg.step <= self.step:
             return  # a duplicate or an old step
         k = msg.step
@@ -295,7 +315,7 @@ class AgentNode:
         for stamp, z, v, sensed in self.senses.pop_due(k):
             self.brain.sense(stamp, z, v, sensed)
         b = self.brain.beacon(k)
-        self.beacon_pub.put(BeaconMsg(self.id, k, b.sensed.stamp, time.monotonic_ns(),
+        self.beacon_pub.put(BeaconMsg(self.id, k, b.sensed.stamp, now_ns(self.clock),
                                       b.sensed.z, b.sensed.v).encode())
         self.waiting = k
         if self.mode == "lockstep":  # peers whose beacon that may be due now is not in yet
@@ -313,8 +333,24 @@ class AgentNode:
             if step is None:
                 self._malformed(item[0], "sense")
             elif best is None or step > best:
+                if best is None:
+                    self._malformed(self.sense_ch.key, "sense")  # the first one was not
+                else:
+                    self._stale(newest)
                 newest, best = item[1], step
+            else:
+                self._stale(item[1])
+        self._report_now_and_then()
         return newest
+
+    def _stale(self, data: bytes) -> None:
+        """A sense passed over for a newer one: it arrived too late to be acted on."""
+        try:
+            msg = Sense.decode(data)
+        except ProtocolError:
+            return
+        self.senses_received += 1
+        self.delays.arrived("sense", WORLD, msg.sent_ns, late=True)
 
     def _sense_step(self, data: bytes) -> int | None:
         step = _sense_step(data)
@@ -331,7 +367,7 @@ class AgentNode:
         # realtime: which beacons this command used, so the run's fates can be replayed
         heard = tuple((j, brain.heard[j][0]) for j in brain.peers) \
             if self.mode == "realtime" else ()
-        self.cmd_pub.put(CommandMsg(self.id, k, time.monotonic_ns(), cmd.u, cmd.gamma,
+        self.cmd_pub.put(CommandMsg(self.id, k, now_ns(self.clock), cmd.u, cmd.gamma,
                                     cmd.beta, cmd.amax_active, brain.active_ids(cmd),
                                     brain.own.stamp, heard).encode())
         self.computed += 1

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from agent.latency import LatencyModel, lost_counts
+from agent.latency import LatencyModel
 from agent.params import ControlParams
 from agent.sensing import SENSOR, Sensing
 
@@ -81,7 +81,7 @@ class RunSpec:
 
     def lost_counts(self) -> dict[str, int]:
         """The messages of each channel the latency model loses in this run."""
-        return lost_counts(self.latency, self.ids, self.steps, self.dt, self.beacon_links())
+        return self.latency.lost(self.ids, self.steps, self.dt, self.beacon_links())
 
     def initial_state(self):
         """(z, v) as (n, 2) numpy arrays, rows in the order of ``ids``."""

@@ -121,6 +121,7 @@ class Launch:
     listen: str | None = None  # the world's endpoint; None: a free port on 127.0.0.1
     insecure: bool = False  # an open run, as before credentials
     credentials: str | None = None  # credentials made by formation credentials
+    load: float = 0.0  # CPUs of busy work while the run goes (tools/load.py)
     run: str = ""
     children: list[Child] = field(default_factory=list)
     tmpdir: Path | None = None
@@ -185,6 +186,18 @@ class Launch:
             args.append("--overwrite")
         return self._spawn("recorder", args, stdout=subprocess.PIPE)
 
+    def start_load(self) -> None:
+        from tools.load import shares
+
+        for k, share in enumerate(shares(self.load)):
+            self._spawn(f"load {k}", ["-m", "tools.load", repr(share)])
+
+    def stop_load(self) -> None:
+        for c in self.children:
+            if c.name.startswith("load ") and c.proc.poll() is None:
+                _signal(c.proc, signal.SIGKILL)  # it holds nothing: no need to ask nicely
+                c.proc.wait()
+
     def start_agents(self, ids: Sequence[int], endpoint: str) -> None:
         for a in ids:
             self._spawn(f"agent {a}", ["-m", "agent", "--run", self.run, "--id", str(a),
@@ -238,12 +251,12 @@ def launch(config: str, *, sc, overrides: Sequence[str] = (), method: str | None
            mode: str = "lockstep", save: str | None = None, show_progress: bool = True,
            start_timeout: float = 60.0, record: str | None = None, overwrite: bool = False,
            listen: str | None = None, insecure: bool = False,
-           credentials: str | None = None) -> dict:
+           credentials: str | None = None, load: float = 0.0) -> dict:
     """Run scenario ``sc`` (loaded from ``config``) as N + 1 processes (N + 2 with the
     recorder); return the summary. LaunchFailed names what failed; on any end, ``save``
     gets what the world holds of the trajectory."""
     job = Launch(config, overrides, method, mode, save, show_progress, start_timeout,
-                 record, overwrite, listen, insecure, credentials)
+                 record, overwrite, listen, insecure, credentials, load)
     job.signals.install()
     sup = _Supervisor(job, sc.ids, _Progress(enabled=show_progress))
     try:
@@ -263,6 +276,7 @@ class _Supervisor:
         self.recorder_failed: str | None = None
         self.summary: dict | None = None
         self.reported_dead: set[int] = set()
+        self.loaded = False
 
     def run(self, sc) -> dict:
         self.endpoint = self.job.prepare(sc)
@@ -293,6 +307,9 @@ class _Supervisor:
             self.progress.show(ev)
         elif kind == "agents":
             self.progress.agents(ev["ready"], ev["of"])
+            if ev["ready"] == ev["of"] and self.job.load and not self.loaded:
+                self.loaded = True  # the run starts now: so does the load
+                self.job.start_load()
         elif kind == "listening":
             # only now: they connect to the world; agents after the recorder is ready, so
             # that the log holds everything, their hellos included
@@ -303,6 +320,7 @@ class _Supervisor:
             self.job.start_agents(self.ids, self.endpoint)
         elif kind == "done":
             self.summary = ev["summary"]
+            self.job.stop_load()  # the run is over: so is the load
         elif kind == "error":
             self.progress.clear()
 
@@ -352,6 +370,8 @@ class _Supervisor:
         summary["security"] = ("open (--insecure): anyone who reaches the endpoint can take "
                                "part" if self.job.insecure else
                                "closed: authenticated sessions, per-agent access control")
+        if self.job.load:
+            summary["load"] = self.job.load
         return summary
 
     def _log(self) -> dict:

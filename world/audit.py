@@ -41,8 +41,7 @@ def audit(traj: Trajectory, sc: Scenario, min_distance: float | None) -> dict[st
              f"{p.M1bar:g} (agent {traj.ids[i]} first, at t = {t[k]:g} s)",
              k, int(fast.any(axis=2).sum()))
     if not sc.latency.is_zero:
-        flag("latency", f"communication latency up to {sc.latency.max_delay():g} s (and loss) "
-             "where the theorems assume none")
+        flag("latency", f"{sc.latency.describe()} where the theorems assume none")
     sens = sc.sensing
     if sens.mode == "sensor" and sens.range < p.D:
         flag("sensing_range_below_D", f"the range sensor reaches {sens.range:g} m < D = "

@@ -24,6 +24,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     options.add_json_flag(p)
     p.add_argument("--expect-recorder", action="store_true",
                    help="also wait for a recorder (formation record) before starting")
+    p.add_argument("--clock", choices=("monotonic", "wall"), default="monotonic",
+                   help="the clock messages are timed with, to measure real delays: "
+                   "monotonic (default; one host) or wall (several hosts: as good as their "
+                   "clock synchronisation)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -63,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         return options.EXIT_FAILED
     try:
         node = WorldNode(bus, Keys(run_id), sc, args.mode, report, args.expect_recorder,
-                         WorldTiming(start_timeout=args.start_timeout))
+                         WorldTiming(start_timeout=args.start_timeout), args.clock)
         rc, summary = serve_run(node, report, save=args.save)
     finally:
         bus.close()

@@ -25,10 +25,12 @@ from typing import Any
 
 from agent import protocol
 from agent.bus import Bus, Event
+from agent.delays import DelayBook, by_channel, now_ns
 from agent.delivery import Contiguous
 from agent.errors import FormationError
 from agent.protocol import CommandMsg, Keys, ProtocolError, Report, Sense, Status, world_state
 from world import metrics
+from world.delay_summary import channel_stats, summarize_delays
 from world.scenario import Scenario
 from world.step import StateNotFinite, WorldStep
 from world.trajectory import Trajectory
@@ -57,7 +59,7 @@ class RealtimeStats:
 class WorldNode:
     def __init__(self, bus: Bus, keys: Keys, sc: Scenario, mode: str,
                  report: Callable[[dict], None], expect_recorder: bool = False,
-                 timing: WorldTiming = WorldTiming()) -> None:
+                 timing: WorldTiming = WorldTiming(), clock: str = "monotonic") -> None:
         self.bus, self.keys, self.sc, self.mode = bus, keys, sc, mode
         self.report, self.expect_recorder, self.timing = report, expect_recorder, timing
         self.ids = sc.ids
@@ -76,6 +78,9 @@ class WorldNode:
         self.rt = RealtimeStats()
         self.commands_received = 0
         self.reports: dict[int, Report] = {}
+        self.clock = clock
+        self.delays = DelayBook(clock)  # the real delays of the commands (agent/delays.py)
+        self.senses_sent = 0
         self.others = {a: set(self.ids) - {a} for a in self.ids}
         n = sc.n - 1  # the largest command this run can send: every other agent, twice
         self.max_command = len(CommandMsg(0, 0, 0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), False,
@@ -89,7 +94,7 @@ class WorldNode:
             {"mode": self.mode, "host": socket.gethostname(),
              # the run's clock in logs and live views: wall-clock start, whole seconds,
              # + sim time
-             "time_origin_ns": int(time.time()) * 1_000_000_000}))
+             "time_origin_ns": int(time.time()) * 1_000_000_000, "clock": self.clock}))
         self.cmd_ch = bus.channel(k.cmd("*"))
         bus.watch(k.agent_ready("*"), "ready")
         bus.watch(k.agent_alive("*"), "alive")
@@ -133,7 +138,8 @@ class WorldNode:
             except ProtocolError:
                 self._malformed(event.key, "report")
                 return
-            self.reports[a] = report
+            if report.final or a not in self.reports or not self.reports[a].final:
+                self.reports[a] = report
         elif event.tag == "ready":
             before = len(self.ready)
             (self.ready.add if event.data else self.ready.discard)(a)
@@ -163,6 +169,7 @@ class WorldNode:
             self._malformed(key, "command")
             return
         self.commands_received += 1
+        self.delays.arrived("actuate", msg.agent, msg.sent_ns, late=msg.step < self.current_step)
         i = self.index[msg.agent]
         self.arrived[i].add(msg.step)
         if msg.step < self.current_step:
@@ -211,23 +218,31 @@ class WorldNode:
         """After "done": take the agents' reports and let them close their sessions before
         ours goes away."""
         deadline = time.monotonic() + self.timing.leave_timeout
-        while (self.alive or self.recorder_ready or len(self.reports) < self.sc.n) \
+        while (self.alive or self.recorder_ready or len(self.finals()) < self.sc.n) \
                 and time.monotonic() < deadline:
             self.poll(0.05)
+
+    def finals(self) -> dict[int, Report]:
+        """The agents' last reports (sent when their part was over)."""
+        return {a: r for a, r in self.reports.items() if r.final}
 
     def deliveries(self) -> dict[str, Any] | None:
         """Messages physically delivered to their receivers, counted where they were received
         (the agents' reports, the world's own count of commands); None without every report.
         In lockstep, per step: N senses + one beacon per edge heard + N commands."""
-        if len(self.reports) < self.sc.n:
+        finals = self.finals()
+        if len(finals) < self.sc.n:
             return None
-        senses = sum(r.senses for r in self.reports.values())
-        beacons = sum(n for r in self.reports.values() for _, n in r.beacons)
+        senses = sum(r.senses for r in finals.values())
+        beacons = sum(n for r in finals.values() for _, n in r.beacons)
         total = senses + beacons + self.commands_received
         return {"sense": senses, "beacon": beacons, "command": self.commands_received,
                 "per_step": total / max(self.sc.steps, 1),
                 "beacons_by_receiver": {str(a): {str(j): n for j, n in r.beacons}
-                                        for a, r in sorted(self.reports.items())}}
+                                        for a, r in sorted(finals.items())}}
+
+    def delay_summary(self) -> dict[str, Any]:
+        return summarize_delays(self.sc, self.delays, self.finals(), self.senses_sent)
 
     # --- the run --------------------------------------------------------------------------
 
@@ -282,8 +297,9 @@ class WorldNode:
         t = k * self.sc.dt
         readings = self.act.readings(k, zl)
         for i, a in enumerate(self.ids):
-            self.sense_pub[a].put(Sense(a, k, t, time.monotonic_ns(), tuple(zl[i]),
+            self.sense_pub[a].put(Sense(a, k, t, now_ns(self.clock), tuple(zl[i]),
                                         tuple(vl[i]), readings[i]).encode())
+        self.senses_sent += len(self.ids)
 
     def _held(self) -> list[int]:
         """The stamp of the command each agent gets, -2 for those given zero input."""
@@ -345,6 +361,8 @@ class WorldNode:
             info["missed_deadline"] = self.rt.missed_deadline
             # late: no command for the last 10 steps (a paused or slow agent), gone or not
             info["late_agents"] = sum(1 for m in self.latest if m is None or m.step < k - 10)
+            info["delays"] = [{"channel": ch, "from": -1, **channel_stats(v)}
+                              for ch, v in by_channel(self.delays.to_json()).items()]
         self.report({"event": "progress", **info})
         self.publish_status("running", k + 1, info)
         self.next_report = now + self.timing.progress_period
@@ -404,10 +422,12 @@ def serve_run(node: WorldNode, report: Callable[[dict], None],
     done: dict[str, Any] = {}
     if summary["min_distance"] is not None:
         done["min_distance"] = summary["min_distance"]
+    done["delays"] = node.delays.to_json()  # with the histograms, for formation report
     node.publish_status("done", sc.steps, done)
     node.wait_for_agents_to_leave()
     deliveries = node.deliveries()
     if deliveries is not None:
         summary["deliveries"] = deliveries
+    summary["delays"] = node.delay_summary()
     report({"event": "done", "summary": summary})
     return 0, summary

@@ -50,7 +50,7 @@ def simulate(spec: RunSpec, progress: Progress | None = None, tap: Tap | None = 
         for i, b, cmd, active in agents.commands():  # 3.
             traj.record_command(k, i, cmd.gamma, cmd.beta, cmd.amax_active, active)
             world.command(b.id, k, cmd.u)
-        world.advance(k)  # 4.
+        world.advance(k, spec.latency.idle(k))  # 4.
         if wire:
             wire.state(k, zl, vl, traj.u[k].tolist(), list(world.held_stamp))
         if progress is not None:

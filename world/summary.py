@@ -48,7 +48,8 @@ def _outcome(s: dict[str, Any]) -> list[str]:
                  f"{s['u_total_variation']:.1f} m/s^2")
     if s.get("messages_lost") and any(s["messages_lost"].values()):
         lines.append("  messages lost     " + ", ".join(
-            f"{k} {v}" for k, v in s["messages_lost"].items()) + " (emulated loss)")
+            f"{k} {v}" for k, v in s["messages_lost"].items()) + " (never delivered by the "
+            "latency model)")
     return lines
 
 
@@ -73,6 +74,15 @@ def _run(s: dict[str, Any]) -> list[str]:
         for a, k in rt["dead_agents"].items():
             lines.append(f"  dead agent        agent {a} left at step {k}; integrated with zero "
                          "input from then on")
+    dl = s.get("delays")
+    if dl and dl.get("channels"):
+        for ch in ("sense", "peer", "actuate"):
+            c = dl["channels"].get(ch)
+            if c and (c["count"] or c.get("never_arrived")):
+                lines.append(f"  {'delay ' + ch:<18}{c['count']} messages, measured: p50 "
+                             f"{c['p50']:.3g} ms, "
+                             f"p99 {c['p99']:.3g} ms, max {c['max']:.3g} ms; {c['late']} too "
+                             f"late for their step, {c.get('never_arrived', 0)} never arrived")
     if s.get("security"):
         lines.append(f"  security          {s['security']}")
     if s.get("malformed_messages"):

@@ -247,6 +247,13 @@ class _JsonMessage:
             raise ProtocolError(f"{cls.NAME}: {exc!r}") from exc
 
 
+# The delays measured on one link (agent/delays.py): milliseconds, and the histogram on the
+# fixed logarithmic bins as [bin, count] pairs.
+DELAY_STATS = {"type": "object", "properties": {
+    "channel": {"type": "string"}, "from": INT, "count": INT, "late": INT, "p50": NUM,
+    "p95": NUM, "p99": NUM, "max": NUM, "hist": array(array(INT))}}
+
+
 @dataclass(frozen=True)
 class Status(_JsonMessage):
     """World -> everyone: progress while running, then "done" or "error" (with a reason)."""
@@ -264,7 +271,8 @@ class Status(_JsonMessage):
         "state": {"type": "string", "enum": list(STATES)}, "step": INT,
         "info": {"type": "object", "properties": {
             "step": INT, "steps": INT, "t": NUM, "rtf": NUM, "min_distance": NUM,
-            "missed_deadline": INT, "late_agents": INT, "error": {"type": "string"}}}})
+            "missed_deadline": INT, "late_agents": INT, "error": {"type": "string"},
+            "delays": array(DELAY_STATS)}}})
 
     def to_json(self) -> dict:
         return {"state": self.state, "step": self.step, "info": self.info}
@@ -278,9 +286,10 @@ class Status(_JsonMessage):
 
 @dataclass(frozen=True)
 class Report(_JsonMessage):
-    """Agent -> world, when its part is over: what it received, counted where it received it
-    (``beacons``: (sender, count) by sender), the steps it computed a command for, and what
-    it dropped as malformed; ``delays`` holds the real delays it measured (realtime)."""
+    """Agent -> world: what it received, counted where it received it (``beacons``: (sender,
+    count) by sender), what it sent (commands = ``steps``, ``beacons_sent``), what it dropped
+    as malformed, and the real delays it measured (``delays``, per channel and sender). Sent
+    once when its part is over (``final``) and, in realtime runs, every second before."""
 
     agent: int
     steps: int
@@ -288,26 +297,27 @@ class Report(_JsonMessage):
     beacons: tuple[tuple[int, int], ...]
     malformed: int
     delays: tuple[dict[str, Any], ...] = ()
+    beacons_sent: int = 0
+    final: bool = True
 
     KIND: ClassVar[int] = REPORT
     NAME: ClassVar[str] = "formation.Report"
     SCHEMA: ClassVar[dict] = schema(NAME, {
         "agent": INT, "steps": INT, "senses": INT,
         "beacons": array(record({"from": INT, "count": INT})), "malformed": INT,
-        "delays": array({"type": "object", "properties": {
-            "channel": {"type": "string"}, "from": INT, "count": INT, "p50": NUM, "p95": NUM,
-            "p99": NUM, "max": NUM, "late": INT}})})
+        "delays": array(DELAY_STATS), "beacons_sent": INT, "final": BOOL})
 
     def to_json(self) -> dict:
         return {"agent": self.agent, "steps": self.steps, "senses": self.senses,
                 "beacons": [{"from": j, "count": n} for j, n in self.beacons],
-                "malformed": self.malformed, "delays": list(self.delays)}
+                "malformed": self.malformed, "delays": list(self.delays),
+                "beacons_sent": self.beacons_sent, "final": self.final}
 
     @classmethod
     def from_json(cls, d: dict) -> Report:
         return cls(d["agent"], d["steps"], d["senses"],
                    tuple((b["from"], b["count"]) for b in d["beacons"]), d["malformed"],
-                   tuple(dict(x) for x in d["delays"]))
+                   tuple(dict(x) for x in d["delays"]), d["beacons_sent"], bool(d["final"]))
 
 
 @dataclass(frozen=True)

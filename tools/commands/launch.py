@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from agent.options import EXIT_FAILED, UsageError, add_json_flag
+from agent.options import EXIT_FAILED, UsageError, add_json_flag, non_negative_float
 from world.options import add_scenario_args, load_scenario, warn
 
 HELP = "run a scenario as a world process and one process per agent over Zenoh"
@@ -25,6 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rec.add_argument("--no-record", action="store_true", help="do not record the run")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing log at the --record path")
+    p.add_argument("--load", type=non_negative_float, default=0.0, metavar="CPUS",
+                   help="keep this many CPUs busy (e.g. 1.5) while the run goes, with busy "
+                   "processes stopped with the run (tools/load.py): load as a variable")
     closed = p.add_mutually_exclusive_group()
     closed.add_argument("--insecure", action="store_true",
                         help="an open run: no credentials, no access control (for programs "
@@ -43,6 +46,10 @@ def run(args: argparse.Namespace) -> int:
 
     sc = load_scenario(args)  # a bad scenario is reported before any process starts
     warn(sc)
+    from tools.load import check
+
+    if (why_not := check(args.load)) is not None:
+        raise UsageError(f"--load {args.load:g}: {why_not}")
     cap, why = max_agents()
     if sc.n > cap:
         raise UsageError(f"{args.config}: {sc.n} agents are more than this machine holds in "
@@ -60,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
                          mode=args.mode, save=save, start_timeout=args.start_timeout,
                          record=str(record) if record else None, overwrite=args.overwrite,
                          listen=args.listen, insecure=args.insecure,
-                         credentials=args.credentials)
+                         credentials=args.credentials, load=args.load)
     except SecurityError as exc:
         raise UsageError(f"--credentials {args.credentials}: {exc}") from exc
     except LaunchFailed as exc:

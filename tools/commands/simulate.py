@@ -21,6 +21,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write an MCAP log with the channels of a distributed run")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing log at the --record path")
+    p.add_argument("--latency-from", metavar="LOG.mcap",
+                   help="instead of the scenario's latency model, the message fates a recorded "
+                   "distributed run (a realtime one, say) really had (world/fates.py)")
+    p.add_argument("--latency-mode", choices=("exact", "sampled"), default="exact",
+                   help="with --latency-from: exact (that run's own fates: its trajectory) or "
+                   "sampled (drawn from its per-link distributions, with --latency-seed)")
+    p.add_argument("--latency-seed", type=int, default=0, metavar="N",
+                   help="with --latency-mode sampled: the seed of the draws (default 0)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -31,6 +39,8 @@ def run(args: argparse.Namespace) -> int:
 
     sc = load_scenario(args)
     warn(sc)
+    if args.latency_from:
+        sc = with_measured_latency(sc, args)
     run = run_id_for(sc.name)
     writer = log_writer(args.record, sc, run=run, mode="simulate",
                         scenario_file=args.config, overwrite=args.overwrite) \
@@ -53,6 +63,32 @@ def run(args: argparse.Namespace) -> int:
         summary["plots"] = write_plots(traj, sc, args.plots, "--plots")
     print(json.dumps(summary) if args.json else format_summary(summary))
     return 1 if summary.get("error") else 0
+
+
+def with_measured_latency(sc, args: argparse.Namespace):
+    """The scenario with the message fates of the log ``--latency-from`` for latency."""
+    import dataclasses
+
+    from tools import logread
+    from world import fates
+
+    try:
+        log = logread.open_log(args.latency_from)
+    except logread.LogError as exc:
+        raise UsageError(f"--latency-from {exc}") from exc
+    ls = log.scenario
+    if (ls.ids, ls.steps, ls.dt) != (sc.ids, sc.steps, sc.dt):
+        raise UsageError(f"--latency-from {args.latency_from}: its run has agents "
+                         f"{list(ls.ids)}, {ls.steps} steps of {ls.dt:g} s; the scenario has "
+                         f"{list(sc.ids)}, {sc.steps} of {sc.dt:g} s (give the same scenario "
+                         "and duration)")
+    table = fates.fates_from_log(log)
+    if not table.table:
+        raise UsageError(f"--latency-from {args.latency_from}: the log holds no command or "
+                         "state to read the fates from")
+    if args.latency_mode == "sampled":
+        table = fates.sampled(table, sc.ids, args.latency_seed)
+    return dataclasses.replace(sc, latency=table)
 
 
 def log_writer(path, sc, **kw):
