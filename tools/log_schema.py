@@ -4,6 +4,13 @@ and those of the channels only a log has (``/diagnostics``: tools/diagnostics.py
 from __future__ import annotations
 
 from agent.protocol import SCHEMAS as WIRE_SCHEMAS
+from agent.protocol.base import INT, NUM, schema
 from tools import diagnostics
 
-SCHEMAS: dict[str, dict] = {**WIRE_SCHEMAS, "formation.Diagnostics": diagnostics.SCHEMA}
+# /delays: one receiver's measured delays on one channel so far (tools/recorder.py)
+DELAYS = schema("formation.Delays", {
+    "t": NUM, "source": {"type": "string"}, "agent": INT, "channel": {"type": "string"},
+    "count": INT, "late": INT, "p50": NUM, "p95": NUM, "p99": NUM, "max": NUM})
+
+SCHEMAS: dict[str, dict] = {**WIRE_SCHEMAS, "formation.Diagnostics": diagnostics.SCHEMA,
+                            "formation.Delays": DELAYS}

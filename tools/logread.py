@@ -94,6 +94,35 @@ def wire_messages(log: Log | str | Path) -> Iterator[tuple[str, bytes, int]]:
                 yield topic, msg.encode(), message.log_time - origin
 
 
+def measured_delays(log: Log) -> dict | None:
+    """``delays`` of the run's summary, from the log alone (the agents' last reports and the
+    world's closing status); None when the log holds none (a simulated run, say)."""
+    from agent.delays import DelayBook, LinkDelays
+    from world.delay_summary import summarize_delays
+
+    reports: dict[int, protocol.Report] = {}
+    world = DelayBook()
+    senses = 0
+    with log.recovery.reading() as reading:
+        for schema, _channel, message in reading.iter_messages():
+            if schema is None:
+                continue
+            if schema.name == "formation.Sense":
+                senses += 1
+            elif schema.name == "formation.Report":
+                r = protocol.Report.from_json(json.loads(message.data))
+                if r.final or r.agent not in reports:
+                    reports[r.agent] = r
+            elif schema.name == "formation.Status":
+                st = protocol.Status.from_json(json.loads(message.data))
+                if st.state == "done":
+                    for e in st.info.get("delays", []):
+                        world.links[(e["channel"], e["from"])] = LinkDelays.from_json(e)
+    if not reports and not world.links:
+        return None
+    return summarize_delays(log.scenario, world, reports, senses)
+
+
 def trajectory(log: Log) -> Trajectory:
     """The run's trajectory from its STATE and COMMAND channels."""
     sc = log.scenario

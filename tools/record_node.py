@@ -11,7 +11,7 @@ from pathlib import Path
 from agent.bus import Bus
 from agent.discovery import NoWorld, fetch_params
 from agent.errors import FormationError
-from agent.protocol import Keys, ProtocolError, Status
+from agent.protocol import Keys, ProtocolError, Report, Status
 from tools.recorder import LogWriter
 
 
@@ -84,7 +84,11 @@ def _record(bus: Bus, channel, writer: LogWriter, keys: Keys, n: int, steps: int
                 and writer.pending.step >= steps:
             final_seen = True
         elif key.startswith(report_prefix):
-            reports.add(key)
+            try:
+                if Report.decode(payload).final:  # realtime agents report every second too
+                    reports.add(key)
+            except ProtocolError:
+                continue
 
 
 def main_line(stats: dict) -> None:

@@ -14,6 +14,8 @@ Channels:
   time, and ``/tf``: foxglove.FrameTransform of the frame that follows the formation, at the
   same times (tools/scene.py);
 - ``/diagnostics``: formation.Diagnostics (JSON, tools/diagnostics.py), every step;
+- ``/delays``: formation.Delays (JSON), the real delays measured per channel, from every
+  agent's reports (each second of a realtime run, and at its end) and the world's progress;
 - ``_undecoded/<key>``: a payload that is not a message of the protocol: its first
   ``UNDECODED_BYTES`` bytes, for the first ``UNDECODED_KEEP`` such payloads of a key (a
   flood of garbage cannot grow the log); all of them are counted.
@@ -34,9 +36,9 @@ from typing import Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from agent import protocol
+from agent import delays, protocol
 from agent.errors import FormationError
-from agent.protocol import CommandMsg, ProtocolError, Status, WorldState
+from agent.protocol import CommandMsg, ProtocolError, Report, Status, WorldState
 from tools import diagnostics, log_schema
 from tools import scene as scene_mod
 from tools.scene import SceneBuilder
@@ -44,6 +46,7 @@ from world.scenario import Scenario, formation_offsets, laplacian
 
 SCENE_TOPIC = "/scene"
 DIAGNOSTICS_TOPIC = "/diagnostics"
+DELAYS_TOPIC = "/delays"
 TF_TOPIC = "/tf"
 UNDECODED_PREFIX = "_undecoded/"
 UNDECODED_BYTES = 64  # of an undecodable payload kept in the log
@@ -115,7 +118,10 @@ class Transcriber:
         self._write(key, msg.NAME, "json", protocol.dumps(msg.to_json()),
                     self.now if t is None else t, recv_ns)
         if isinstance(msg, CommandMsg):
-            self.cmds.setdefault(msg.step, {})[msg.agent] = msg
+            if self.pending is None or msg.step >= self.pending.step:  # else: too late to show
+                self.cmds.setdefault(msg.step, {})[msg.agent] = msg
+        elif isinstance(msg, Report | Status):
+            self._delays(msg, recv_ns)
         elif isinstance(msg, WorldState):
             if self.pending is not None and msg.step > self.pending.step:
                 self._derived(self.pending, recv_ns)
@@ -130,10 +136,28 @@ class Transcriber:
             self._derived(self.pending, time.time_ns())
             self.pending = None
 
+    def _delays(self, msg: Report | Status, recv_ns: int) -> None:
+        """``/delays``: per channel, the real delays a receiver has measured so far (an
+        agent's reports, the world's progress), for plots of the delays as the run goes."""
+        if isinstance(msg, Report):
+            source, agent, entries = f"agent {msg.agent}", msg.agent, msg.delays
+        elif msg.state == "running" and msg.info.get("delays"):
+            source, agent, entries = "world", -1, msg.info["delays"]
+        else:
+            return
+        for channel, link in delays.by_channel(entries).items():
+            stats = link.to_json()
+            stats.pop("hist")
+            self._write(DELAYS_TOPIC, "formation.Delays", "json", protocol.dumps(
+                {"t": self.now, "source": source, "agent": agent, "channel": channel,
+                 **stats}), self.now, recv_ns)
+
     def _derived(self, st: WorldState, recv_ns: int) -> None:
         """Diagnostics (every step) and the scene (every few steps) for one world state."""
         diag, pairs = diagnostics.of_step(self.sc, self.lap, self.c, st,
                                           self.cmds.pop(st.step, {}))
+        for old in [k for k in self.cmds if k < st.step]:  # commands that came too late
+            del self.cmds[old]
         z = np.array([a.z for a in st.agents])
         self._write(DIAGNOSTICS_TOPIC, "formation.Diagnostics", "json",
                     protocol.dumps(diag), st.t, recv_ns)

@@ -34,7 +34,16 @@ def run(args: argparse.Namespace) -> int:
                       log.meta.get("software_version"), **logread.summary_fields(log)}
     for w in logread.warnings(log):
         print(f"formation: warning: {w}", file=sys.stderr)
+    measured = logread.measured_delays(log)
+    if measured is not None:
+        summary["delays"] = measured
     if args.out:
         summary["plots"] = write_plots(traj, log.scenario, args.out, "--out")
+        if measured is not None:
+            from tools.delay_plots import write_delay_histograms
+
+            hist = write_delay_histograms(measured["links"], args.out, log.scenario.name)
+            if hist is not None:
+                summary["plots"].append(str(hist))
     print(json.dumps(summary) if args.json else format_summary(summary))
     return 1 if summary.get("error") else 0
