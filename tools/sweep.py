@@ -25,6 +25,8 @@ from agent.errors import FormationError
 from world.audit import columns as audit_columns
 
 RESULTS = "results.csv"
+LAUNCH_PREFIX = "launch."  # a varied key of this form is an option of formation launch
+LAUNCH_KEYS = ("launch.load",)
 # The run's outcome as ``simulate --json`` reports it, in this order; run-specific keys
 # (wall time, pids, run id) are left out so a distributed row equals a simulated one.
 METRICS = ("min_distance", "min_distance_time", "min_distance_pair", "collisions",
@@ -75,8 +77,19 @@ class Point:
     seed: int
 
     def overrides(self, varies: Sequence[Vary]) -> list[str]:
-        out = [f"{v.key}={_fmt(x)}" for v, x in zip(varies, self.values, strict=True)]
+        """The --set values of this point (launch options, ``launch.KEY``, are not)."""
+        out = [f"{v.key}={_fmt(x)}" for v, x in zip(varies, self.values, strict=True)
+               if not v.key.startswith(LAUNCH_PREFIX)]
         return out + [f"latency.seed={self.seed}"]
+
+    def launch_options(self, varies: Sequence[Vary]) -> list[str]:
+        """The options of ``formation launch`` this point varies (``launch.load`` ->
+        ``--load X``)."""
+        out = []
+        for v, x in zip(varies, self.values, strict=True):
+            if v.key.startswith(LAUNCH_PREFIX):
+                out += [f"--{v.key[len(LAUNCH_PREFIX):]}", _fmt(x)]
+        return out
 
     def key(self) -> tuple[str, ...]:
         return (*(_fmt(x) for x in self.values), self.method, str(self.seed))
@@ -92,20 +105,31 @@ def grid(varies: Sequence[Vary], methods: Sequence[str], seeds: int) -> list[Poi
             for m in methods for s in range(seeds)]
 
 
-def header(varies: Sequence[Vary]) -> list[str]:
+# What a realtime launch adds: deadlines and the real delays measured (p99, in ms).
+REALTIME = ("missed_deadline", "late_commands", "overruns", "delay_sense_p99",
+            "delay_peer_p99", "delay_actuate_p99")
+
+
+def header(varies: Sequence[Vary], realtime: bool = False) -> list[str]:
     from world.audit import CHECKS
 
     return [v.key for v in varies] + ["method", "seed", *METRICS, "audit_verdict",
-                                      *(f"audit_{c}" for c in CHECKS)]
+                                      *(f"audit_{c}" for c in CHECKS),
+                                      *(REALTIME if realtime else ())]
 
 
-def row(point: Point, summary: dict[str, Any]) -> list[str]:
+def row(point: Point, summary: dict[str, Any], realtime: bool = False) -> list[str]:
     cells = list(point.key())
     for m in METRICS:
         v = summary.get(m)
         cells.append("" if v is None else json.dumps(v) if isinstance(v, list | dict)
                      else str(v))
     cells += [str(v) for v in audit_columns(summary["audit"]).values()]
+    if realtime:
+        rt = summary.get("realtime", {})
+        chans = summary.get("delays", {}).get("channels", {})
+        cells += [str(rt.get(k, "")) for k in ("missed_deadline", "late_commands", "overruns")]
+        cells += [str(chans.get(ch, {}).get("p99", "")) for ch in ("sense", "peer", "actuate")]
     return cells
 
 
@@ -119,9 +143,10 @@ def run_simulated(config: str, overrides: list[str], method: str) -> dict[str, A
     return metrics.summarize(simulator.simulate(sc), sc)
 
 
-def run_distributed(config: str, overrides: list[str], method: str) -> dict[str, Any]:
+def run_distributed(config: str, overrides: list[str], method: str,
+                    options: Sequence[str] = ()) -> dict[str, Any]:
     args = [sys.executable, "-m", "tools", "launch", config, "--method", method, "--json",
-            "--no-record"]
+            "--no-record", *options]
     for o in overrides:
         args += ["--set", o]
     r = subprocess.run(args, capture_output=True, text=True)
@@ -152,11 +177,13 @@ def load_done(path: Path, cols: list[str]) -> set[tuple[str, ...]]:
 
 def sweep(config: str, varies: Sequence[Vary], *, methods: Sequence[str], seeds: int,
           jobs: int, distributed: bool, out: Path, base_overrides: Sequence[str] = (),
-          progress: Callable[[int, int, float], None] | None = None) -> dict[str, Any]:
+          progress: Callable[[int, int, float], None] | None = None,
+          mode: str = "lockstep") -> dict[str, Any]:
     """Run every point not already in ``out/results.csv``; returns counts."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / RESULTS
-    cols = header(varies)
+    realtime = distributed and mode == "realtime"
+    cols = header(varies, realtime)
     done = load_done(path, cols)
     points = [p for p in grid(varies, methods, seeds) if p.key() not in done]
     total = len(points)
@@ -175,8 +202,14 @@ def sweep(config: str, varies: Sequence[Vary], *, methods: Sequence[str], seeds:
         if new_file:
             writer.writerow(cols)
             f.flush()
-        futures = {pool.submit(run, config, [*base_overrides, *p.overrides(varies)], p.method): p
-                   for p in points}
+        def submit(p: Point):
+            overrides = [*base_overrides, *p.overrides(varies)]
+            if distributed:
+                return pool.submit(run, config, overrides, p.method,
+                                   ["--mode", mode, *p.launch_options(varies)])
+            return pool.submit(run, config, overrides, p.method)
+
+        futures = {submit(p): p for p in points}
         try:
             for fut in cf.as_completed(futures):
                 p = futures[fut]
@@ -185,7 +218,7 @@ def sweep(config: str, varies: Sequence[Vary], *, methods: Sequence[str], seeds:
                 except Exception as exc:  # one failed point does not stop the sweep
                     failures.append(f"{', '.join(p.overrides(varies))}, {p.method}: {exc}")
                 else:
-                    writer.writerow(row(p, summary))
+                    writer.writerow(row(p, summary, realtime))
                     f.flush()
                 finished += 1
                 if progress is not None:

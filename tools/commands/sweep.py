@@ -24,7 +24,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="latency seeds 0..N-1 for each point (default 1)")
     p.add_argument("--jobs", type=at_least_one, default=1, metavar="J", help="runs in parallel")
     p.add_argument("--distributed", action="store_true",
-                   help="run every point as a real lockstep launch instead of simulating it")
+                   help="run every point as a real launch instead of simulating it")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="with --distributed: the launches' mode (realtime: run them one at a "
+                   "time, --jobs 1, or they load each other)")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="KEY=VALUE", help="override a scenario key for every point")
     p.add_argument("--out", required=True, metavar="DIR", help="where results.csv and the "
@@ -40,9 +43,9 @@ def run(args: argparse.Namespace) -> int:
     sc = _check_keys(args, varies)
     warn(sc)
     total = len(sw.grid(varies, methods, args.seeds))
+    engine = f"real {args.mode} launches" if args.distributed else "the reference simulator"
     print(f"sweep: {total} runs ({' x '.join(str(len(v.values)) for v in varies)} values x "
-          f"{len(methods)} methods x {args.seeds} seeds) on "
-          f"{'real lockstep launches' if args.distributed else 'the reference simulator'}, "
+          f"{len(methods)} methods x {args.seeds} seeds) on {engine}, "
           f"{args.jobs} at a time, into {args.out}", file=sys.stderr)
     with bar(None, "sweep", "run") as b:
         def progress(done: int, todo: int, elapsed: float) -> None:
@@ -52,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             result = sw.sweep(args.config, varies, methods=methods, seeds=args.seeds,
                               jobs=args.jobs, distributed=args.distributed, out=Path(args.out),
-                              base_overrides=args.overrides, progress=progress)
+                              base_overrides=args.overrides, progress=progress,
+                              mode=args.mode)
         except sw.SweepError as exc:
             raise UsageError(str(exc)) from exc
     figures = write_sweep_figures(Path(result["results"]), Path(args.out),
@@ -84,13 +88,30 @@ def _check_grid(args: argparse.Namespace):
 
 def _check_keys(args: argparse.Namespace, varies):
     """Every varied key must be one a scenario has: checked on its first and last values."""
+    from tools.load import check
+    from tools.sweep import LAUNCH_KEYS, LAUNCH_PREFIX
     from world import scenario
 
     sc = None
     for v in varies:
+        if v.key.startswith(LAUNCH_PREFIX):
+            if v.key not in LAUNCH_KEYS:
+                raise UsageError(f"--vary {v.key}: the launch options a sweep can vary are "
+                                 + ", ".join(LAUNCH_KEYS))
+            if not args.distributed:
+                raise UsageError(f"--vary {v.key}: a launch option: add --distributed")
+            for x in (v.values[0], v.values[-1]):
+                if (why := check(x)) is not None:
+                    raise UsageError(f"--vary {v.key}: {why}")
+            continue
         for x in (v.values[0], v.values[-1]):
             try:
                 sc = scenario.load(args.config, [*args.overrides, f"{v.key}={x!r}"])
             except scenario.ScenarioError as exc:
                 raise UsageError(f"--vary {v.key}: {exc}") from exc
+    if sc is None:  # only launch options vary
+        try:
+            sc = scenario.load(args.config, args.overrides)
+        except scenario.ScenarioError as exc:
+            raise UsageError(str(exc)) from exc
     return sc

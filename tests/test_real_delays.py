@@ -1,0 +1,169 @@
+"""Real delays (issue 13): measured where every message is received, in the summary and the
+log; a realtime run replayed with its own message fates; load as a controlled variable."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from agent.delays import DelayBook, LinkDelays, bin_of, bin_upper_us
+from world import scenario
+from world.fates import fates_from_messages, sampled
+from world.trajectory import Trajectory
+
+from . import procs
+from .conftest import TEN, TWO, run_formation
+
+
+def test_a_link_s_quantiles_are_read_to_within_a_bin_and_merge():
+    link = LinkDelays()
+    delays = [10.0 * 1.3**k for k in range(40)]  # 10 us .. 280 ms
+    for d in delays:
+        link.add(d, late=d > 1e5)
+    assert link.count == 40 and link.late == sum(d > 1e5 for d in delays)
+    for q in (0.5, 0.95, 0.99):
+        exact = sorted(delays)[int(np.ceil(q * 40)) - 1]
+        assert exact <= link.quantile_us(q) <= exact * 1.05 + 1e-9
+    assert link.quantile_us(1.0) == max(delays) == link.max_us
+    back = LinkDelays.from_json(json.loads(json.dumps(link.to_json())))
+    assert (back.count, back.late, back.hist) == (link.count, link.late, link.hist)
+    back.merge(link)
+    assert back.count == 80 and back.quantile_us(0.5) == link.quantile_us(0.5)
+    assert bin_upper_us(bin_of(123.0)) >= 123.0 > bin_upper_us(bin_of(123.0) - 1)
+
+
+def test_a_message_without_a_clock_is_not_counted_as_a_delay():
+    book = DelayBook()
+    book.arrived("peer", 2, 0)  # a simulated run's messages (replayed) have sent_ns = 0
+    assert book.to_json() == []
+
+
+def test_fates_say_when_each_message_was_first_used_and_sampling_keeps_the_lags():
+    from agent.protocol import AgentState, CommandMsg, WorldState
+
+    u = (0.0, 0.0)
+    messages = [
+        CommandMsg(1, 3, 0, u, u, u, False, (), 3, ((2, 1),)),
+        CommandMsg(1, 4, 0, u, u, u, False, (), 4, ((2, 1),)),  # beacon 1 again: used at 3
+        CommandMsg(1, 6, 0, u, u, u, False, (), 5, ((2, 5),)),  # sense 5 first used at 6
+        WorldState(4, 0.04, (AgentState(1, u, u, u, 3), AgentState(2, u, u, u, -1))),
+        WorldState(5, 0.05, (AgentState(1, u, u, u, 3), AgentState(2, u, u, u, -2))),
+    ]
+    f = fates_from_messages((1, 2), 10, 0.01, messages)
+    assert f.delivery("sense", -1, 1, 3, 0.01) == 3 and f.delivery("sense", -1, 1, 5, 0.01) == 6
+    assert f.delivery("peer", 2, 1, 1, 0.01) == 3 and f.delivery("peer", 2, 1, 5, 0.01) == 6
+    assert f.delivery("actuate", 1, -1, 3, 0.01) == 4
+    assert f.delivery("sense", -1, 1, 4, 0.01) == 4
+    assert f.delivery("peer", 2, 1, 2, 0.01) is None  # never used: lost
+    assert f.idle(4) == () and f.idle(5) == (1,) and f.idle(9) == (1,)
+    s = sampled(f, (1, 2), seed=3)
+    lags = {s.delivery("peer", 2, 1, k, 0.01) - k for k in range(200)
+            if s.delivery("peer", 2, 1, k, 0.01) is not None}
+    assert lags <= {1, 2} and lags  # the lags this link had, and no other
+    assert s.delivery("peer", 1, 2, 0, 0.01) is None  # a link with nothing measured
+
+
+def test_a_bad_load_is_one_line_and_status_2(capsys):
+    from tools import cli
+
+    for value, needle in (("-1", "expected a number >= 0"), ("nan", "expected a number"),
+                          ("1000", "at most")):
+        try:
+            rc = cli.main(["launch", str(TWO), "--load", value, "--no-record"])
+        except SystemExit as exc:  # argparse's own one-line errors end this way
+            rc = exc.code
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and needle in err[0], (value, err)
+
+
+@pytest.fixture(scope="module")
+def realtime_run(tmp_path_factory):
+    """A recorded realtime launch of the ten-agent scenario, 4 s, with load."""
+    d = tmp_path_factory.mktemp("rt")
+    r = run_formation("launch", TEN, "--mode", "realtime", "--set", "scenario.duration=4",
+                      "--record", d / "rt.mcap", "--save", d / "rt.npz", "--load", "0.5",
+                      "--json", timeout=300)
+    assert r.returncode == 0, r.stderr
+    return {"summary": json.loads(r.stdout), "dir": d}
+
+
+@pytest.mark.slow
+def test_every_message_sent_is_measured_or_counted_as_never_arrived(realtime_run):
+    s = realtime_run["summary"]
+    sc = scenario.load(TEN, ["scenario.duration=4"])
+    ch = s["delays"]["channels"]
+    reports = s["deliveries"]
+    assert ch["sense"]["count"] + ch["sense"]["never_arrived"] == sc.n * sc.steps
+    assert ch["sense"]["count"] == reports["sense"]
+    assert ch["peer"]["count"] == reports["beacon"]
+    assert ch["actuate"]["count"] == reports["command"]
+    for c in ch.values():
+        assert 0 < c["p50"] <= c["p95"] <= c["p99"] <= c["max"] < 10_000  # ms
+    links = {(e["channel"], e["from"], e["to"]) for e in s["delays"]["links"]}
+    assert {("sense", -1, a) for a in sc.ids} <= links
+    assert {("peer", e.src, e.dst) for e in sc.edges} == {x for x in links if x[0] == "peer"}
+
+
+@pytest.mark.slow
+def test_the_log_holds_the_delays_and_report_draws_them(realtime_run):
+    d = realtime_run["dir"]
+    r = run_formation("report", d / "rt.mcap", "--json", "--out", d / "plots")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    assert rep["delays"]["channels"] == realtime_run["summary"]["delays"]["channels"]
+    png = d / "plots" / "delay_histograms.png"
+    assert str(png) in rep["plots"] and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    from mcap.reader import make_reader
+
+    with open(d / "rt.mcap", "rb") as f:
+        rows = [json.loads(m.data) for _, ch, m in make_reader(f).iter_messages()
+                if ch.topic == "/delays"]
+    assert {r["channel"] for r in rows} == {"sense", "peer", "actuate"}
+    assert {r["source"] for r in rows} >= {"world", "agent 1"}
+
+
+@pytest.mark.slow
+def test_a_realtime_run_replayed_with_its_own_fates_is_its_trajectory(realtime_run):
+    d = realtime_run["dir"]
+    r = run_formation("simulate", TEN, "--set", "scenario.duration=4", "--latency-from",
+                      d / "rt.mcap", "--save", d / "replayed.npz")
+    assert r.returncode == 0, r.stderr
+    real, replayed = Trajectory.load(d / "rt.npz"), Trajectory.load(d / "replayed.npz")
+    assert real.same_as(replayed)  # bit for bit, not just within rounding
+    # the run's own fates: a plain simulation of the scenario is another trajectory
+    plain = run_formation("simulate", TEN, "--set", "scenario.duration=4", "--save",
+                          d / "plain.npz")
+    assert plain.returncode == 0
+    assert not Trajectory.load(d / "plain.npz").same_as(real)
+
+
+@pytest.mark.slow
+def test_the_load_runs_with_the_run_and_leaves_nothing(tmp_path):
+    launcher = procs.start("launch", TWO, "--mode", "realtime", "--set", "scenario.duration=3",
+                           "--load", "1.5", "--no-record", "--json")
+    try:
+        procs.run_processes(launcher, 2)
+
+        def burners():
+            return [p for p in procs.children(launcher.pid)
+                    if "tools.load" in procs.cmdline(p)]
+
+        found = procs.wait_for(lambda: len(burners()) == 2 and burners(), 30, "2 busy processes")
+        assert sorted(procs.cmdline(p)[-1] for p in found) == ["0.5", "1.0"]
+        out, err = launcher.communicate(timeout=120)
+    finally:
+        procs.stop(launcher)
+    assert launcher.returncode == 0, err
+    assert json.loads(out)["load"] == 1.5
+    assert not any(procs.alive(p) for p in found)
+    for p in found:
+        try:
+            os.kill(p, 0)
+        except ProcessLookupError:
+            continue
+        os.kill(p, signal.SIGKILL)  # ours: never leave it behind, even when failing
+        pytest.fail(f"busy process {p} outlived the run")
