@@ -114,7 +114,8 @@ class WorldNode:
 
     def poll(self, timeout: float) -> None:
         """Handle what arrives within ``timeout`` seconds (at least what is there now)."""
-        got = self.bus.recv(self.cmd_ch, max(timeout, 0.0))
+        got = (self.bus.recv(self.cmd_ch, timeout) if timeout > 0
+               else self.bus.try_recv(self.cmd_ch))
         for event in self.bus.events():
             self.on_event(event)
         while got is not None:
@@ -326,6 +327,9 @@ class WorldNode:
             self.poll(min(left, 0.5))
 
     def _wait_until(self, until: float) -> None:
+        # At least what is there now: a world behind its clock must still take the
+        # commands that came, or it steps on ever older ones and never catches up.
+        self.poll(max(until - time.monotonic(), 0.0))
         while (left := until - time.monotonic()) > 0:
             self.poll(left)
 
