@@ -94,7 +94,8 @@ def test_with_peer_delay_it_waits_only_for_what_can_be_due_and_uses_it_then():
     r.status("done")
     assert r.loop.join() == 0
     report = Report.decode(expect(r.world, r.reports)[1])
-    assert report == Report(1, 4, 4, ((2, 1),), 0)  # 4 senses and commands, beacon 0 of 2
+    # 4 senses and commands, beacon 0 of agent 2, its own 4 beacons
+    assert report == Report(1, 4, 4, ((2, 1),), 0, beacons_sent=4)
 
 
 def test_realtime_does_not_wait_for_beacons():
