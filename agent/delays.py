@@ -77,15 +77,17 @@ class LinkDelays:
         return self.max_us
 
     def to_json(self) -> dict[str, Any]:
-        """Delays in milliseconds, the histogram as [bin, count] pairs."""
+        """Delays in milliseconds, the histogram as {"bin", "count"} records (not pairs: a
+        schema-typed viewer such as Foxglove cannot type an array of arrays)."""
         return {"count": self.count, "late": self.late, "p50": self.quantile_us(0.5) / 1e3,
                 "p95": self.quantile_us(0.95) / 1e3, "p99": self.quantile_us(0.99) / 1e3,
-                "max": self.max_us / 1e3, "hist": sorted(self.hist.items())}
+                "max": self.max_us / 1e3,
+                "hist": [{"bin": b, "count": n} for b, n in sorted(self.hist.items())]}
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> LinkDelays:
         return cls(int(d["count"]), int(d["late"]), float(d["max"]) * 1e3,
-                   {int(b): int(n) for b, n in d.get("hist", [])})
+                   {int(h["bin"]): int(h["count"]) for h in d.get("hist", [])})
 
 
 class DelayBook:
@@ -94,9 +96,15 @@ class DelayBook:
     def __init__(self, clock: str = "monotonic") -> None:
         self.clock = clock
         self.links: dict[tuple[str, int], LinkDelays] = {}
+        self.closed = False  # after ``close``, nothing more is counted
+
+    def close(self) -> None:
+        """The run is over: what arrives from now on is not measured (so the book the world
+        publishes with "done" and the one its summary is made of are the same)."""
+        self.closed = True
 
     def arrived(self, channel: str, sender: int, sent_ns: int, late: bool = False) -> None:
-        if sent_ns <= 0:  # a sender without a clock (a replay of a simulated run)
+        if sent_ns <= 0 or self.closed:  # a sender without a clock (a replayed simulation)
             return
         delay_us = max(now_ns(self.clock) - sent_ns, 0) / 1e3
         link = self.links.get((channel, sender))

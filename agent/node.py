@@ -271,7 +271,8 @@ class AgentNode:
         if sender not in self.heard_from:
             self._malformed(key, "beacon")  # an agent this one does not hear
             return
-        self.heard_from[sender].add(msg.step)
+        if self.mode == "lockstep":  # (realtime senders skip steps: the gaps would pile up)
+            self.heard_from[sender].add(msg.step)
         self.beacons_from[sender] += 1
         due = self.lat.delivery("peer", sender, self.id, msg.step, self.dt)
         # late: it comes after the step it was due at had been computed

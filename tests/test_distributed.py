@@ -122,11 +122,14 @@ def test_each_agent_is_its_own_process_fed_only_by_zenoh(tmp_path):
         assert len(pids) == 11  # N + 1 distinct processes
         for a, pid in found["agents"].items():
             args = procs.cmdline(pid)
-            # an agent gets nothing but the run id, its id and where to connect: it learns the
-            # scenario from the world over Zenoh, and its peers from liveliness
-            assert args[args.index("-m") + 1:] == [
+            # an agent gets nothing but the run id, its id, where to connect and its run's
+            # credentials: it learns the scenario from the world over Zenoh, and its peers
+            # from liveliness
+            got = args[args.index("-m") + 1:]
+            assert got[:-2] == [
                 "agent", "--run", found["run"], "--id", str(a), "--connect", found["endpoint"],
                 "--wait", "60.0"]
+            assert got[-2] == "--credentials" and os.path.isdir(got[-1])
             assert not any(arg.endswith(".toml") for arg in args)
         assert found["endpoint"].startswith("tcp/127.0.0.1:")
         out, err = launcher.communicate(timeout=300)

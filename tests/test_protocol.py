@@ -140,6 +140,31 @@ def test_json_form_round_trips_to_the_same_bytes(msg, size):
     assert protocol.decode(data) == msg
 
 
+@pytest.mark.parametrize("msg, size", MESSAGES, ids=lambda m: type(m).__name__)
+def test_the_fast_json_form_is_the_json_form(msg, size):
+    assert msg.json_bytes() == protocol.dumps(msg.to_json())
+
+
+vecs = st.tuples(finite, finite)
+
+
+@given(st.integers(0, 2**32 - 1), st.integers(0, 2**62), finite, st.integers(-2**63, 2**63 - 1),
+       vecs, vecs, st.lists(st.tuples(st.integers(0, 2**32 - 1), vecs), max_size=4),
+       vecs, st.booleans(), st.lists(st.integers(0, 2**32 - 1), max_size=4),
+       st.lists(st.tuples(st.integers(0, 2**32 - 1), st.integers(-1, 2**62)), max_size=3))
+def test_the_fast_json_forms_equal_json_dumps_property(a, k, t, sent, z, v, sensed, u, amax,
+                                                       active, heard):
+    """The recorder writes ``json_bytes``; ``formation replay`` and every reader parse it as
+    the JSON form: the two must be the same bytes for any message (floats as json.dumps
+    writes them: 1e-05, -0.0, 5e-324, 1.7976931348623157e+308)."""
+    msgs = [Sense(a, k, t, sent, z, v, tuple(sensed)), BeaconMsg(a, k, k - 1, sent, z, v),
+            CommandMsg(a, k, sent, u, z, v, amax, tuple(active), k - 1, tuple(heard)),
+            world_state(k, t, [j for j, _ in sensed], [list(p) for _, p in sensed],
+                        [list(v)] * len(sensed), [list(u)] * len(sensed), [-2] * len(sensed))]
+    for msg in msgs:
+        assert msg.json_bytes() == protocol.dumps(msg.to_json()), msg
+
+
 def test_json_forms_that_are_not_messages_are_refused():
     with pytest.raises(ProtocolError):
         protocol.from_json("formation.Sense", {"agent": 1})

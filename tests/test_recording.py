@@ -151,6 +151,10 @@ def test_metadata_and_attachment(ten_log):
     assert attachments[0].data == TEN.read_bytes()
 
 
+PAPER_FIGURES = ("trajectories.png", "relative_plane.png", "s_sdot.png", "position_errors.png",
+                 "control_inputs.png", "distances.png")
+
+
 def test_report_from_the_log_alone_equals_the_live_run(ten_launch, tmp_path):
     r = run_formation("report", ten_launch["mcap"], "--out", tmp_path / "figs", "--json")
     assert r.returncode == 0, r.stderr
@@ -158,7 +162,9 @@ def test_report_from_the_log_alone_equals_the_live_run(ten_launch, tmp_path):
     live = ten_launch["summary"]
     for key in METRIC_KEYS:
         assert report[key] == live[key], key
-    assert len(report["plots"]) == 6
+    # the paper's six figures, and the real delays the processes measured
+    assert sorted(os.path.basename(p) for p in report["plots"]) == sorted(
+        [*PAPER_FIGURES, "delay_histograms.png"])
     for p in report["plots"]:
         with open(p, "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"
@@ -173,9 +179,10 @@ def test_simulate_record_writes_the_same_channels(tmp_path, ten_launch):
     live_run = ten_launch["summary"]["run"]
     _, live_messages, _, _ = read_all(ten_launch["mcap"])
     live_topics = {ch.topic.replace(live_run, "RUN") for _, ch, _ in live_messages}
-    # the simulator has no hellos, status or reports; every other channel is the same
-    assert sim_topics == {t for t in live_topics
-                          if not any(k in t for k in ("/hello/", "/status", "/report/"))}
+    # the simulator has no hellos, status or reports, and no real delays; every other channel
+    # is the same
+    assert sim_topics == {t for t in live_topics if t != "/delays"
+                          and not any(k in t for k in ("/hello/", "/status", "/report/"))}
     report = json.loads(run_formation("report", path, "--json").stdout)
     assert report["min_distance"] == json.loads(r.stdout)["min_distance"]
     assert meta["formation-lab"]["mode"] == "simulate"
@@ -224,7 +231,8 @@ def test_sigkill_of_the_recorder_keeps_all_but_the_last_chunk(tmp_path):
         out, err = launcher.communicate(timeout=60)
     finally:
         procs.stop(launcher)
-    assert launcher.returncode == 1 and "recorder" in err and "SIGKILL" in err
+    # exit status 3: the run completed, its log did not (tools/launch.py)
+    assert launcher.returncode == 3 and "recorder" in err and "SIGKILL" in err
     # Read the torn file front to back: every complete chunk decodes (CRCs checked) and the
     # chunks hold at most about one second of sim time, so little is lost.
     got = []

@@ -147,8 +147,9 @@ def launch_capture(tmp_path_factory):
     d = tmp_path_factory.mktemp("replay-launch")
     path = d / "launch.mcap"
     endpoint = loopback(free_port())
+    # --insecure: the plain subscriber below has no credentials of the run
     launcher = procs.start("launch", TWO, "--set", "scenario.duration=3", "--record", path,
-                           "--listen", endpoint, "--json")
+                           "--listen", endpoint, "--json", "--insecure")
     try:
         with Collector(endpoint, launcher) as live:
             out, err = launcher.communicate(timeout=300)

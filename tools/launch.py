@@ -377,18 +377,31 @@ class _Supervisor:
     def _log(self) -> dict:
         if self.recorder_failed is None:
             try:
-                return _recorder_result(self.recorder)
+                return _recorder_result(self.recorder, self.job.record)
             except LaunchFailed as exc:
                 self.recorder_failed = str(exc)
         return {"path": self.job.record, "error": self.recorder_failed}
 
 
-def _recorder_result(recorder: Child) -> dict:
-    """The recorder's closing line (it prints one JSON object when its file is complete)."""
-    try:
-        out, _ = recorder.proc.communicate(timeout=15.0)
-    except subprocess.TimeoutExpired:
-        raise LaunchFailed("the recorder did not finish its log within 15 s") from None
+RECORDER_STALL = 15.0  # [s] without its log growing, after which the recorder is given up
+
+
+def _recorder_result(recorder: Child, log: str | None) -> dict:
+    """The recorder's closing line (it prints one JSON object when its file is complete).
+    It may still be writing what it fell behind by (a realtime run on a loaded machine): it
+    is waited for as long as its log grows."""
+    size, since = -1, time.monotonic()
+    while True:
+        try:
+            out, _ = recorder.proc.communicate(timeout=1.0)
+            break
+        except subprocess.TimeoutExpired:
+            now = _file_size(log)
+            if now != size:
+                size, since = now, time.monotonic()
+            elif time.monotonic() - since > RECORDER_STALL:
+                raise LaunchFailed(f"the recorder wrote nothing to its log for "
+                                   f"{RECORDER_STALL:g} s and did not finish it") from None
     for line in reversed((out or b"").decode(errors="replace").splitlines()):
         try:
             ev = json.loads(line)
@@ -398,6 +411,13 @@ def _recorder_result(recorder: Child) -> dict:
             ev.pop("event")
             return ev
     raise LaunchFailed(recorder.describe_exit())
+
+
+def _file_size(path: str | None) -> int:
+    try:
+        return os.stat(path).st_size if path else -1
+    except OSError:
+        return -1
 
 
 class _Progress:

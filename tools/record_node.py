@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import sys
@@ -37,58 +38,93 @@ def run_recorder(run: str, bus: Bus, out: str | Path, *, scenario_file: str | No
         channel = bus.channel(keys.everything)
         bus.watch(keys.world_alive, "world")
         bus.token(keys.recorder_ready)
+        rec = _Recording(bus, channel, writer, keys, sc.n, sc.steps)
         try:
-            _record(bus, channel, writer, keys, sc.n, sc.steps)
+            rec.run()
         except KeyboardInterrupt:
-            # Ctrl-C or SIGTERM: keep what has already arrived, then finish the file.
-            while (got := bus.try_recv(channel)) is not None:
-                writer.wire(*got)
+            rec.flush()  # keep what has already arrived, then finish the file
             raise
-        return writer.close()
+        return {**writer.close(), "most_behind": rec.most_behind}
     finally:
         if not writer.closed:
             writer.close()  # Ctrl-C, SIGTERM, an error: the file is still finished properly
 
 
-def _record(bus: Bus, channel, writer: LogWriter, keys: Keys, n: int, steps: int) -> None:
-    """Write what arrives until the world is done, its last state is in and every agent's
-    report (or 2 s after the world was done or gone)."""
-    done_at = None
-    final_seen = False
-    reports: set[str] = set()
-    report_prefix = keys.report("")
-    while True:
-        complete = final_seen and len(reports) >= n
-        if done_at is not None and complete:
-            while (rest := bus.try_recv(channel)) is not None:
-                writer.wire(*rest)
-            return
-        got = bus.recv(channel, timeout=0.5)
-        for ev in bus.events():
-            if ev.tag == "world" and not ev.data and done_at is None:  # the world left
-                done_at = time.monotonic()
-        if got is None:
-            if done_at is not None and time.monotonic() - done_at > 2.0:
-                return
-            continue
-        key, payload = got
+SLICE = 256  # messages written between two emptyings of the bus channel
+
+
+class _Recording:
+    """What arrives, written until the world is done, its last state is in and every
+    agent's final report (or 2 s after the world was done or gone).
+
+    The channel is emptied into ``backlog`` (plain bytes) every ``SLICE`` messages written: a
+    sample left queued in Zenoh holds kilobytes of its receive buffers (measured: 7 KB for a
+    200-byte message sent alone), so a recorder that fell behind in a realtime run grew by
+    gigabytes; the same backlog as bytes costs what the messages weigh."""
+
+    def __init__(self, bus: Bus, channel, writer: LogWriter, keys: Keys, n: int,
+                 steps: int) -> None:
+        self.bus, self.channel, self.writer, self.keys = bus, channel, writer, keys
+        self.n, self.steps = n, steps
+        self.backlog: collections.deque[tuple[str, bytes]] = collections.deque()
+        self.done_at: float | None = None
+        self.final_seen = False
+        self.reports: set[str] = set()
+        self.report_prefix = keys.report("")
+        self.most_behind = 0  # the largest backlog, in messages
+
+    def run(self) -> None:
+        while True:
+            self.take()
+            if not self.backlog:
+                if self.done_at is not None and self.final_seen and len(self.reports) >= self.n:
+                    return
+                got = self.bus.recv(self.channel, timeout=0.5)
+                self.events()
+                if got is None:
+                    if self.done_at is not None and time.monotonic() - self.done_at > 2.0:
+                        return
+                    continue
+                self.backlog.append(got)
+            self.most_behind = max(self.most_behind, len(self.backlog))
+            for _ in range(min(SLICE, len(self.backlog))):
+                self.write(*self.backlog.popleft())
+            self.events()
+
+    def take(self) -> None:
+        while (got := self.bus.try_recv(self.channel)) is not None:
+            self.backlog.append(got)
+
+    def flush(self) -> None:
+        """Ctrl-C or SIGTERM: write what has already arrived."""
+        self.take()
+        while self.backlog:
+            self.writer.wire(*self.backlog.popleft())
+
+    def events(self) -> None:
+        for ev in self.bus.events():
+            if ev.tag == "world" and not ev.data and self.done_at is None:  # the world left
+                self.done_at = time.monotonic()
+
+    def write(self, key: str, payload: bytes) -> None:
+        writer, keys = self.writer, self.keys
         writer.wire(key, payload)
         if key == keys.status:
             try:
                 st = Status.decode(payload)
             except ProtocolError:
-                continue
-            if st.state in ("done", "error") and done_at is None:
-                done_at = time.monotonic()
+                return
+            if st.state in ("done", "error") and self.done_at is None:
+                self.done_at = time.monotonic()
         elif key == keys.state and writer.pending is not None \
-                and writer.pending.step >= steps:
-            final_seen = True
-        elif key.startswith(report_prefix):
+                and writer.pending.step >= self.steps:
+            self.final_seen = True
+        elif key.startswith(self.report_prefix):
             try:
                 if Report.decode(payload).final:  # realtime agents report every second too
-                    reports.add(key)
+                    self.reports.add(key)
             except ProtocolError:
-                continue
+                return
 
 
 def main_line(stats: dict) -> None:

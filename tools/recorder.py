@@ -115,7 +115,7 @@ class Transcriber:
         t = sim_time(msg, self.sc.dt)
         if t is not None:
             self.now = max(self.now, t)
-        self._write(key, msg.NAME, "json", protocol.dumps(msg.to_json()),
+        self._write(key, msg.NAME, "json", msg.json_bytes(),
                     self.now if t is None else t, recv_ns)
         if isinstance(msg, CommandMsg):
             if self.pending is None or msg.step >= self.pending.step:  # else: too late to show

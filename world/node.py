@@ -154,6 +154,8 @@ class WorldNode:
                 self.gone.add(a)
 
     def on_command(self, key: str, data: bytes) -> None:
+        if self.delays.closed:
+            return  # the run is over (a realtime agent's last commands): nothing to apply
         a = self._agent(key)
         try:
             if len(data) > self.max_command:
@@ -172,7 +174,8 @@ class WorldNode:
         self.commands_received += 1
         self.delays.arrived("actuate", msg.agent, msg.sent_ns, late=msg.step < self.current_step)
         i = self.index[msg.agent]
-        self.arrived[i].add(msg.step)
+        if self.mode == "lockstep":  # what it waits for; realtime agents skip steps, and
+            self.arrived[i].add(msg.step)  # the gaps would pile up in a long run
         if msg.step < self.current_step:
             self.rt.late_commands += 1
         if self.latest[i] is None or msg.step > self.latest[i].step:
@@ -426,6 +429,7 @@ def serve_run(node: WorldNode, report: Callable[[dict], None],
     done: dict[str, Any] = {}
     if summary["min_distance"] is not None:
         done["min_distance"] = summary["min_distance"]
+    node.delays.close()  # commands that come after this never arrived, as far as it counts
     done["delays"] = node.delays.to_json()  # with the histograms, for formation report
     node.publish_status("done", sc.steps, done)
     node.wait_for_agents_to_leave()

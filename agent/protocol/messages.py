@@ -26,6 +26,7 @@ from agent.protocol.base import (
     VEC,
     ProtocolError,
     array,
+    dumps,
     finite,
     head,
     items,
@@ -39,6 +40,12 @@ from agent.protocol.base import (
 )
 
 Vec = tuple[float, float]
+_R = float.__repr__  # what json.dumps writes for a float (of any float subclass)
+
+
+def _vj(p: Vec) -> str:
+    """``vec(p)`` as compact JSON."""
+    return f'{{"x":{_R(p[0])},"y":{_R(p[1])}}}'
 
 
 @dataclass(frozen=True)
@@ -82,6 +89,14 @@ class Sense:
                 "position": vec(self.z), "velocity": vec(self.v),
                 "sensed": [{"id": j, "position": vec(z)} for j, z in self.sensed]}
 
+    def json_bytes(self) -> bytes:
+        """``dumps(self.to_json())``, five times faster (the recorder writes one per agent and
+        step); tests/test_protocol.py holds the two equal."""
+        sensed = ",".join(f'{{"id":{j},"position":{_vj(z)}}}' for j, z in self.sensed)
+        return (f'{{"agent":{self.agent},"step":{self.step},"t":{_R(self.t)},'
+                f'"sent_ns":{self.sent_ns},"position":{_vj(self.z)},"velocity":{_vj(self.v)},'
+                f'"sensed":[{sensed}]}}').encode()
+
     @classmethod
     def from_json(cls, d: dict) -> Sense:
         msg = cls(d["agent"], d["step"], float(d["t"]), d["sent_ns"], unvec(d["position"]),
@@ -114,6 +129,9 @@ class Hello:
 
     def to_json(self) -> dict:
         return {"agent": self.agent}
+
+    def json_bytes(self) -> bytes:
+        return dumps(self.to_json())
 
     @classmethod
     def from_json(cls, d: dict) -> Hello:
@@ -155,6 +173,12 @@ class BeaconMsg:
     def to_json(self) -> dict:
         return {"agent": self.agent, "step": self.step, "sensed_step": self.sensed_step,
                 "sent_ns": self.sent_ns, "position": vec(self.z), "velocity": vec(self.v)}
+
+    def json_bytes(self) -> bytes:
+        """``dumps(self.to_json())``, faster (as ``Sense.json_bytes``)."""
+        return (f'{{"agent":{self.agent},"step":{self.step},"sensed_step":{self.sensed_step},'
+                f'"sent_ns":{self.sent_ns},"position":{_vj(self.z)},'
+                f'"velocity":{_vj(self.v)}}}').encode()
 
     @classmethod
     def from_json(cls, d: dict) -> BeaconMsg:
@@ -219,6 +243,15 @@ class CommandMsg:
                 "amax": self.amax, "active": list(self.active), "sense_stamp": self.sense_stamp,
                 "heard": [{"id": j, "step": s} for j, s in self.heard]}
 
+    def json_bytes(self) -> bytes:
+        """``dumps(self.to_json())``, faster (as ``Sense.json_bytes``)."""
+        heard = ",".join(f'{{"id":{j},"step":{k}}}' for j, k in self.heard)
+        return (f'{{"agent":{self.agent},"step":{self.step},"sent_ns":{self.sent_ns},'
+                f'"u":{_vj(self.u)},"gamma":{_vj(self.gamma)},"beta":{_vj(self.beta)},'
+                f'"amax":{"true" if self.amax else "false"},'
+                f'"active":[{",".join(map(str, self.active))}],'
+                f'"sense_stamp":{self.sense_stamp},"heard":[{heard}]}}').encode()
+
     @classmethod
     def from_json(cls, d: dict) -> CommandMsg:
         msg = cls(d["agent"], d["step"], d["sent_ns"], unvec(d["u"]), unvec(d["gamma"]),
@@ -237,6 +270,9 @@ class _JsonMessage:
     def encode(self) -> bytes:
         return pack(self.KIND, json.dumps(self.to_json()).encode())
 
+    def json_bytes(self) -> bytes:
+        return dumps(self.to_json())
+
     @classmethod
     def decode(cls, payload: bytes):
         try:
@@ -248,10 +284,10 @@ class _JsonMessage:
 
 
 # The delays measured on one link (agent/delays.py): milliseconds, and the histogram on the
-# fixed logarithmic bins as [bin, count] pairs.
+# fixed logarithmic bins, as {bin, count} records.
 DELAY_STATS = {"type": "object", "properties": {
     "channel": {"type": "string"}, "from": INT, "count": INT, "late": INT, "p50": NUM,
-    "p95": NUM, "p99": NUM, "max": NUM, "hist": array(array(INT))}}
+    "p95": NUM, "p99": NUM, "max": NUM, "hist": array(record({"bin": INT, "count": INT}))}}
 
 
 @dataclass(frozen=True)
@@ -364,6 +400,12 @@ class WorldState:
         return {"step": self.step, "t": self.t,
                 "agents": [{"id": a.id, "position": vec(a.z), "velocity": vec(a.v),
                             "u": vec(a.u), "held": a.held} for a in self.agents]}
+
+    def json_bytes(self) -> bytes:
+        """``dumps(self.to_json())``, faster (as ``Sense.json_bytes``)."""
+        agents = ",".join(f'{{"id":{a.id},"position":{_vj(a.z)},"velocity":{_vj(a.v)},'
+                          f'"u":{_vj(a.u)},"held":{a.held}}}' for a in self.agents)
+        return f'{{"step":{self.step},"t":{_R(self.t)},"agents":[{agents}]}}'.encode()
 
     @classmethod
     def from_json(cls, d: dict) -> WorldState:
