@@ -4,17 +4,30 @@ The launcher puts its pid in the environment (``FORMATION_PARENT``). The child a
 for SIGTERM when its parent dies (``prctl(PR_SET_PDEATHSIG)``, Linux), which unwinds it like
 Ctrl-C: sessions closed, one line on stderr, no traceback. If the launcher is already gone
 when the child starts, the child does not start at all.
+
+A launcher killed outright cannot remove its temporary directory (the run's credentials, the
+children's stderr). It names it in ``FORMATION_LAUNCH_DIR``, and its children remove it when
+they see it die (the first one does; the others' open files live on until they close them);
+a child still there ``ORPHAN_GRACE`` seconds later ends itself.
 """
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import os
+import select
+import shutil
 import signal
 import sys
+import threading
 import time
+from pathlib import Path
 
 ENV = "FORMATION_PARENT"
+DIR_ENV = "FORMATION_LAUNCH_DIR"
+DIR_PREFIX = "formation-launch-"  # tools/launch.py's temporary directories: nothing else
+ORPHAN_GRACE = 1.5  # [s] from the launcher's death to this process's end, at the latest
 _PR_SET_PDEATHSIG = 1
 _resumed: list[float] = []  # monotonic times this process was continued after a stop
 
@@ -33,17 +46,67 @@ def resumed_within(seconds: float) -> bool:
     return bool(_resumed) and time.monotonic() - _resumed[-1] <= seconds
 
 
+def _remove_launch_dir(parent: int, directory: str | None) -> None:
+    """Remove the launcher's temporary directory if the launcher is gone. Called by the
+    watcher (which an exiting process may cut short) and at exit (which a hung one never
+    reaches)."""
+    path = Path(directory) if directory else None
+    if os.getppid() != parent and path is not None and path.is_absolute() \
+            and path.name.startswith(DIR_PREFIX):
+        shutil.rmtree(path, ignore_errors=True)
+
+
+def _when_orphaned(parent: int, directory: str | None) -> None:
+    """A daemon thread: wait until the launcher is gone, then remove its temporary directory
+    (nobody else will) and make sure this process ends within ``ORPHAN_GRACE``: PDEATHSIG's
+    SIGTERM unwinds it, but a Zenoh session's callback threads may keep the interpreter from
+    exiting (seen in about 1 run in 20)."""
+    try:
+        fd = os.pidfd_open(parent)
+    except OSError:  # already gone, or no pidfd here: poll
+        fd = None
+    if fd is not None:
+        try:
+            if os.getppid() == parent:
+                waiter = select.poll()
+                waiter.register(fd, select.POLLIN)
+                waiter.poll()  # readable when the launcher has exited
+        finally:
+            os.close(fd)
+    else:
+        while os.getppid() == parent:
+            time.sleep(0.1)
+    _remove_launch_dir(parent, directory)
+    time.sleep(ORPHAN_GRACE)
+    try:
+        sys.stderr.flush()
+    finally:
+        os._exit(143)  # 128 + SIGTERM, as the unwinding would have returned
+
+
+def _unwind(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def bind_to_parent() -> None:
     pid = os.environ.get(ENV)
     if not pid:
         return  # started by hand
     try:
+        parent = int(pid)
+    except ValueError:
+        return
+    # First what cleans up, then SIGTERM as Ctrl-C (the default would end the process on the
+    # spot, cleaning nothing), and only then the request for SIGTERM when the launcher dies.
+    directory = os.environ.get(DIR_ENV)
+    atexit.register(_remove_launch_dir, parent, directory)
+    threading.Thread(target=_when_orphaned, args=(parent, directory), name="lifeline",
+                     daemon=True).start()
+    signal.signal(signal.SIGTERM, _unwind)
+    try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
     except (OSError, AttributeError, ValueError):  # not Linux: the launcher's SIGTERM still works
         pass
-    try:
-        if os.getppid() != int(pid):  # it died before we could ask: nothing to take part in
-            sys.exit(143)
-    except ValueError:
-        return
+    if os.getppid() != parent:  # it died before we could ask: nothing to take part in
+        sys.exit(143)

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from agent.errors import FormationError
+from agent.lifeline import DIR_ENV as LAUNCH_DIR_ENV
 from agent.lifeline import ENV as PARENT_ENV
 from agent.protocol import run_id_for
 from agent.zenoh_bus import free_port, loopback
@@ -130,7 +131,8 @@ class Launch:
     def _spawn(self, name: str, args: list[str], stdout=None, agent: int | None = None) -> Child:
         assert self.tmpdir is not None
         err_path = self.tmpdir / f"{name.replace(' ', '-')}.stderr"
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid())}
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid()),
+               LAUNCH_DIR_ENV: str(self.tmpdir)}
         with self.signals.critical():  # a Ctrl-C now waits until the child is registered
             with open(err_path, "wb") as err:
                 proc = subprocess.Popen([sys.executable, *args], stdout=stdout, stderr=err,
