@@ -1,9 +1,12 @@
 """A process that ``formation launch`` started ends when the launcher does, however it ends.
 
 The launcher puts its pid in the environment (``FORMATION_PARENT``). The child asks the kernel
-for SIGTERM when its parent dies (``prctl(PR_SET_PDEATHSIG)``, Linux), which unwinds it like
-Ctrl-C: sessions closed, one line on stderr, no traceback. If the launcher is already gone
-when the child starts, the child does not start at all.
+for a signal when its parent dies (``prctl(PR_SET_PDEATHSIG)``, Linux), which unwinds it like
+Ctrl-C: sessions closed, one line on stderr, no traceback. The signal is SIGUSR1, handled once:
+the kernel sends it for every thread that inherited the request (Zenoh's threads too), and a
+second KeyboardInterrupt in the middle of the unwinding would break it (a traceback, a session
+not closed). If the launcher is already gone when the child starts, the child does not start
+at all.
 
 A launcher killed outright cannot remove its temporary directory (the run's credentials, the
 children's stderr). It names it in ``FORMATION_LAUNCH_DIR``, and its children remove it when
@@ -29,6 +32,8 @@ DIR_ENV = "FORMATION_LAUNCH_DIR"
 DIR_PREFIX = "formation-launch-"  # tools/launch.py's temporary directories: nothing else
 ORPHAN_GRACE = 1.5  # [s] from the launcher's death to this process's end, at the latest
 _PR_SET_PDEATHSIG = 1
+_removing = threading.Lock()
+_orphaned = threading.Event()  # the parent-death signal came
 _resumed: list[float] = []  # monotonic times this process was continued after a stop
 
 
@@ -51,16 +56,25 @@ def _remove_launch_dir(parent: int, directory: str | None) -> None:
     watcher (which an exiting process may cut short) and at exit (which a hung one never
     reaches)."""
     path = Path(directory) if directory else None
-    if os.getppid() != parent and path is not None and path.is_absolute() \
-            and path.name.startswith(DIR_PREFIX):
-        shutil.rmtree(path, ignore_errors=True)
+    gone = os.getppid() != parent or _orphaned.is_set()
+    if not gone or path is None or not path.is_absolute() \
+            or not path.name.startswith(DIR_PREFIX):
+        return
+    # Every child of the launcher does this at once: one's pass can find what another is
+    # deleting, so each goes on until the directory is gone (the lock: not at exit while the
+    # watcher is at it, which the exit would cut short)
+    with _removing:
+        for _ in range(5):
+            if not os.path.lexists(path):
+                return
+            shutil.rmtree(path, ignore_errors=True)
 
 
 def _when_orphaned(parent: int, directory: str | None) -> None:
     """A daemon thread: wait until the launcher is gone, then remove its temporary directory
-    (nobody else will) and make sure this process ends within ``ORPHAN_GRACE``: PDEATHSIG's
-    SIGTERM unwinds it, but a Zenoh session's callback threads may keep the interpreter from
-    exiting (seen in about 1 run in 20)."""
+    (nobody else will) and make sure this process ends within ``ORPHAN_GRACE``: the
+    parent-death signal unwinds it, but a Zenoh session's callback threads may keep the
+    interpreter from exiting (seen in about 1 run in 20)."""
     try:
         fd = os.pidfd_open(parent)
     except OSError:  # already gone, or no pidfd here: poll
@@ -81,10 +95,21 @@ def _when_orphaned(parent: int, directory: str | None) -> None:
     try:
         sys.stderr.flush()
     finally:
-        os._exit(143)  # 128 + SIGTERM, as the unwinding would have returned
+        os._exit(143)  # 128 + SIGTERM: ended by the launcher's end
+
+
+_PDEATHSIG = signal.SIGUSR1
 
 
 def _unwind(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def _parent_died(signum, frame) -> None:
+    signal.signal(signum, signal.SIG_IGN)  # the same news again, from another thread of ours
+    # The kernel says so when the launcher's thread that started us ends: its other threads
+    # may still be ending, and getppid() still name it, until after we are gone.
+    _orphaned.set()
     raise KeyboardInterrupt
 
 
@@ -97,15 +122,16 @@ def bind_to_parent() -> None:
     except ValueError:
         return
     # First what cleans up, then SIGTERM as Ctrl-C (the default would end the process on the
-    # spot, cleaning nothing), and only then the request for SIGTERM when the launcher dies.
+    # spot, cleaning nothing), and only then the request for a signal when the launcher dies.
     directory = os.environ.get(DIR_ENV)
     atexit.register(_remove_launch_dir, parent, directory)
     threading.Thread(target=_when_orphaned, args=(parent, directory), name="lifeline",
                      daemon=True).start()
     signal.signal(signal.SIGTERM, _unwind)
+    signal.signal(_PDEATHSIG, _parent_died)
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        libc.prctl(_PR_SET_PDEATHSIG, int(_PDEATHSIG), 0, 0, 0)
     except (OSError, AttributeError, ValueError):  # not Linux: the launcher's SIGTERM still works
         pass
     if os.getppid() != parent:  # it died before we could ask: nothing to take part in
