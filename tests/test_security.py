@@ -1000,3 +1000,66 @@ def test_a_status_outside_the_run_is_dropped_too(tmp_path):
     assert launcher.returncode == 0, err
     assert {r.agent: r.malformed for r in reports} == {1: 2, 2: 2}
     assert same_as_reference(saved)
+
+
+# --------------------------------------------------------------------------------------------
+# formation credentials: what it writes, and that it never writes over anything.
+
+
+def _tree(d):
+    return {str(p.relative_to(d)): (stat.S_IMODE(p.lstat().st_mode), p.read_bytes()
+                                     if p.is_file() else None) for p in sorted(d.rglob("*"))}
+
+
+@pytest.mark.parametrize("tls", [False, True], ids=["tcp", "tls"])
+def test_formation_credentials_writes_private_files_once(tmp_path, tls):
+    out = tmp_path / "creds"
+    port = free_port()
+    args = ["credentials", TWO, "--out", out, "--run", "demo"]
+    args += (["--endpoint", f"tls/192.0.2.10:{port}", "--tls-address", "192.0.2.10"] if tls
+             else ["--endpoint", f"tcp/127.0.0.1:{port}"])
+    r = run_formation(*args)
+    assert r.returncode == 0, r.stderr
+    assert "formation agent --run demo --id I --credentials" in r.stderr
+    assert stat.S_IMODE(out.lstat().st_mode) == 0o700
+    tree = _tree(out)
+    names = {"world", "agent-1", "agent-2", "recorder", "viewer"}
+    assert {f"{n}.json5" for n in names} | {"users.txt", "run.json"} <= set(tree)
+    assert all(mode == (0o600 if data is not None else 0o700) for mode, data in tree.values())
+    if tls:
+        assert {f"tls/{n}.{x}" for n in names for x in ("crt", "key")} | {"tls/ca.pem"} \
+            <= set(tree)
+    info = json.loads((out / "run.json").read_text())
+    assert info["run"] == "demo" and info["agents"] == [1, 2] and info["tls"] is tls
+    world = json.loads((out / "world.json5").read_text())
+    assert world["access_control"]["default_permission"] == "deny"
+    assert world["scouting"]["multicast"]["enabled"] is False
+    # each agent may put on its own keys only (exact keys, sensor mode)
+    rules = {r["id"]: r for r in world["access_control"]["rules"]}
+    for pol in world["access_control"]["policies"]:
+        puts = [k for rid in pol["rules"] for k in rules[rid]["key_exprs"]
+                if rules[rid]["messages"] == ["put"] and rules[rid]["flows"] == ["ingress"]
+                and rules[rid]["permission"] == "allow"]
+        if pol["id"].startswith("agent-"):
+            i = pol["id"].split("-")[1]
+            assert sorted(puts) == sorted(f"formation/demo/{k}/{i}"
+                                          for k in ("hello", "beacon", "cmd", "report"))
+        else:
+            assert puts == []  # listeners put nothing
+    # again, into the same directory: refused, nothing changed
+    again = run_formation(*args)
+    assert again.returncode == 2 and "never overwritten" in again.stderr, again.stderr
+    assert _tree(out) == tree
+
+
+def test_formation_credentials_refuses_a_directory_others_can_read(tmp_path):
+    d = tmp_path / "open"
+    d.mkdir()
+    os.chmod(d, 0o755)
+    r = run_formation("credentials", TWO, "--out", d)
+    assert r.returncode == 2 and "0700" in r.stderr, r.stderr
+    assert list(d.iterdir()) == []
+    (tmp_path / "link").symlink_to(d)
+    r = run_formation("credentials", TWO, "--out", tmp_path / "link")
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
