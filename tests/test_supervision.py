@@ -125,19 +125,24 @@ class Trial:
         self.agents_at_signal = len(self.children()["agent"])
         os.kill(self.launcher.pid, sig)
         sent = time.monotonic()
-        _, err = self.launcher.communicate(timeout=30)
-        wait_gone(run_pids(self.run, self.launcher.pid), sent + DEADLINE)
+        # the launcher is a process of the run too: every one gone by the deadline
+        wait_gone([self.launcher.pid, *run_pids(self.run, self.launcher.pid)], sent + DEADLINE)
+        launcher_left = self.launcher.poll() is None
+        wait_gone(run_pids(self.run, self.launcher.pid), sent + DEADLINE)  # spawned meanwhile
         left = run_pids(self.run, self.launcher.pid)
         gone_after = time.monotonic() - sent
         for pid in left:  # fail, but leave nothing behind
             os.kill(pid, signal.SIGKILL)
+        if launcher_left:
+            left.append(self.launcher.pid)
+        _, err = self.launcher.communicate(timeout=30)
         tracebacks = {}
         for pid, f in self.stderr.items():
             text = f.read().decode(errors="replace")
             f.close()
             if "Traceback" in text:
                 tracebacks[pid] = text[-1500:]
-        return {"left": [(p, procs.cmdline(p)) for p in left], "gone_after": gone_after,
+        return {"left": left, "gone_after": gone_after,
                 "tmp_left": [p.name for p in self.tmp.iterdir()], "tracebacks": tracebacks,
                 "rc": self.launcher.returncode, "stderr": err}
 
@@ -153,7 +158,7 @@ def judge(results: list[dict], what: str) -> None:
     bad = [r for r in results if r["left"] or r["tmp_left"] or r["tracebacks"]]
     worst = max(r["gone_after"] for r in results)
     print(f"{what}: {len(results) - len(bad)} of {len(results)} left nothing behind "
-          f"(slowest: every process of the run gone {worst:.2f} s after the signal)")
+          f"{DEADLINE:g} s after the signal (slowest: {worst:.2f} s)")
     assert bad == [], bad
 
 
