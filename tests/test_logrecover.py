@@ -476,10 +476,13 @@ def test_sigkill_of_the_recorder_mid_launch(tmp_path):
                           if "record" in procs.cmdline(p)), None), 30, "the recorder")
         reached = procs.wait_step(found, min_step=1500)
         os.kill(recorder, signal.SIGKILL)
-        _, err = launcher.communicate(timeout=60)
+        out, err = launcher.communicate(timeout=60)
     finally:
         procs.stop(launcher)
+    # the run goes on without its recorder and completes; the exit status says the log failed
+    assert launcher.returncode == 3, err
     assert "recorder" in err and "SIGKILL" in err
+    assert "error" in json.loads(out)["log"]
     rec = logrecover.scan(path)
     assert not rec.complete and rec.method == "stream" and rec.chunks
 
