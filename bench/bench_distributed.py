@@ -399,12 +399,13 @@ def children_of(pid: int) -> list[int]:
     return out
 
 
-def read_status(pid: int) -> dict[str, int]:
+def read_status(pid: int, keys: tuple[str, ...] = ("VmRSS", "VmHWM", "Threads")
+                ) -> dict[str, int]:
     got = {}
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
             key, _, val = line.partition(":")
-            if key in ("VmRSS", "VmHWM", "Threads"):
+            if key in keys:
                 got[key] = int(val.split()[0])
     except OSError:
         pass

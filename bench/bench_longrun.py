@@ -48,18 +48,6 @@ def record_bytes_per_step(n: int) -> int:
     return 5 * n * 2 * 8 + n * n + n
 
 
-def status(pid: int) -> dict[str, int]:
-    got = {}
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            key, _, val = line.partition(":")
-            if key in ("VmRSS", "RssAnon"):
-                got[key] = int(val.split()[0])
-    except OSError:
-        pass
-    return got
-
-
 def fds(pid: int) -> int | None:
     try:
         return len(os.listdir(f"/proc/{pid}/fd"))
@@ -95,7 +83,7 @@ class Sampler:
                         self.procs[c] = (k, args)
             t = time.monotonic() - self.t0
             for pid, (k, args) in self.procs.items():
-                st, fd = status(pid), fds(pid)
+                st, fd = bd.read_status(pid, ("VmRSS", "RssAnon")), fds(pid)
                 if st and fd is not None and bd.cmdline(pid) == args:
                     self.rows.append({"t": round(t, 1), "process": k, "pid": pid,
                                       "rss_kb": st.get("VmRSS", 0),
