@@ -33,6 +33,7 @@ DIR_PREFIX = "formation-launch-"  # tools/launch.py's temporary directories: not
 ORPHAN_GRACE = 1.5  # [s] from the launcher's death to this process's end, at the latest
 _PR_SET_PDEATHSIG = 1
 _removing = threading.Lock()
+_bound = False
 _orphaned = threading.Event()  # the parent-death signal came
 _resumed: list[float] = []  # monotonic times this process was continued after a stop
 
@@ -114,9 +115,13 @@ def _parent_died(signum, frame) -> None:
 
 
 def bind_to_parent() -> None:
+    """Bind this process to the launcher named in the environment (once; the entry points
+    do it before their heavy imports, and the commands again, which does nothing)."""
+    global _bound
     pid = os.environ.get(ENV)
-    if not pid:
-        return  # started by hand
+    if not pid or _bound:
+        return  # started by hand, or bound already
+    _bound = True
     try:
         parent = int(pid)
     except ValueError:

@@ -215,6 +215,8 @@ class AgentNode:
         elif event.tag == "status":
             try:
                 st = Status.decode(event.data)
+                if not 0 <= st.step <= self.spec.steps:
+                    raise ProtocolError(f"status of step {st.step}, outside the run")
             except ProtocolError:
                 self._malformed(event.key, "status")
                 return None

@@ -966,15 +966,14 @@ def test_an_open_run_counts_and_drops_what_is_not_a_message_of_the_run(tmp_path)
     assert summary["malformed_messages"] == len(sent_world)
     by_agent = {r.agent: r.malformed for r in reports}
     assert by_agent == {a: len(m) for a, m in sent_agents.items()}
+    # and the summary says so too
+    assert summary["malformed_at_agents"] == {str(a): len(m) for a, m in sent_agents.items()}
     print(f"malformed: world {len(sent_world)} (by key {summary['malformed_by_key']}), "
           f"agents {by_agent}")
     assert same_as_reference(saved)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="agent/node.py does not check a STATUS's step: a "
-                   "'done' of step 10^15 from an outsider ends an open run (reported; "
-                   "agent/node.py is changed by others)")
 def test_a_status_outside_the_run_is_dropped_too(tmp_path):
     import zenoh
 

@@ -1,5 +1,14 @@
+"""``python -m tools COMMAND``: the ``formation`` command (the launcher starts its recorder
+so)."""
+
 import sys
 
-from tools.cli import main
+from agent.lifeline import bind_to_parent
+
+bind_to_parent()  # before the heavy imports: a launcher that dies meanwhile takes us along
+try:
+    from tools.cli import main
+except KeyboardInterrupt:  # SIGTERM, or the launcher's end, while importing: no traceback
+    sys.exit(130)
 
 sys.exit(main())

@@ -437,5 +437,8 @@ def serve_run(node: WorldNode, report: Callable[[dict], None],
     if deliveries is not None:
         summary["deliveries"] = deliveries
     summary["delays"] = node.delay_summary()
+    at_agents = {str(a): r.malformed for a, r in sorted(node.finals().items()) if r.malformed}
+    if at_agents:  # what the agents dropped (counted where received, as the world's own)
+        summary["malformed_at_agents"] = at_agents
     report({"event": "done", "summary": summary})
     return 0, summary

@@ -86,7 +86,12 @@ def _run(s: dict[str, Any]) -> list[str]:
     if s.get("security"):
         lines.append(f"  security          {s['security']}")
     if s.get("malformed_messages"):
-        lines.append(f"  malformed         {s['malformed_messages']} messages ignored")
+        lines.append(f"  malformed         {s['malformed_messages']} messages ignored by the "
+                     "world")
+    if s.get("malformed_at_agents"):
+        by = s["malformed_at_agents"]
+        lines.append(f"  malformed         {sum(by.values())} messages ignored by agents "
+                     + ", ".join(f"{a} ({n})" for a, n in by.items()))
     if s.get("log") and s["log"].get("path"):
         extra = (f" ({s['log']['messages']} messages, {s['log']['bytes']} bytes)"
                  if "messages" in s["log"] else "")
