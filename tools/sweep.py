@@ -1,8 +1,9 @@
 """``formation sweep``: a grid of runs over scenario keys, methods and seeds, into one CSV.
 
-Each run is one row of ``results.csv``, written as soon as it is done, so an interrupted sweep
-keeps what it finished and a sweep run again skips the rows already there. Runs go on the
-reference simulator by default, or as real lockstep launches with ``distributed=True``.
+Each run is one row of ``results.csv``, written as soon as its chunk is done, so an interrupted
+sweep keeps what it finished and a sweep run again skips the rows already there. Runs go on the
+batched engine or the reference simulator (tools/sweep_engine.py), in local worker processes
+or on a Dask cluster (tools/sweep_cluster.py), or as real launches with ``distributed=True``.
 """
 
 from __future__ import annotations
@@ -118,13 +119,18 @@ def header(varies: Sequence[Vary], realtime: bool = False) -> list[str]:
                                       *(REALTIME if realtime else ())]
 
 
-def row(point: Point, summary: dict[str, Any], realtime: bool = False) -> list[str]:
-    cells = list(point.key())
+def metric_cells(summary: dict[str, Any]) -> list[str]:
+    """A run's cells after its key: every metric of ``METRICS``, then the audit's columns."""
+    cells = []
     for m in METRICS:
         v = summary.get(m)
         cells.append("" if v is None else json.dumps(v) if isinstance(v, list | dict)
                      else str(v))
-    cells += [str(v) for v in audit_columns(summary["audit"]).values()]
+    return cells + [str(v) for v in audit_columns(summary["audit"]).values()]
+
+
+def row(point: Point, summary: dict[str, Any], realtime: bool = False) -> list[str]:
+    cells = [*point.key(), *metric_cells(summary)]
     if realtime:
         rt = summary.get("realtime", {})
         chans = summary.get("delays", {}).get("channels", {})
@@ -133,14 +139,83 @@ def row(point: Point, summary: dict[str, Any], realtime: bool = False) -> list[s
     return cells
 
 
-# --- running one point -----------------------------------------------------------------------
+# --- the plan: which points are left, as scenarios ------------------------------------------
 
 
-def run_simulated(config: str, overrides: list[str], method: str) -> dict[str, Any]:
-    from world import metrics, scenario, simulator
+@dataclass
+class Plan:
+    """A sweep before it runs: the CSV's columns, the points already in it and the ones left
+    (with their scenarios, for a simulated sweep)."""
 
-    sc = scenario.load(config, overrides, method=method)
-    return metrics.summarize(simulator.simulate(sc), sc)
+    config: str
+    varies: Sequence[Vary]
+    base_overrides: Sequence[str]
+    path: Path
+    cols: list[str]
+    done: set[tuple[str, ...]]
+    points: list[Point]  # left to run, in grid order
+    scenarios: list[Any]  # Scenario, or a ScenarioError message (str); empty when distributed
+    realtime: bool
+
+
+def plan(config: str, varies: Sequence[Vary], *, methods: Sequence[str], seeds: int,
+         out: Path, base_overrides: Sequence[str] = (), distributed: bool = False,
+         mode: str = "lockstep") -> Plan:
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / RESULTS
+    realtime = distributed and mode == "realtime"
+    cols = header(varies, realtime)
+    done = load_done(path, cols)
+    points = [p for p in grid(varies, methods, seeds) if p.key() not in done]
+    scenarios = [] if distributed else load_scenarios(config, base_overrides, varies, points)
+    return Plan(config, varies, base_overrides, path, cols, done, points, scenarios, realtime)
+
+
+def load_scenarios(config: str, base_overrides: Sequence[str], varies: Sequence[Vary],
+                   points: Sequence[Point]) -> list[Any]:
+    """Each point's Scenario (a point whose combination of values is invalid gets the error's
+    line instead). The file is read once: a 4000-point grid loads in seconds."""
+    import tomllib
+
+    from world import scenario
+
+    # the file was loaded once already (its first and last values checked), so it reads
+    data = tomllib.loads(Path(config).read_text(encoding="utf-8")) if points else {}
+    out: list[Any] = []
+    for p in points:
+        try:
+            d = scenario.apply_overrides(data, [*base_overrides, *p.overrides(varies)])
+            d.setdefault("scenario", {})["method"] = p.method
+            out.append(scenario.from_dict(d, where=str(config), default_name=Path(config).stem))
+        except scenario.ScenarioError as exc:
+            out.append(str(exc))
+    return out
+
+
+def choose_engine(requested: str, pl: Plan, distributed: bool) -> tuple[str, str | None]:
+    """The engine a sweep runs on (``launch``, ``batch`` or ``reference``) and, when ``auto``
+    fell back to the reference, the line saying why. ``--engine batch`` on a grid the batched
+    engine cannot run is a SweepError."""
+    from tools.sweep_engine import why_not_batch
+
+    if distributed:
+        if requested == "batch":
+            raise SweepError("--engine batch: --distributed runs real launches, not an engine; "
+                             "drop one of them")
+        return "launch", None
+    if requested == "reference":
+        return "reference", None
+    runnable = [sc for sc in pl.scenarios if not isinstance(sc, str)]
+    why = why_not_batch(runnable) if runnable else None
+    if why is None:
+        return "batch", None
+    if requested == "batch":
+        raise SweepError(f"--engine batch: the batched engine cannot run this grid: {why}")
+    return "reference", f"sweep: on the reference simulator: the batched engine cannot run " \
+        f"this grid: {why}"
+
+
+# --- running ---------------------------------------------------------------------------------
 
 
 def run_distributed(config: str, overrides: list[str], method: str,
@@ -154,9 +229,6 @@ def run_distributed(config: str, overrides: list[str], method: str,
         last = (r.stderr.strip().splitlines() or ["(no output)"])[-1]
         raise RuntimeError(f"launch failed (status {r.returncode}): {last}")
     return json.loads(r.stdout)
-
-
-# --- the sweep ---------------------------------------------------------------------------------
 
 
 def load_done(path: Path, cols: list[str]) -> set[tuple[str, ...]]:
@@ -175,62 +247,182 @@ def load_done(path: Path, cols: list[str]) -> set[tuple[str, ...]]:
         return {tuple(r[:n]) for r in reader if len(r) == len(cols)}
 
 
-def sweep(config: str, varies: Sequence[Vary], *, methods: Sequence[str], seeds: int,
-          jobs: int, distributed: bool, out: Path, base_overrides: Sequence[str] = (),
-          progress: Callable[[int, int, float], None] | None = None,
-          mode: str = "lockstep") -> dict[str, Any]:
-    """Run every point not already in ``out/results.csv``; returns counts."""
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / RESULTS
-    realtime = distributed and mode == "realtime"
-    cols = header(varies, realtime)
-    done = load_done(path, cols)
-    points = [p for p in grid(varies, methods, seeds) if p.key() not in done]
-    total = len(points)
-    new_file = not path.exists() or path.stat().st_size == 0
-    failures: list[str] = []
-    start = time.monotonic()
-    run = run_distributed if distributed else run_simulated
-    if distributed:
-        pool: cf.Executor = cf.ThreadPoolExecutor(max_workers=jobs)
-    else:
-        pool = cf.ProcessPoolExecutor(max_workers=jobs,
-                                      mp_context=multiprocessing.get_context("spawn"))
-    finished = 0
-    with open(path, "a", newline="") as f:
-        writer = csv.writer(f)
-        if new_file:
-            writer.writerow(cols)
-            f.flush()
-        def submit(p: Point):
-            overrides = [*base_overrides, *p.overrides(varies)]
-            if distributed:
-                return pool.submit(run, config, overrides, p.method,
-                                   ["--mode", mode, *p.launch_options(varies)])
-            return pool.submit(run, config, overrides, p.method)
+Progress = Callable[[int, int, float], None]
 
-        futures = {submit(p): p for p in points}
-        try:
-            for fut in cf.as_completed(futures):
-                p = futures[fut]
+
+class Rows:
+    """results.csv, open for appending: each run's row written once (a chunk a cluster ran
+    twice, after losing a worker, adds nothing the second time) and flushed at once."""
+
+    def __init__(self, pl: Plan, progress: Progress | None) -> None:
+        new_file = not pl.path.exists() or pl.path.stat().st_size == 0
+        self.file = open(pl.path, "a", newline="")
+        self.writer = csv.writer(self.file)
+        if new_file:
+            self.writer.writerow(pl.cols)
+            self.file.flush()
+        self.n_key = pl.cols.index(METRICS[0])
+        self.written: set[tuple[str, ...]] = set()
+        self.failures: list[str] = []
+        self.finished = 0  # runs written or failed
+        self.partial: dict[int, int] = {}  # chunk index -> its runs finished so far
+        self.total = len(pl.points)
+        self.progress = progress
+        self.start = time.monotonic()
+
+    def write(self, cells: list[str]) -> None:
+        key = tuple(cells[:self.n_key])
+        if key not in self.written:
+            self.written.add(key)
+            self.writer.writerow(cells)
+            self.finished += 1
+
+    def fail(self, what: str, runs: int) -> None:
+        self.failures.append(what)
+        self.finished += runs
+
+    def chunk_done(self, index: int) -> None:
+        self.partial.pop(index, None)
+        self.file.flush()
+        self.show()
+
+    def chunk_progress(self, index: int, k: int) -> None:
+        self.partial[index] = max(k, self.partial.get(index, 0))
+        self.show()
+
+    def show(self) -> None:
+        if self.progress is not None:
+            done = min(self.total, self.finished + sum(self.partial.values()))
+            self.progress(done, self.total, time.monotonic() - self.start)
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def sweep(pl: Plan, *, engine: str, jobs: int, progress: Progress | None = None,
+          mode: str = "lockstep", cluster: Any = None, max_batch: int | None = None
+          ) -> dict[str, Any]:
+    """Run every point of the plan not already in its results.csv, on ``engine`` (see
+    choose_engine), locally with ``jobs`` processes or on a Dask ``cluster`` (a Client);
+    returns counts."""
+    from tools.sweep_engine import MAX_BATCH
+
+    rows = Rows(pl, progress)
+    try:
+        if engine == "launch":
+            _run_launches(pl, rows, jobs, mode)
+        else:
+            _run_simulated(pl, rows, engine, jobs, cluster, max_batch or MAX_BATCH)
+    finally:
+        rows.close()
+    return {"ran": len(rows.written), "skipped": len(pl.done), "failed": rows.failures,
+            "failed_runs": rows.finished - len(rows.written), "results": str(pl.path)}
+
+
+def _describe(pl: Plan, p: Point) -> str:
+    return f"{', '.join(p.overrides(pl.varies))}, {p.method}"
+
+
+def _run_simulated(pl: Plan, rows: Rows, engine: str, jobs: int, cluster: Any,
+                   max_batch: int) -> None:
+    from tools.sweep_engine import make_chunks
+
+    by_key = {p.key(): p for p in pl.points}
+    keys, scenarios = [], []
+    for p, sc in zip(pl.points, pl.scenarios, strict=True):
+        if isinstance(sc, str):
+            rows.fail(f"{_describe(pl, p)}: {sc}", 1)
+        else:
+            keys.append(p.key())
+            scenarios.append(sc)
+    if cluster is not None:
+        from tools.sweep_cluster import slots
+        n_slots = slots(cluster)
+    else:
+        n_slots = jobs
+    chunks = make_chunks(keys, scenarios, engine, slots=n_slots, max_batch=max_batch)
+
+    def done(chunk, result) -> None:
+        if isinstance(result, BaseException):
+            first = _describe(pl, by_key[chunk.keys[0]])
+            what = first if len(chunk.keys) == 1 else \
+                f"{len(chunk.keys)} runs of one chunk ({first} and others)"
+            rows.fail(f"{what}: {result}", len(chunk.keys))
+        else:
+            for cells in result:
+                rows.write(cells)
+        rows.chunk_done(chunk.index)
+
+    if cluster is not None:
+        from tools.sweep_cluster import run_chunks
+        run_chunks(cluster, chunks, max_batch, done)
+    else:
+        _run_chunks_locally(chunks, jobs, max_batch, done, rows.chunk_progress)
+
+
+def _run_chunks_locally(chunks, jobs: int, max_batch: int, done, chunk_progress) -> None:
+    """The chunks on ``jobs`` worker processes (spawn: a forked child would inherit the
+    parent's state), each result handed to ``done`` as it comes back."""
+    import queue as queue_mod
+
+    from tools.sweep_engine import init_worker, run_chunk
+
+    ctx = multiprocessing.get_context("spawn")
+    progress_q = ctx.Queue()
+    pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=init_worker,
+                                  initargs=(progress_q,))
+    futures = {pool.submit(run_chunk, c, max_batch): c for c in chunks}
+    pending, finished_chunks = set(futures), set()
+    try:
+        while pending:
+            ready, pending = cf.wait(pending, timeout=0.25, return_when=cf.FIRST_COMPLETED)
+            while True:
                 try:
-                    summary = fut.result()
-                except Exception as exc:  # one failed point does not stop the sweep
-                    failures.append(f"{', '.join(p.overrides(varies))}, {p.method}: {exc}")
-                else:
-                    writer.writerow(row(p, summary, realtime))
-                    f.flush()
-                finished += 1
-                if progress is not None:
-                    progress(finished, total, time.monotonic() - start)
-        except KeyboardInterrupt:
-            for fut in futures:
-                fut.cancel()
-            _stop_pool(pool)
-            raise
+                    index, k = progress_q.get_nowait()
+                except queue_mod.Empty:
+                    break
+                if index not in finished_chunks:
+                    chunk_progress(index, k)
+            for fut in ready:
+                chunk = futures[fut]
+                finished_chunks.add(chunk.index)
+                exc = fut.exception()
+                done(chunk, exc if exc is not None else fut.result())
+    except KeyboardInterrupt:
+        for fut in futures:
+            fut.cancel()
+        _stop_pool(pool)
+        raise
+    finally:
+        progress_q.close()
+        progress_q.cancel_join_thread()
     pool.shutdown(wait=True)
-    return {"ran": finished - len(failures), "skipped": len(done), "failed": failures,
-            "results": str(path)}
+
+
+def _run_launches(pl: Plan, rows: Rows, jobs: int, mode: str) -> None:
+    """Each point as a real ``formation launch`` (a child process), ``jobs`` at a time."""
+    pool = cf.ThreadPoolExecutor(max_workers=jobs)
+    futures = {}
+    for p in pl.points:
+        overrides = [*pl.base_overrides, *p.overrides(pl.varies)]
+        futures[pool.submit(run_distributed, pl.config, overrides, p.method,
+                            ["--mode", mode, *p.launch_options(pl.varies)])] = p
+    try:
+        for fut in cf.as_completed(futures):
+            p = futures[fut]
+            try:
+                summary = fut.result()
+            except Exception as exc:  # one failed point does not stop the sweep
+                rows.fail(f"{_describe(pl, p)}: {exc}", 1)
+            else:
+                rows.write(row(p, summary, pl.realtime))
+            rows.chunk_done(-1)
+    except KeyboardInterrupt:
+        for fut in futures:
+            fut.cancel()
+        _stop_pool(pool)
+        raise
+    pool.shutdown(wait=True)
 
 
 def _stop_pool(pool: cf.Executor) -> None:

@@ -22,7 +22,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(default rvf,rpa)")
     p.add_argument("--seeds", type=at_least_one, default=1, metavar="N",
                    help="latency seeds 0..N-1 for each point (default 1)")
-    p.add_argument("--jobs", type=at_least_one, default=1, metavar="J", help="runs in parallel")
+    p.add_argument("--jobs", type=at_least_one, default=1, metavar="J",
+                   help="worker processes, each running one chunk of runs at a time")
+    p.add_argument("--engine", choices=("auto", "batch", "reference"), default="auto",
+                   help="auto (default): the batched engine (world/batch.py, many runs of one "
+                   "shape stepped as arrays) when it can run the grid, else the reference "
+                   "simulator, with a line saying why; batch: the batched engine or exit 2")
+    p.add_argument("--max-batch", type=at_least_one, default=None, metavar="B",
+                   help="the most runs one chunk of the batched engine steps at once "
+                   "(default 250; memory grows with it)")
+    p.add_argument("--cluster", metavar="ADDRESS", default=None,
+                   help="send the chunks to the Dask scheduler at ADDRESS, e.g. "
+                   "tcp://127.0.0.1:8786, instead of --jobs local processes (needs the "
+                   "cluster extra: pip install -e '.[cluster]')")
     p.add_argument("--distributed", action="store_true",
                    help="run every point as a real launch instead of simulating it")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
@@ -36,33 +48,59 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from tools import sweep as sw
+
+    varies, methods = _check_grid(args)
+    if args.cluster is not None and args.distributed:
+        raise UsageError("--cluster runs simulated chunks; --distributed runs real launches "
+                         "here: drop one of them")
+    sc = _check_keys(args, varies)
+    warn(sc)
+    try:
+        client = _connect(args.cluster) if args.cluster is not None else None
+        try:
+            return _sweep(args, varies, methods, sc, client)
+        finally:
+            if client is not None:
+                client.close()
+    except sw.SweepError as exc:
+        raise UsageError(str(exc)) from exc
+
+
+def _connect(address: str):
+    from tools.sweep_cluster import connect
+
+    return connect(address)
+
+
+def _sweep(args: argparse.Namespace, varies, methods, sc, client) -> int:
+    from tools import sweep as sw
     from tools.progress import bar
     from tools.sweep_plots import write_sweep_figures
 
-    varies, methods = _check_grid(args)
-    sc = _check_keys(args, varies)
-    warn(sc)
+    pl = sw.plan(args.config, varies, methods=methods, seeds=args.seeds, out=Path(args.out),
+                 base_overrides=args.overrides, distributed=args.distributed, mode=args.mode)
+    engine, note = sw.choose_engine(args.engine, pl, args.distributed)
+    if note is not None and args.engine == "auto" and pl.points:
+        print(note, file=sys.stderr)
     total = len(sw.grid(varies, methods, args.seeds))
-    engine = f"real {args.mode} launches" if args.distributed else "the reference simulator"
+    on = {"launch": f"real {args.mode} launches", "batch": "the batched engine",
+          "reference": "the reference simulator"}[engine]
+    where = f"the Dask cluster at {args.cluster}" if client is not None else \
+        f"{args.jobs} worker process{'es' if args.jobs > 1 else ''}"
     print(f"sweep: {total} runs ({' x '.join(str(len(v.values)) for v in varies)} values x "
-          f"{len(methods)} methods x {args.seeds} seeds) on {engine}, "
-          f"{args.jobs} at a time, into {args.out}", file=sys.stderr)
+          f"{len(methods)} methods x {args.seeds} seeds) on {on}, on {where}, into "
+          f"{args.out}", file=sys.stderr)
     with bar(None, "sweep", "run") as b:
         def progress(done: int, todo: int, elapsed: float) -> None:
             b.total = todo
             b.update(done - b.n)
 
-        try:
-            result = sw.sweep(args.config, varies, methods=methods, seeds=args.seeds,
-                              jobs=args.jobs, distributed=args.distributed, out=Path(args.out),
-                              base_overrides=args.overrides, progress=progress,
-                              mode=args.mode)
-        except sw.SweepError as exc:
-            raise UsageError(str(exc)) from exc
+        result = sw.sweep(pl, engine=engine, jobs=args.jobs, progress=progress,
+                          mode=args.mode, cluster=client, max_batch=args.max_batch)
     figures = write_sweep_figures(Path(result["results"]), Path(args.out),
                                   [v.key for v in varies], sc.control.d)
     print(f"sweep: {result['ran']} runs done, {result['skipped']} already in "
-          f"{result['results']}, {len(result['failed'])} failed; {len(figures)} figures in "
+          f"{result['results']}, {result['failed_runs']} failed; {len(figures)} figures in "
           f"{args.out}", file=sys.stderr)
     for f in result["failed"]:
         print(f"sweep: failed: {f}", file=sys.stderr)

@@ -1,0 +1,128 @@
+"""Which engine runs a sweep's points, how the points are cut into chunks, and the work of one
+chunk (the function a worker process or a Dask worker runs).
+
+Two engines give the same summaries: the reference simulator (``world.simulator``, one run at
+a time) and the batched engine (``world.batch``, many runs of one shape stepped as arrays).
+A chunk is a list of scenarios of one shape, at most ``max_batch`` of them, that one worker
+runs in one call; with the reference engine a chunk is one run, so rows still come back one
+by one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from world.scenario import Scenario
+
+ENGINES = ("auto", "batch", "reference")
+MAX_BATCH = 250  # runs one chunk steps at once (the batched engine's default)
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """Runs one worker does in one call: ``keys[i]`` (the CSV's identifying cells) is run
+    as ``scenarios[i]``."""
+
+    index: int
+    engine: str  # "batch" or "reference"
+    keys: tuple[tuple[str, ...], ...]
+    scenarios: tuple[Scenario, ...]
+
+
+def batch_engine():
+    """``world.batch``, or None when this install has no batched engine."""
+    try:
+        from world import batch
+    except ImportError:
+        return None
+    return batch if hasattr(batch, "summarize_batch") else None
+
+
+def shape(sc: Scenario) -> tuple:
+    """What the runs of one batch must share: the agents and the graph (who listens to whom)."""
+    return (sc.ids, tuple(sorted((e.src, e.dst) for e in sc.edges)))
+
+
+def why_not_batch(scenarios: Sequence[Scenario]) -> str | None:
+    """None when the batched engine can run every scenario (shape by shape), else one line."""
+    batch = batch_engine()
+    if batch is None:
+        return "this install has no batched engine (world/batch.py)"
+    for group in group_by_shape(range(len(scenarios)), scenarios).values():
+        why = batch.batchable([scenarios[i] for i in group])
+        if why is not None:
+            return why
+    return None
+
+
+def group_by_shape(indices, scenarios: Sequence[Scenario]) -> dict[tuple, list[int]]:
+    groups: dict[tuple, list[int]] = {}
+    for i in indices:
+        groups.setdefault(shape(scenarios[i]), []).append(i)
+    return groups
+
+
+def make_chunks(keys: Sequence[tuple[str, ...]], scenarios: Sequence[Scenario], engine: str,
+                *, slots: int, max_batch: int = MAX_BATCH) -> list[Chunk]:
+    """Cut the runs into chunks: one run each for the reference engine; for the batched one,
+    runs of one shape, at most ``max_batch``, and small enough to give each of the ``slots``
+    workers a share (a sweep of 40 runs on 2 workers is two chunks of 20, not one of 40)."""
+    if engine == "reference":
+        return [Chunk(i, engine, (k,), (sc,)) for i, (k, sc) in
+                enumerate(zip(keys, scenarios, strict=True))]
+    chunks: list[Chunk] = []
+    for group in group_by_shape(range(len(scenarios)), scenarios).values():
+        size = max(1, min(max_batch, math.ceil(len(group) / max(1, slots))))
+        for start in range(0, len(group), size):
+            part = group[start:start + size]
+            chunks.append(Chunk(len(chunks), engine, tuple(keys[i] for i in part),
+                                tuple(scenarios[i] for i in part)))
+    return chunks
+
+
+# --- in the worker ------------------------------------------------------------------------
+
+_progress_queue: Any = None  # set in each local worker process by init_worker
+
+
+def init_worker(queue: Any) -> None:
+    """ProcessPoolExecutor initializer: runs finished inside a chunk are put on ``queue`` as
+    (chunk index, runs finished), so the parent's bar counts runs, not chunks."""
+    global _progress_queue
+    _progress_queue = queue
+
+
+def run_chunk(chunk: Chunk, max_batch: int = MAX_BATCH) -> list[list[str]]:
+    """The CSV rows of the chunk's runs, in the chunk's order. Any failure fails the chunk
+    (its runs are reported failed, none is written)."""
+    from tools.sweep import metric_cells
+
+    queue = _progress_queue
+    report: Callable[[int], None] | None = None
+    if queue is not None:
+        def report(k: int) -> None:
+            queue.put((chunk.index, k))
+    summaries = summarize(chunk.scenarios, chunk.engine, max_batch=max_batch, progress=report)
+    return [[*key, *metric_cells(s)] for key, s in zip(chunk.keys, summaries, strict=True)]
+
+
+def summarize(scenarios: Sequence[Scenario], engine: str, *, max_batch: int = MAX_BATCH,
+              progress: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
+    """For each scenario exactly ``metrics.summarize(simulator.simulate(sc), sc)``, on the
+    engine named; ``progress(k)`` is told the runs finished."""
+    if engine == "batch":
+        batch = batch_engine()
+        if batch is None:
+            raise RuntimeError("this install has no batched engine (world/batch.py)")
+        return batch.summarize_batch(list(scenarios), max_batch=max_batch, progress=progress)
+    from world import metrics, simulator
+
+    out = []
+    for sc in scenarios:
+        out.append(metrics.summarize(simulator.simulate(sc), sc))
+        if progress is not None:
+            progress(len(out))
+    return out
