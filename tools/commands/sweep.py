@@ -98,13 +98,24 @@ def _sweep(args: argparse.Namespace, varies, methods, sc, client) -> int:
         result = sw.sweep(pl, engine=engine, jobs=args.jobs, progress=progress,
                           mode=args.mode, cluster=client, max_batch=args.max_batch)
     figures = write_sweep_figures(Path(result["results"]), Path(args.out),
-                                  [v.key for v in varies], sc.control.d)
+                                  [v.key for v in varies], sc.control.d, _eps_marks(sc))
     print(f"sweep: {result['ran']} runs done, {result['skipped']} already in "
           f"{result['results']}, {result['failed_runs']} failed; {len(figures)} figures in "
           f"{args.out}", file=sys.stderr)
     for f in result["failed"]:
         print(f"sweep: failed: {f}", file=sys.stderr)
     return 1 if result["failed"] else 0
+
+
+def _eps_marks(sc) -> list[tuple[float, str]]:
+    """Theorem 3's epsilon bound for rho = 1 to 4 agents in the sensing area, for an epsilon
+    axis of the heat maps (rho = 1 is Theorem 2's bound)."""
+    from agent import bounds
+
+    p = sc.control
+    return [(bounds.theorem3(p.D, p.d, p.M1, p.M2, rho, p.alpha),
+             f"Theorem 3, rho = {rho}" + (" (Theorem 2)" if rho == 1 else ""))
+            for rho in range(1, 5)]
 
 
 def _check_grid(args: argparse.Namespace):
