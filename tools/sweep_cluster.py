@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib.util
 import logging
+import socket
 import uuid
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -20,12 +21,30 @@ from typing import Any
 from tools.sweep import SweepError
 from tools.sweep_engine import Chunk, run_chunk
 
-CONNECT_TIMEOUT = 5.0  # [s] to reach the scheduler; a wrong address fails in about this
+PROBE_TIMEOUT = 3.0  # [s] for the scheduler's port to accept a TCP connection
+CONNECT_TIMEOUT = 5.0  # [s] for the Dask handshake once it has
 INSTALL = "pip install -e '.[cluster]'"
 
 
 def available() -> bool:
     return importlib.util.find_spec("distributed") is not None
+
+
+def probe(address: str, timeout: float = PROBE_TIMEOUT) -> None:
+    """Fail fast, before Dask's client retries for its whole timeout: nothing listening on the
+    port (refused at once), an unknown host, or no answer within ``timeout``."""
+    from distributed.comm.addressing import get_address_host_port
+
+    host, port = get_address_host_port(address)
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except socket.gaierror as exc:
+        raise SweepError(f"--cluster {address}: unknown host {host!r} ({exc.strerror})") from None
+    except TimeoutError:
+        raise SweepError(f"--cluster {address}: no answer within {timeout:g} s") from None
+    except OSError as exc:
+        raise SweepError(f"--cluster {address}: cannot connect: "
+                         f"{exc.strerror or exc}; is a Dask scheduler listening there?") from None
 
 
 def check_address(address: str) -> str:
@@ -55,6 +74,7 @@ def connect(address: str, timeout: float = CONNECT_TIMEOUT):
     if not available():
         raise SweepError(f"--cluster needs Dask, an optional extra: {INSTALL}")
     address = check_address(address)
+    probe(address)
     # The client logs reconnection attempts and closing noise on stderr: the sweep says what
     # matters in its own lines.
     logging.getLogger("distributed").setLevel(logging.CRITICAL)
@@ -83,7 +103,7 @@ def run_chunks(client: Any, chunks: Sequence[Chunk], max_batch: int,
     futures = {client.submit(run_chunk, c, max_batch, key=f"formation-sweep-{sweep_id}-{c.index}",
                              pure=False): c for c in chunks}
     try:
-        for fut in as_completed(futures):
+        for fut in as_completed(futures, loop=client.loop):
             chunk = futures[fut]
             try:
                 result = fut.result()
