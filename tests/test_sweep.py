@@ -46,6 +46,7 @@ def test_sweep_writes_rows_and_plots_and_resumes(tmp_path, formation):
     for name in ("min_distance", "collision_rate", "convergence"):
         png = out / f"{name}_vs_latency_peer_delay.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list(out.glob("*_map_*"))  # heat maps need two varied keys
     # a row equals the same point run directly
     sc = scenario.load(TWO, ["scenario.duration=15", "latency.peer.jitter=0.02",
                              "latency.peer.loss=0.1", "latency.peer.delay=0.2",
@@ -63,8 +64,9 @@ def test_sweep_writes_rows_and_plots_and_resumes(tmp_path, formation):
 
 def test_interrupted_sweep_keeps_its_rows(tmp_path):
     out = tmp_path / "i"
+    # the reference engine writes each run's row as it finishes (a batch's come together)
     args = ["sweep", TEN, "--vary", "controller.epsilon=5:14:1", "--methods", "rvf",
-            "--jobs", "1", "--set", "scenario.duration=20", "--out", out]
+            "--engine", "reference", "--jobs", "1", "--set", "scenario.duration=20", "--out", out]
     p = procs.start(*args)
     try:
         results = out / "results.csv"
