@@ -32,7 +32,10 @@ def _offsets(z: Vec, others: Sequence[Vec]) -> Iterator[tuple[float, float, floa
     for zj in others:
         p = zj[0] - z[0]
         q = zj[1] - z[1]
-        yield p, q, math.hypot(p, q)
+        # sqrt(p p + q q), not math.hypot: numpy computes this formula the same way, bit for
+        # bit, so the batched engine (world/batch*.py) gives the same d_ij (hypot differs in
+        # the last bit between math and numpy).
+        yield p, q, math.sqrt(p * p + q * q)
 
 
 def rvf(z: Vec, others: Sequence[Vec], D: float, epsilon: float,

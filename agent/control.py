@@ -39,15 +39,21 @@ def repulsion(z: Vec, others: Sequence[Vec], p: ControlParams) -> tuple[Vec, tup
     return (0.0, 0.0), tuple(False for _ in others)
 
 
+def _norm(u: Vec) -> float:
+    """||u|| as sqrt(x x + y y): the formula numpy computes bit for bit too (the batched
+    engine, world/batch_law.py), which math.hypot and numpy.hypot do not agree on."""
+    return math.sqrt(u[0] * u[0] + u[1] * u[1])
+
+
 def bound_norm(u: Vec, a_max: float) -> tuple[Vec, bool]:
     """Section 4: u = a_max u / ||u|| when ||u|| > a_max."""
-    norm = math.hypot(u[0], u[1])
+    norm = _norm(u)
     if norm > a_max:
         s = a_max / norm
         scaled = (u[0] * s, u[1] * s)
         # Rounding can leave the norm an ulp above a_max; shrink s until it is not, so the
         # bound holds exactly as the paper states it (at most a couple of iterations).
-        while math.hypot(*scaled) > a_max:
+        while _norm(scaled) > a_max:
             s = math.nextafter(s, 0.0)
             scaled = (u[0] * s, u[1] * s)
         return scaled, True

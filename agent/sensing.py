@@ -40,8 +40,11 @@ class Sensing:
 
 def within(zi: Vec, zj: Vec, rng: float) -> bool:
     """z_j is within ``rng`` of z_i, computed as the avoidance term computes d_ij (p_ij =
-    x_j - x_i, q_ij = y_j - y_i), so that the sensor and the controller agree on the edge."""
-    return math.hypot(zj[0] - zi[0], zj[1] - zi[1]) <= rng
+    x_j - x_i, q_ij = y_j - y_i, d_ij = sqrt(p p + q q)), so that the sensor and the controller
+    agree on the edge; numpy computes the same formula bit for bit (world/sensing.py)."""
+    p = float(zj[0]) - float(zi[0])  # Python floats: an overflow is inf, never a warning
+    q = float(zj[1]) - float(zi[1])
+    return math.sqrt(p * p + q * q) <= rng
 
 
 def noise(seed: int, sensing: int, sensed: int, step: int, amplitude: float) -> Vec:

@@ -337,8 +337,9 @@ amaxes = st.floats(min_value=0.01, max_value=100.0)
 @given(ux=big, uy=big, a_max=amaxes)
 def test_bound_norm_exact_and_direction_preserving(ux, uy, a_max):
     out, on = bound_norm((ux, uy), a_max)
-    n = math.hypot(ux, uy)
-    assert math.hypot(*out) <= a_max  # exactly, not approximately
+    # the norm as the law computes it, sqrt(x x + y y) (the batched engine's formula too)
+    n = math.sqrt(ux * ux + uy * uy)
+    assert math.sqrt(out[0] * out[0] + out[1] * out[1]) <= a_max  # exactly, not approximately
     if n > a_max:
         assert on is True
         assert out[0] == pytest.approx(a_max * ux / n, rel=1e-12, abs=1e-12 * a_max)

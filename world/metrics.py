@@ -3,6 +3,11 @@
 formation error(t) = max_i,c |ztilde_i,c(t)|, the largest component of ztilde = (L x I2) z - c
 (eq. 6), computed from the true states. Convergence is the first time after which it stays
 below the scenario's tolerance.
+
+Every formula here is written so that numpy gives the same bits whatever the array's shape
+(the batched engine, world/batch_metrics.py, computes them step by step for many runs at
+once): norms are sqrt(x x + y y), never hypot (whose last bit differs between math, numpy's
+SIMD and scalar loops), and sums run in an explicit order (never numpy's pairwise sum).
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from world.audit import audit
-from world.scenario import Scenario, formation_offsets, laplacian, target_shape
+from world.scenario import Scenario, target_shape
 from world.trajectory import Trajectory
 
 
@@ -20,20 +25,38 @@ def pairs(n: int) -> list[tuple[int, int]]:
     return [(i, j) for i in range(n) for j in range(i + 1, n)]
 
 
+def norms(a: np.ndarray) -> np.ndarray:
+    """||a|| over the last axis (of length 2), as sqrt(x x + y y)."""
+    x, y = a[..., 0], a[..., 1]
+    return np.sqrt(x * x + y * y)
+
+
 def pairwise_distances(z: np.ndarray) -> np.ndarray:
-    """(K+1, P) distances for the pairs of ``pairs(n)``."""
-    n = z.shape[1]
+    """(..., P) distances for the pairs of ``pairs(n)``, z of shape (..., n, 2)."""
+    n = z.shape[-2]
     if n < 2:
-        return np.zeros((z.shape[0], 0))
+        return np.zeros((*z.shape[:-2], 0))
     i, j = np.triu_indices(n, k=1)
-    diff = z[:, i, :] - z[:, j, :]
-    return np.hypot(diff[..., 0], diff[..., 1])
+    return norms(z[..., i, :] - z[..., j, :])
+
+
+def position_errors_of(z: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """ztilde_i = n_i z_i - sum_{j in N_i} (z_j + c_ji) (eq. 6) for z of shape (..., n, 2),
+    summed in the order of the agent's own formula (agent.formation.position_error)."""
+    index = {a: k for k, a in enumerate(scenario.ids)}
+    out = np.empty_like(z)
+    for i, a in enumerate(scenario.ids):
+        nbrs = scenario.neighbours_of(a)
+        s = np.zeros(z.shape[:-2] + (2,))
+        for j, c in nbrs:
+            s = s + (z[..., index[j], :] + np.asarray(c))
+        out[..., i, :] = len(nbrs) * z[..., i, :] - s
+    return out
 
 
 def position_errors(traj: Trajectory, scenario: Scenario) -> np.ndarray:
     """ztilde over time, (K+1, n, 2), from the true states (eq. 6)."""
-    lap, c = laplacian(scenario), formation_offsets(scenario)
-    return np.einsum("ij,kjc->kic", lap, traj.z) - c
+    return position_errors_of(traj.z, scenario)
 
 
 def formation_error(traj: Trajectory, scenario: Scenario) -> np.ndarray:
@@ -85,8 +108,8 @@ def total_variation(u: np.ndarray) -> float:
     """sum over steps and agents of ||u_i(k+1) - u_i(k)|| [m/s^2]: how much the input moves."""
     if u.shape[0] < 2:
         return 0.0
-    d = np.diff(u, axis=0)
-    return float(np.hypot(d[..., 0], d[..., 1]).sum())
+    # step by step, agent by agent: the order a streaming sum (world/batch_metrics.py) keeps
+    return float(np.cumsum(norms(np.diff(u, axis=0)).ravel())[-1])
 
 
 def shape_error(z_final: np.ndarray, scenario: Scenario) -> float:
@@ -158,9 +181,8 @@ def summarize(traj: Trajectory, scenario: Scenario) -> dict[str, Any]:
     out["max_abs_u"] = float(absu.max()) if absu.size else 0.0
     out["max_abs_u_xy"] = [float(absu[..., 0].max()), float(absu[..., 1].max())] \
         if absu.size else [0.0, 0.0]
-    out["max_norm_u"] = float(np.hypot(traj.u[..., 0], traj.u[..., 1]).max()) \
-        if absu.size else 0.0
-    out["max_speed"] = float(np.hypot(traj.v[..., 0], traj.v[..., 1]).max())
+    out["max_norm_u"] = float(norms(traj.u).max()) if absu.size else 0.0
+    out["max_speed"] = float(norms(traj.v).max())
     out["rvf_switches"] = switches(traj.active)
     out["rvf_jumps"] = jumps(delta_series(traj.z, scenario)) if p.method != "none" else 0
     out["u_total_variation"] = total_variation(traj.u)

@@ -6,9 +6,8 @@ O(n log n) (the sort) plus the pairs that are near, instead of O(n^2). Below ``D
 agents every pair is compared at once, which is faster there; both give the same pairs.
 
 The accept test is the agent's own (``agent.sensing.within``, i.e. the controller's d_ij):
-numpy's hypot may differ from Python's in the last bit, so pairs within a relative 1e-12 of
-the range are decided by the agent's formula, and the sensor never disagrees with the
-controller at the edge.
+d = sqrt(p p + q q), which numpy computes bit for bit as Python does (every operation is
+IEEE-rounded), so the sensor never disagrees with the controller at the edge.
 """
 
 from __future__ import annotations
@@ -19,7 +18,6 @@ from agent import sensing
 from agent.spec import RunSpec
 
 Reading = tuple[tuple[int, tuple[float, float]], ...]  # (id, measured position), by id
-_EDGE = 1e-12  # relative band around the range where the exact formula decides
 DENSE = 32  # up to this many agents, all pairs are compared (faster than the grid, measured)
 _OFFSETS = [(dx, dy) for dx in (-1.0, 0.0, 1.0) for dy in (-1.0, 0.0, 1.0)]
 
@@ -67,11 +65,9 @@ def _accept(z: np.ndarray, i: np.ndarray, j: np.ndarray, rng: float
     keep = i != j
     i, j = i[keep], j[keep]
     with np.errstate(over="ignore", invalid="ignore"):  # inf - inf: such pairs fail below
-        d = np.hypot(z[j, 0] - z[i, 0], z[j, 1] - z[i, 1])
-    inside = d <= rng * (1.0 - _EDGE)
-    edge = np.flatnonzero(~inside & (d <= rng * (1.0 + _EDGE)))
-    for q in edge:  # the controller's own formula decides at the edge
-        inside[q] = sensing.within(tuple(z[i[q]]), tuple(z[j[q]]), rng)
+        p = z[j, 0] - z[i, 0]
+        q = z[j, 1] - z[i, 1]
+        inside = np.sqrt(p * p + q * q) <= rng  # agent.sensing.within, element by element
     i, j = i[inside], j[inside]
     order = np.lexsort((j, i))
     return i[order], j[order]
