@@ -1,0 +1,165 @@
+"""What the batched engine knows before the first step: B scenarios of one shape as arrays.
+
+One shape: the same agent ids, formation graph (edges and c_ji), dt and number of steps.
+Everything else may differ from run to run: the latency model and its seed, the control
+law's values, the method, the switch, the saturation, the initial states, the sensing mode,
+range and noise. Per-run values are arrays of shape (B, 1, 1) (or (B, 1, 1, 1)) so they
+broadcast against (B, N, 2) states and (B, N, N) pairs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.latency import SENSOR_CODE, WORLD, LatencyModel
+from agent.saturation import HARD
+from agent.sensing import BEACONS, SENSOR
+from world.batch_hash import Channel, link_hashes
+from world.scenario import Scenario
+
+
+def _col(values: Sequence, dims: int = 3, dtype=float) -> np.ndarray:
+    return np.array(values, dtype=dtype).reshape((-1,) + (1,) * (dims - 1))
+
+
+@dataclass
+class Law:
+    """The control law's values, one per run, shaped (B, 1, 1)."""
+
+    eta: np.ndarray
+    M1: np.ndarray
+    M2: np.ndarray
+    lin1: np.ndarray  # L = fraction x M of the smooth saturation
+    lin2: np.ndarray
+    smooth_sat: np.ndarray  # (B,) bool: the smooth saturation (else the hard clip)
+    epsilon: np.ndarray
+    D: np.ndarray
+    band: np.ndarray  # the smooth switch's band (0: eq. 13's step)
+    D_minus_band: np.ndarray
+    rpa_gain: np.ndarray
+    a_max: np.ndarray  # (B, 1)
+    a_max_on: np.ndarray  # (B, 1) bool
+    rvf: np.ndarray  # (B,) bool
+    rpa: np.ndarray  # (B,) bool
+
+    @classmethod
+    def of(cls, scs: Sequence[Scenario]) -> Law:
+        ps = [s.control for s in scs]
+        frac = [p.saturation_linear_fraction for p in ps]
+        band = [p.switch_band if p.switch == "smooth" else 0.0 for p in ps]
+        return cls(
+            eta=_col([p.eta for p in ps]), M1=_col([p.M1 for p in ps]),
+            M2=_col([p.M2 for p in ps]),
+            lin1=_col([f * p.M1 for f, p in zip(frac, ps, strict=True)]),
+            lin2=_col([f * p.M2 for f, p in zip(frac, ps, strict=True)]),
+            smooth_sat=np.array([p.saturation != HARD and p.saturation_linear_fraction < 1.0
+                                 for p in ps]),
+            epsilon=_col([p.epsilon for p in ps]), D=_col([p.D for p in ps]),
+            band=_col(band), D_minus_band=_col([p.D - b for p, b in zip(ps, band, strict=True)]),
+            rpa_gain=_col([p.rpa_gain for p in ps]),
+            a_max=_col([p.a_max for p in ps], 2), a_max_on=_col([p.a_max_enabled for p in ps], 2,
+                                                                bool),
+            rvf=np.array([p.method == "rvf" for p in ps]),
+            rpa=np.array([p.method == "rpa" for p in ps]))
+
+
+@dataclass
+class Graph:
+    """The formation graph as index arrays: agent i's neighbours j in N_i (sorted by j, as the
+    agent sums them), padded to the largest in-degree."""
+
+    n_in: np.ndarray  # (N, 1) float: n_i
+    nb: np.ndarray  # (N, Dm) int: the peer link (j -> i) of each neighbour (0 for padding)
+    nb_on: np.ndarray  # (N, Dm, 1) bool: a real neighbour, not padding
+    c: np.ndarray  # (N, Dm, 2): c_ji (0 for padding)
+
+
+@dataclass
+class Plan:
+    scenarios: tuple[Scenario, ...]
+    ids: tuple[int, ...]
+    dt: float
+    steps: int
+    z0: np.ndarray  # (B, N, 2)
+    v0: np.ndarray
+    law: Law
+    graph: Graph
+    links: list[tuple[int, int]]  # peer links (sender id, receiver id)
+    src: np.ndarray  # (L,) the sender's index of each peer link
+    others: np.ndarray  # (N, N): the peer link (j -> i) at [i, j] (0 where i = j)
+    sensor: np.ndarray  # (B,) bool: sensor mode (else beacons)
+    range: np.ndarray  # (B, 1, 1)
+    noise: np.ndarray  # (B, 1, 1)
+    noise_hash: np.ndarray | None  # (B, N, N) uint64 of the sensor noise's links (j -> i)
+    sense: Channel
+    peer: Channel
+    actuate: Channel
+
+    @property
+    def b(self) -> int:
+        return len(self.scenarios)
+
+    @property
+    def n(self) -> int:
+        return len(self.ids)
+
+
+def _graph(sc: Scenario, index: dict[tuple[int, int], int]) -> Graph:
+    ids = sc.ids
+    nbrs = [sc.neighbours_of(a) for a in ids]
+    dm = max((len(x) for x in nbrs), default=0)
+    nb = np.zeros((len(ids), dm), dtype=np.int64)
+    on = np.zeros((len(ids), dm, 1), dtype=bool)
+    c = np.zeros((len(ids), dm, 2))
+    for i, row in enumerate(nbrs):
+        for d, (j, cj) in enumerate(row):
+            nb[i, d], on[i, d, 0], c[i, d] = index[(j, ids[i])], True, cj
+    return Graph(np.array([[float(len(x))] for x in nbrs]), nb, on, c)
+
+
+def _peer_links(scs: Sequence[Scenario]) -> tuple[list[tuple[int, int]], np.ndarray]:
+    """Every (sender, receiver) link a beacon of some run travels on, and which runs use it."""
+    ids = scs[0].ids
+    if any(s.sensing.mode == BEACONS for s in scs):
+        links = [(j, i) for i in ids for j in ids if j != i]
+    else:
+        links = scs[0].beacon_links()
+    used = [set(s.beacon_links()) for s in scs]
+    exists = np.array([[link in u for link in links] for u in used],
+                      dtype=bool).reshape(len(scs), len(links))
+    return links, exists
+
+
+def make_plan(scs: Sequence[Scenario]) -> Plan:
+    """The arrays of a batch; the scenarios must be ``batchable`` together."""
+    first = scs[0]
+    ids, n, dt = first.ids, first.n, first.dt
+    links, exists = _peer_links(scs)
+    index = {link: k for k, link in enumerate(links)}
+    pos = {a: k for k, a in enumerate(ids)}
+    others = np.zeros((n, n), dtype=np.int64)
+    for i, a in enumerate(ids):
+        for j, b in enumerate(ids):
+            others[i, j] = index.get((b, a), 0)
+    states = [s.initial_state() for s in scs]
+    lats: list[LatencyModel] = [s.latency for s in scs]
+    noise = [s.sensing.noise if s.sensing.mode == SENSOR else 0.0 for s in scs]
+    noise_hash = None
+    if any(x > 0 for x in noise):  # src = the sensed agent, dst = the sensing one
+        pairs = [(b, a) for a in ids for b in ids]
+        noise_hash = link_hashes([s.latency.seed for s in scs], SENSOR_CODE,
+                                 pairs).reshape(len(scs), n, n)
+    every = np.ones((len(scs), n), dtype=bool)
+    return Plan(
+        scenarios=tuple(scs), ids=ids, dt=dt, steps=first.steps,
+        z0=np.array([z for z, _ in states]), v0=np.array([v for _, v in states]),
+        law=Law.of(scs), graph=_graph(first, index), links=links,
+        src=np.array([pos[a] for a, _ in links], dtype=np.int64), others=others,
+        sensor=np.array([s.sensing.mode == SENSOR for s in scs]),
+        range=_col([s.sensing.range for s in scs]), noise=_col(noise), noise_hash=noise_hash,
+        sense=Channel("sense", lats, [(WORLD, a) for a in ids], every, dt),
+        peer=Channel("peer", lats, links, exists, dt),
+        actuate=Channel("actuate", lats, [(a, WORLD) for a in ids], every, dt))
