@@ -89,7 +89,7 @@ class _Recorder:
         self.active = np.zeros((b, steps, n, n), dtype=bool)
         self.amax = np.zeros((b, steps, n), dtype=bool)
 
-    def state(self, k, z, v) -> None:
+    def state(self, k, z, v, dpair) -> None:
         self.z[:, k], self.v[:, k] = z, v
 
     def step(self, k, u, gamma, beta, active, amax) -> None:

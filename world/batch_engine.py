@@ -18,13 +18,14 @@ import numpy as np
 from agent.brain import PRIOR
 from world import batch_law as law
 from world import dynamics
-from world.batch_hash import LOST, Channel, Pending, uniforms
+from world.batch_hash import Channel, Pending, uniforms
 from world.batch_plan import Plan
 
 
 class Observer(Protocol):
-    def state(self, k: int, z: np.ndarray, v: np.ndarray) -> None:
-        """The true state at step k (k = 0 .. K), (B, N, 2) each."""
+    def state(self, k: int, z: np.ndarray, v: np.ndarray, dpair: np.ndarray) -> None:
+        """The true state at step k (k = 0 .. K), (B, N, 2) each, and the (B, P) distances
+        of the pairs i < j (``world.metrics.pairwise_distances``)."""
 
     def step(self, k: int, u: np.ndarray, gamma: np.ndarray, beta: np.ndarray,
              active: np.ndarray, amax: np.ndarray) -> None:
@@ -32,30 +33,38 @@ class Observer(Protocol):
 
 
 class _Link:
-    """A channel's deliveries into a view of ``shape`` (B, L): the stamps of what each view
-    holds, and the ring of what was sent, read back when it is delivered."""
+    """A channel's deliveries into views of ``shape`` (B, L): the stamp of what each view
+    holds, and a ring of the last ``window`` steps' messages, read back when delivered.
+    ``source[b, l]`` is the row of a ring step's (B * S, C) values that link l of run b
+    carries (S values per run: the senders'; C columns)."""
 
-    def __init__(self, ch: Channel, shape: tuple[int, int]) -> None:
+    def __init__(self, ch: Channel, shape: tuple[int, int], source: np.ndarray,
+                 width: int, columns: int) -> None:
         self.ch = ch
         self.stamp = np.full(shape, PRIOR, dtype=np.int64)
         self.pending = None if ch.zero else Pending(ch.window, shape)
         self.lost = np.zeros(shape[0], dtype=np.int64)
+        self.source = source
+        self.rows = shape[0] * width  # rows of one ring step
+        self.ring = None if ch.zero else np.zeros((ch.window * self.rows, columns))
 
-    def deliver(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """Send step k's messages; (runs, links, ring slots) of the views that get a newer
-        message at k, or None when every message is delivered as it is sent."""
+    def deliver(self, k: int, sent: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Send step k's messages (``sent``: (B, S, C)); (B, L, 1) the views that get a newer
+        message at k and (B, L, C) what it carries, or None when every message is delivered
+        as it is sent (then each view simply takes what is sent)."""
         if self.pending is None:
-            self.stamp[:] = k
             return None
-        due = self.ch.due(k)
-        if self.ch.lossy:
-            self.lost += ((due == LOST) & self.ch.exists).sum(axis=1)
+        due, lost = self.ch.due(k)
+        if lost is not None:
+            self.lost += lost
+        s = k % self.ch.window
+        self.ring[s * self.rows:(s + 1) * self.rows] = sent.reshape(self.rows, -1)
         self.pending.put(k, due)
         got = self.pending.take(k)
-        b, link = np.nonzero(got > self.stamp)
-        stamps = got[b, link]
-        self.stamp[b, link] = stamps
-        return b, link, stamps % self.ch.window
+        newer = got > self.stamp
+        self.stamp = np.maximum(self.stamp, got)
+        at = (got % self.ch.window) * self.rows + self.source
+        return newer[..., None], np.take(self.ring, at, axis=0)
 
 
 class Engine:
@@ -63,26 +72,29 @@ class Engine:
         self.p = plan
         B, N = plan.b, plan.n
         self.z, self.v = plan.z0.copy(), plan.v0.copy()
+        self.pi, self.pj = np.triu_indices(N, k=1)
+        self.square = np.full((N, N), len(self.pi), dtype=np.int64)
+        self.square[self.pi, self.pj] = self.square[self.pj, self.pi] = np.arange(len(self.pi))
+        self.dpair = law.pair_distances(self.z, self.pi, self.pj)
+        own = np.arange(B)[:, None] * N + np.arange(N)[None, :]  # (B, N): run b's agent i
         # own views (sense channel): own state, and in sensor mode the readings with it
         self.own_z, self.own_v = self.z.copy(), self.v.copy()
-        self.seen = law.sensed(self.z, plan.range) & plan.sensor[:, None, None]
+        self.seen = law.sensed(self.dpair, plan.range, self.square) & plan.sensor[:, None, None]
         self.seen_z = np.broadcast_to(self.z[:, None, :, :], (B, N, N, 2)).copy()
-        self.sense = _Link(plan.sense, (B, N))
+        self.sense = _Link(plan.sense, (B, N), own, N, 4)
         w = plan.sense.window
-        self.ring_sense = None if plan.sense.zero else (
-            np.zeros((w, B, N, 2)), np.zeros((w, B, N, 2)), np.zeros((w, B, N, N), bool),
-            np.zeros((w, B, N, N, 2)))
-        # peer views: what each receiver heard on each link (the sender's own view)
-        self.heard_z = self.z[:, plan.src].copy()
-        self.heard_v = self.v[:, plan.src].copy()
-        self.peer = _Link(plan.peer, (B, len(plan.links)))
-        w = plan.peer.window
-        self.ring_own = None if plan.peer.zero else (np.zeros((w, B, N, 2)),
-                                                     np.zeros((w, B, N, 2)))
+        self.ring_seen = None if plan.sense.zero else (np.zeros((w, B, N, N), bool),
+                                                       np.zeros((w, B, N, N, 2)))
+        # peer views: what each receiver heard on each link (the sender's own view, z and
+        # v), and a row of zeros (link L) that the padding of the neighbour lists reads
+        L = len(plan.links)
+        self.heard = np.zeros((B, L + 1, 4))
+        self.heard[:, :L] = np.concatenate((self.z, self.v), axis=-1)[:, plan.src]
+        self.peer = _Link(plan.peer, (B, L), np.arange(B)[:, None] * N + plan.src[None, :],
+                          N, 4)
         # the world's held commands (actuate channel)
         self.held = np.zeros((B, N, 2))
-        self.act = _Link(plan.actuate, (B, N))
-        self.ring_u = None if plan.actuate.zero else np.zeros((plan.actuate.window, B, N, 2))
+        self.act = _Link(plan.actuate, (B, N), own, N, 2)
         self.not_self = ~np.eye(N, dtype=bool)[None]
         self.any_beacons = not plan.sensor.all()
         self.finite = np.ones(B, dtype=bool)  # the reference stops a run that is not
@@ -90,7 +102,7 @@ class Engine:
     def run(self, observer: Observer) -> dict[str, np.ndarray]:
         """Step every run to the end; returns the messages each channel lost, per run."""
         with np.errstate(over="ignore", invalid="ignore"):  # a run flying apart: see batch.py
-            observer.state(0, self.z, self.v)
+            observer.state(0, self.z, self.v, self.dpair)
             for k in range(self.p.steps):
                 self._sense(k)
                 self._beacons(k)
@@ -100,7 +112,8 @@ class Engine:
                 self.z, self.v = dynamics.step(self.z, self.v, self.held, self.p.dt)
                 self.finite &= np.isfinite(self.z).all(axis=(1, 2)) \
                     & np.isfinite(self.v).all(axis=(1, 2))
-                observer.state(k + 1, self.z, self.v)
+                self.dpair = law.pair_distances(self.z, self.pi, self.pj)
+                observer.state(k + 1, self.z, self.v, self.dpair)
         return {"sense": self.sense.lost, "peer": self.peer.lost, "actuate": self.act.lost}
 
     def _readings(self, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -108,11 +121,11 @@ class Engine:
         the measured positions ([b, i, j]: what i measures of j)."""
         p = self.p
         shape = (p.b, p.n, p.n)
-        if not p.sensor.any():
-            return np.zeros(shape, dtype=bool), np.broadcast_to(self.z[:, None], shape + (2,))
-        seen = law.sensed(self.z, p.range) & p.sensor[:, None, None]
         pos = np.broadcast_to(self.z[:, None, :, :], shape + (2,))
-        if p.noise_hash is not None:
+        if not p.sensor.any():
+            return np.zeros(shape, dtype=bool), pos
+        seen = law.sensed(self.dpair, p.range, self.square) & p.sensor[:, None, None]
+        if p.noise_hash is not None:  # agent.sensing.measured
             u1, u2 = uniforms(p.noise_hash, k)
             amp = p.noise
             noisy = np.stack((pos[..., 0] + amp * (2.0 * u1 - 1.0),
@@ -122,56 +135,45 @@ class Engine:
 
     def _sense(self, k: int) -> None:
         seen, pos = self._readings(k)
-        got = self.sense.deliver(k)
-        if got is None:
+        if self.sense.pending is None:
             self.own_z, self.own_v, self.seen, self.seen_z = self.z, self.v, seen, pos
             return
-        hz, hv, hs, hp = self.ring_sense
-        s = k % self.p.sense.window
-        hz[s], hv[s], hs[s], hp[s] = self.z, self.v, seen, pos
-        b, i, slot = got
-        if b.size:
-            self.own_z = self.own_z.copy()
-            self.own_v = self.own_v.copy()
-            self.own_z[b, i], self.own_v[b, i] = hz[slot, b, i], hv[slot, b, i]
-            self.seen[b, i], self.seen_z[b, i] = hs[slot, b, i], hp[slot, b, i]
+        newer, zv = self.sense.deliver(k, np.concatenate((self.z, self.v), axis=-1))
+        hs, hp = self.ring_seen
+        w = self.p.sense.window
+        hs[k % w], hp[k % w] = seen, pos
+        self.own_z = np.where(newer, zv[..., :2], self.own_z)
+        self.own_v = np.where(newer, zv[..., 2:], self.own_v)
+        b, i = np.nonzero(newer[..., 0])
+        slot = self.sense.stamp[b, i] % w
+        self.seen[b, i], self.seen_z[b, i] = hs[slot, b, i], hp[slot, b, i]
 
     def _beacons(self, k: int) -> None:
-        src = self.p.src
-        got = self.peer.deliver(k)
-        if got is None:
-            self.heard_z, self.heard_v = self.own_z[:, src], self.own_v[:, src]
+        own = np.concatenate((self.own_z, self.own_v), axis=-1)
+        L = len(self.p.links)
+        if self.peer.pending is None:
+            self.heard[:, :L] = np.take(own, self.p.src, axis=1)
             return
-        oz, ov = self.ring_own
-        s = k % self.p.peer.window
-        oz[s], ov[s] = self.own_z, self.own_v
-        b, link, slot = got
-        if b.size:
-            self.heard_z[b, link] = oz[slot, b, src[link]]
-            self.heard_v[b, link] = ov[slot, b, src[link]]
+        newer, zv = self.peer.deliver(k, own)
+        self.heard[:, :L] = np.where(newer, zv, self.heard[:, :L])
 
     def _commands(self):
         p, g = self.p, self.p.graph
-        gam = law.gamma(self.own_z, self.own_v, self.heard_z[:, g.nb], self.heard_v[:, g.nb],
-                        g, p.law)
+        gam = law.gamma(self.own_z, self.own_v, self.heard, g, p.law)
         if self.any_beacons:
             others = np.where(p.sensor[:, None, None, None], self.seen_z,
-                              self.heard_z[:, p.others])
+                              np.take(self.heard[..., :2], p.others, axis=1))
             present = np.where(p.sensor[:, None, None], self.seen, self.not_self)
-        else:
+        else:  # sensor mode: only the few agents sensed are looked at
             others, present = self.seen_z, self.seen
         beta, on = law.repulsion(self.own_z, others, present, p.law)
         u, amax = law.bound_norm(gam + beta, p.law)
         return u, gam, beta, on, amax
 
     def _world(self, k: int, u: np.ndarray) -> None:
-        got = self.act.deliver(k)
+        got = self.act.deliver(k, u)
         if got is None:
             self.held = u
             return
-        s = k % self.p.actuate.window
-        self.ring_u[s] = u
-        b, i, slot = got
-        if b.size:
-            self.held = self.held.copy()
-            self.held[b, i] = self.ring_u[slot, b, i]
+        newer, held = got
+        self.held = np.where(newer, held, self.held)

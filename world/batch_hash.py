@@ -71,18 +71,20 @@ class Channel:
                      strict=True)]
         self.window = max(worst, default=0) + 1  # a message is due at most window - 1 later
 
-    def due(self, step: int) -> np.ndarray:
+    def due(self, step: int) -> tuple[np.ndarray, np.ndarray | None]:
         """(B, L) int64: the step each message sent at ``step`` is delivered at (LOST: never,
-        also for links that do not exist)."""
+        also for links that do not exist); and how many each run lost (None: none can be)."""
         due = np.where(self.exists, step, LOST)
         if self.zero:
-            return due
+            return due, None
         u1, u2 = uniforms(self.hash, step)
         late = np.ceil((self.delay + self.jitter * u1) / self.dt - _STEP_TOL)
         due = np.where(self.timed, step + np.maximum(late, 0.0).astype(np.int64), due)
-        if self.lossy:
-            due[self.timed & (u2 < self.loss)] = LOST
-        return due
+        if not self.lossy:
+            return due, None
+        lost = self.timed & (u2 < self.loss)
+        due[lost] = LOST
+        return due, lost.sum(axis=1)
 
 
 class Pending:
@@ -91,18 +93,18 @@ class Pending:
 
     def __init__(self, window: int, shape: tuple[int, ...]) -> None:
         self.window = window
-        self.best = np.full((window, *shape), LOST, dtype=np.int64)
+        size = int(np.prod(shape))
+        # one more row where what is never delivered is put
+        self.best = np.full((window + 1, *shape), LOST, dtype=np.int64)
+        self.flat = self.best.reshape(-1)
+        self.base = np.arange(size).reshape(shape)
+        self.size = size
 
     def put(self, step: int, due: np.ndarray) -> None:
-        """The messages sent at ``step`` with their due steps (LOST for none)."""
-        sent = due != LOST
-        if self.window == 1:
-            self.best[0] = np.where(sent, step, self.best[0])
-            return
-        slot = due % self.window
-        for s in np.unique(slot[sent]).tolist():
-            at = sent & (slot == s)
-            self.best[s][at] = step  # later sends are newer: no max needed
+        """The messages sent at ``step`` with their due steps (LOST for none). Later sends
+        are newer, so each simply overwrites what its slot held."""
+        slot = np.where(due == LOST, self.window, due % self.window)
+        self.flat[slot * self.size + self.base] = step
 
     def take(self, step: int) -> np.ndarray:
         """The newest stamp delivered at ``step`` per link (LOST: nothing), and forget it."""

@@ -25,9 +25,10 @@ from world.batch_plan import Graph, Law
 
 def seq_sum(terms: np.ndarray, axis: int) -> np.ndarray:
     """0.0 + t_0 + t_1 + ... along ``axis``, added in order (see the module's docstring)."""
-    if terms.shape[axis] == 0:
-        return np.zeros(terms.shape[:axis] + terms.shape[axis + 1:])
-    return np.take(np.cumsum(terms, axis=axis), -1, axis=axis) + 0.0
+    out = np.zeros(terms.shape[:axis] + terms.shape[axis + 1:])
+    for d in range(terms.shape[axis]):
+        out = out + np.take(terms, d, axis=axis)
+    return out
 
 
 def saturate(x: np.ndarray, m: np.ndarray, lin: np.ndarray, smooth: np.ndarray) -> np.ndarray:
@@ -51,71 +52,71 @@ def saturate(x: np.ndarray, m: np.ndarray, lin: np.ndarray, smooth: np.ndarray) 
     return out
 
 
-def gamma(z: np.ndarray, v: np.ndarray, nz: np.ndarray, nv: np.ndarray, g: Graph,
-          law: Law) -> np.ndarray:
-    """gamma_i of eq. (10) for (B, N, 2) own states and (B, N, Dm, 2) neighbour states."""
-    sx = seq_sum(np.where(g.nb_on, nz + g.c, 0.0), axis=2)
+def gamma(z: np.ndarray, v: np.ndarray, heard: np.ndarray, g: Graph, law: Law) -> np.ndarray:
+    """gamma_i of eq. (10) for (B, N, 2) own states, from the (B, L + 1, 4) states (z, v)
+    heard on the peer links (row L: zeros); the neighbours are summed in the agent's order,
+    padding adding 0.0 + 0.0."""
+    sx = np.zeros_like(z)
+    sv = np.zeros_like(z)
+    for d in range(g.nb.shape[1]):
+        nb = np.take(heard, g.nb[:, d], axis=1)  # (B, N, 4)
+        sx = sx + (nb[..., :2] + g.c[:, d])
+        sv = sv + nb[..., 2:]
     e = g.n_in * z - sx
-    sv = seq_sum(np.where(g.nb_on, nv, 0.0), axis=2)
     inner = saturate(law.eta * e + v, law.M1, law.lin1, law.smooth_sat)
     return -saturate(g.n_in * v - sv + inner, law.M2, law.lin2, law.smooth_sat)
 
 
-def _pick(law_field: np.ndarray, runs: np.ndarray | slice) -> np.ndarray:
-    return law_field[runs]
+def pair_sum(b: np.ndarray, i: np.ndarray, terms: np.ndarray, shape: tuple[int, int]
+             ) -> np.ndarray:
+    """(B, N): 0.0 + the terms of each (b, i), added in the order given (``np.bincount``
+    adds its weights one after the other into a zeroed array)."""
+    flat = np.bincount(b * shape[1] + i, weights=terms, minlength=shape[0] * shape[1])
+    return flat.reshape(shape)
 
 
-def rvf(z, others, present, law: Law, runs) -> tuple[np.ndarray, np.ndarray]:
-    """beta_i of eqs. (12)-(14) for the runs ``runs``: z (b, N, 2), others (b, N, N, 2) what
-    agent i knows of j's position, present (b, N, N) whether i avoids j at all."""
-    p = others[..., 0] - z[:, :, None, 0]
-    q = others[..., 1] - z[:, :, None, 1]
+def repulsion(z: np.ndarray, others: np.ndarray, candidates: np.ndarray, law: Law
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """beta_i (B, N, 2) and delta_ij (B, N, N) of every run's method (``agent.control.
+    repulsion``: the RVF of eqs. (12)-(14), the RPA comparison, or none).
+
+    z: agent i's own position; others[b, i, j]: what i knows of j's position;
+    candidates[b, i, j]: i avoids j at all (sensor mode: j was sensed; beacons mode: any
+    peer, or a superset of those within D). Only the candidate pairs are computed, as a
+    flat list in (b, i, j) order, which is the reference's order over j (sorted ids).
+    """
+    B, N = z.shape[0], z.shape[1]
+    b, i, j = np.nonzero(candidates & (law.rvf | law.rpa)[:, None, None])
+    p = others[b, i, j, 0] - z[b, i, 0]
+    q = others[b, i, j, 1] - z[b, i, 1]
     dist = np.sqrt(p * p + q * q)
-    D, band = _pick(law.D, runs), _pick(law.band, runs)
+    D = law.D.reshape(-1)[b]
     on = dist <= D
+    band = law.band.reshape(-1)[b]
+    smooth = law.rvf[b] & (band > 0.0)
     w = np.ones_like(dist)
-    smooth = (band > 0.0).reshape(-1)
-    if smooth.any():
-        s = (D - dist) / np.where(band > 0.0, band, 1.0)
-        ws = np.where(dist >= D, 0.0, np.where(dist <= _pick(law.D_minus_band, runs), 1.0,
+    if smooth.any():  # agent.avoidance.smooth_delta
+        s = (D - dist) / np.where(smooth, band, 1.0)
+        ws = np.where(dist >= D, 0.0, np.where(dist <= law.D_minus_band.reshape(-1)[b], 1.0,
                                                s * s * (3.0 - 2.0 * s)))
-        sel = np.broadcast_to(smooth[:, None, None], dist.shape)
-        w = np.where(sel, ws, w)
-        on = np.where(sel, ws > 0.0, on)
-    on &= present
-    bx = seq_sum(np.where(on, w * (p - q), 0.0), axis=2)
-    by = seq_sum(np.where(on, w * (p + q), 0.0), axis=2)
-    eps = _pick(law.epsilon, runs)[..., 0]
-    return np.stack((-eps * bx, -eps * by), axis=-1), on
-
-
-def rpa(z, others, present, law: Law, runs) -> tuple[np.ndarray, np.ndarray]:
-    """The repulsive potential comparison (``agent.avoidance.rpa``) for the runs ``runs``."""
-    p = others[..., 0] - z[:, :, None, 0]
-    q = others[..., 1] - z[:, :, None, 1]
-    dist = np.sqrt(p * p + q * q)
-    D = _pick(law.D, runs)
-    on = (dist <= D) & present
-    push = on & (dist > 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = _pick(law.rpa_gain, runs) * (1.0 / dist - 1.0 / D) / (dist * dist) / dist
-    bx = seq_sum(np.where(push, s * -p, 0.0), axis=2)
-    by = seq_sum(np.where(push, s * -q, 0.0), axis=2)
-    return np.stack((bx, by), axis=-1), on
-
-
-def repulsion(z, others, present, law: Law) -> tuple[np.ndarray, np.ndarray]:
-    """beta (B, N, 2) and delta_ij on (B, N, N) for each run's method (rvf, rpa, none)."""
-    b, n = z.shape[0], z.shape[1]
-    beta = np.zeros((b, n, 2))
-    on = np.zeros((b, n, n), dtype=bool)
-    for kind, fn in ((law.rvf, rvf), (law.rpa, rpa)):
-        if kind.all():
-            return fn(z, others, present, law, slice(None))
-        if kind.any():
-            runs = np.flatnonzero(kind)
-            beta[runs], on[runs] = fn(z[runs], others[runs], present[runs], law, runs)
-    return beta, on
+        w = np.where(smooth, ws, w)
+        on = np.where(smooth, ws > 0.0, on)
+    b, i, j, p, q, dist, D, w = (a[on] for a in (b, i, j, p, q, dist, D, w))
+    rvf = law.rvf[b]
+    tx, ty = w * (p - q), w * (p + q)
+    if not rvf.all():  # the RPA's pairs; coincident agents push nothing
+        push = ~rvf & (dist > 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = law.rpa_gain.reshape(-1)[b] * (1.0 / dist - 1.0 / D) / (dist * dist) / dist
+        tx = np.where(rvf, tx, np.where(push, s * -p, 0.0))
+        ty = np.where(rvf, ty, np.where(push, s * -q, 0.0))
+    bx, by = pair_sum(b, i, tx, (B, N)), pair_sum(b, i, ty, (B, N))
+    eps = law.epsilon[..., 0]
+    rows = law.rvf[:, None]
+    beta = np.stack((np.where(rows, -eps * bx, bx), np.where(rows, -eps * by, by)), axis=-1)
+    active = np.zeros((B, N, N), dtype=bool)
+    active[b, i, j] = True
+    return beta, active
 
 
 def bound_norm(u: np.ndarray, law: Law) -> tuple[np.ndarray, np.ndarray]:
@@ -141,12 +142,19 @@ def bound_norm(u: np.ndarray, law: Law) -> tuple[np.ndarray, np.ndarray]:
         out[bad] = u[bad] * s[bad][:, None]
 
 
-def sensed(z: np.ndarray, rng: np.ndarray) -> np.ndarray:
-    """(B, N, N): z_j within range of z_i (``agent.sensing.within``), i != j."""
-    p = z[:, None, :, 0] - z[:, :, None, 0]
-    q = z[:, None, :, 1] - z[:, :, None, 1]
+def pair_distances(z: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """(B, P) d_ij of the pairs (i, j), as ``world.metrics.pairwise_distances`` computes
+    them; (z_i - z_j)^2 is (z_j - z_i)^2 bit for bit, so d_ij is d_ji, the controller's and
+    the sensor's (``agent.sensing.within``) too."""
+    d = np.take(z, i, axis=1) - np.take(z, j, axis=1)
+    x, y = d[..., 0], d[..., 1]
     with np.errstate(over="ignore", invalid="ignore"):
-        inside = np.sqrt(p * p + q * q) <= rng
-    n = z.shape[1]
-    inside[:, np.arange(n), np.arange(n)] = False
-    return inside
+        return np.sqrt(x * x + y * y)
+
+
+def sensed(dpair: np.ndarray, rng: np.ndarray, square: np.ndarray) -> np.ndarray:
+    """(B, N, N): z_j within range of z_i (``agent.sensing.within``), i != j, from the (B, P)
+    pair distances; ``square[i, j]`` is the pair of (i, j), P (never within) on the diagonal."""
+    within = np.zeros((dpair.shape[0], dpair.shape[1] + 1), dtype=bool)
+    within[:, :-1] = dpair <= rng[:, :, 0]
+    return np.take(within, square, axis=1)

@@ -72,8 +72,7 @@ class Graph:
     agent sums them), padded to the largest in-degree."""
 
     n_in: np.ndarray  # (N, 1) float: n_i
-    nb: np.ndarray  # (N, Dm) int: the peer link (j -> i) of each neighbour (0 for padding)
-    nb_on: np.ndarray  # (N, Dm, 1) bool: a real neighbour, not padding
+    nb: np.ndarray  # (N, Dm) int: the peer link (j -> i) of each neighbour (L: padding)
     c: np.ndarray  # (N, Dm, 2): c_ji (0 for padding)
 
 
@@ -111,13 +110,13 @@ def _graph(sc: Scenario, index: dict[tuple[int, int], int]) -> Graph:
     ids = sc.ids
     nbrs = [sc.neighbours_of(a) for a in ids]
     dm = max((len(x) for x in nbrs), default=0)
-    nb = np.zeros((len(ids), dm), dtype=np.int64)
-    on = np.zeros((len(ids), dm, 1), dtype=bool)
+    # padding reads link L, a row of zeros in the engine's views: it adds 0.0 + 0.0
+    nb = np.full((len(ids), dm), len(index), dtype=np.int64)
     c = np.zeros((len(ids), dm, 2))
     for i, row in enumerate(nbrs):
         for d, (j, cj) in enumerate(row):
-            nb[i, d], on[i, d, 0], c[i, d] = index[(j, ids[i])], True, cj
-    return Graph(np.array([[float(len(x))] for x in nbrs]), nb, on, c)
+            nb[i, d], c[i, d] = index[(j, ids[i])], cj
+    return Graph(np.array([[float(len(x))] for x in nbrs]), nb, c)
 
 
 def _peer_links(scs: Sequence[Scenario]) -> tuple[list[tuple[int, int]], np.ndarray]:
