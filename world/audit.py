@@ -9,6 +9,7 @@ one of them kept it *outside* the guarantee: evidence, not proof.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -22,24 +23,75 @@ CHECKS = ("eps_below_theorem3", "eps_below_theorem2", "amax_during_rvf",
           "assumption1", "assumption2", "assumption3")
 
 
-def audit(traj: Trajectory, sc: Scenario, min_distance: float | None) -> dict[str, Any]:
+@dataclass(frozen=True)
+class Hit:
+    """The first (step, agent) at which a condition held, and at how many it held."""
+
+    k: int
+    i: int
+    count: int
+
+
+@dataclass(frozen=True)
+class Facts:
+    """What the audit reads of a run's record (``facts`` computes them from a trajectory; the
+    batched engine, world/batch_metrics.py, streams them step by step)."""
+
+    below3: Hit | None = None  # rho's Theorem 3 bound not below epsilon (RVF runs)
+    below3_rho: int = 0  # rho at the first such (step, agent)
+    rho_met: tuple[int, ...] = ()  # every rho at which it happened, sorted
+    single: Hit | None = None  # rho = 1 (RVF runs)
+    amax_rvf: Hit | None = None  # the a_max bound scaled a command while the RVF was on
+    fast: Hit | None = None  # a velocity component above M1bar
+    vmax: float = 0.0  # the largest velocity component
+
+
+def _hit(mask: np.ndarray, count: int | None = None) -> Hit | None:
+    if not mask.any():
+        return None
+    first = np.argwhere(mask)[0]
+    return Hit(int(first[0]), int(first[1]), int(mask.sum()) if count is None else count)
+
+
+def facts(traj: Trajectory, sc: Scenario) -> Facts:
     p = sc.control
-    t = np.round(traj.t, 9)
+    fast = np.abs(traj.v) > p.M1bar  # (K+1, n, 2), by component as in Proposition 1
+    out = {"fast": _hit(fast, int(fast.any(axis=2).sum())) if fast.any() else None,
+           "vmax": float(np.abs(traj.v).max())}
+    if p.method == "rvf" and traj.steps:
+        rho = traj.active.sum(axis=2)  # (K, n): agents within D, in each agent's own view
+        below3 = np.zeros_like(rho, dtype=bool)
+        for r in np.unique(rho[rho > 0]):
+            if p.epsilon <= bounds.theorem3(p.D, p.d, p.M1, p.M2, int(r), p.alpha):
+                below3 |= rho == r
+        hit = _hit(below3)
+        out.update(below3=hit, below3_rho=int(rho[hit.k, hit.i]) if hit else 0,
+                   rho_met=tuple(sorted(set(int(x) for x in rho[below3]))),
+                   single=_hit(rho == 1), amax_rvf=_hit(traj.amax & traj.active.any(axis=2)))
+    return Facts(**out)
+
+
+def audit(traj: Trajectory, sc: Scenario, min_distance: float | None) -> dict[str, Any]:
+    return audit_from(facts(traj, sc), sc, np.round(traj.t, 9), min_distance)
+
+
+def audit_from(f: Facts, sc: Scenario, t: np.ndarray, min_distance: float | None
+               ) -> dict[str, Any]:
+    """The audit of a run from its facts; ``t`` the times of its steps, rounded to 1e-9."""
+    p = sc.control
     broken: list[dict[str, Any]] = []
 
     def flag(check: str, detail: str, k: int | None = None, count: int | None = None):
         broken.append({"assumption": check, "first_time": None if k is None else float(t[k]),
                        "count": count, "detail": detail})
 
-    if p.method == "rvf" and traj.steps:
-        _rvf_checks(traj, p, t, flag)
-    fast = np.abs(traj.v) > p.M1bar  # (K+1, n, 2), by component as in Proposition 1
-    if fast.any():
-        k, i, _ = map(int, np.argwhere(fast)[0])
+    if p.method == "rvf":
+        _rvf_checks(f, p, t, flag, sc.ids)
+    if f.fast is not None:
         flag("speed_above_M1bar",
-             f"a velocity component reached {float(np.abs(traj.v).max()):.3g} m/s > M1bar = "
-             f"{p.M1bar:g} (agent {traj.ids[i]} first, at t = {t[k]:g} s)",
-             k, int(fast.any(axis=2).sum()))
+             f"a velocity component reached {f.vmax:.3g} m/s > M1bar = "
+             f"{p.M1bar:g} (agent {sc.ids[f.fast.i]} first, at t = {t[f.fast.k]:g} s)",
+             f.fast.k, f.fast.count)
     if not sc.latency.is_zero:
         flag("latency", f"{sc.latency.describe()} where the theorems assume none")
     sens = sc.sensing
@@ -57,38 +109,27 @@ def audit(traj: Trajectory, sc: Scenario, min_distance: float | None) -> dict[st
             "broken": broken}
 
 
-def _rvf_checks(traj: Trajectory, p, t: np.ndarray, flag) -> None:
+def _rvf_checks(f: Facts, p, t: np.ndarray, flag, ids: tuple[int, ...]) -> None:
     """Epsilon against Theorems 3 and 2 for the rho each agent met, and the a_max bound."""
-    rho = traj.active.sum(axis=2)  # (K, n): agents within D, in each agent's own view
-    below3 = np.zeros_like(rho, dtype=bool)
-    for r in np.unique(rho[rho > 0]):
-        b = bounds.theorem3(p.D, p.d, p.M1, p.M2, int(r), p.alpha)
-        if p.epsilon <= b:
-            below3 |= rho == r
-    if below3.any():
-        k, i = map(int, np.argwhere(below3)[0])
-        r = int(rho[k, i])
+    if f.below3 is not None:
+        k, i, r = f.below3.k, f.below3.i, f.below3_rho
         flag("eps_below_theorem3",
              f"epsilon = {p.epsilon:g} is not above Theorem 3's bound "
              f"{bounds.theorem3(p.D, p.d, p.M1, p.M2, r, p.alpha):.4g} for the rho = {r} "
-             f"agent {traj.ids[i]} met at t = {t[k]:g} s (rho met: "
-             f"{', '.join(map(str, sorted(set(int(x) for x in rho[below3]))))})",
-             k, int(below3.sum()))
+             f"agent {ids[i]} met at t = {t[k]:g} s (rho met: "
+             f"{', '.join(map(str, f.rho_met))})", k, f.below3.count)
     t2 = bounds.theorem2(p.D, p.d, p.M1, p.M2, p.alpha)
-    single = rho == 1
-    if p.epsilon <= t2 and single.any():
-        k, i = map(int, np.argwhere(single)[0])
+    if p.epsilon <= t2 and f.single is not None:
+        k, i = f.single.k, f.single.i
         flag("eps_below_theorem2",
              f"epsilon = {p.epsilon:g} is not above Theorem 2's bound {t2:.4g} and agent "
-             f"{traj.ids[i]} met a single agent (rho = 1) at t = {t[k]:g} s",
-             k, int(single.sum()))
-    both = traj.amax & traj.active.any(axis=2)
-    if both.any():
-        k, i = map(int, np.argwhere(both)[0])
+             f"{ids[i]} met a single agent (rho = 1) at t = {t[k]:g} s", k, f.single.count)
+    if f.amax_rvf is not None:
+        k, i, n = f.amax_rvf.k, f.amax_rvf.i, f.amax_rvf.count
         flag("amax_during_rvf",
-             f"the a_max bound scaled the command of agent {traj.ids[i]} while its RVF was "
-             f"on (first at t = {t[k]:g} s, {int(both.sum())} agent-steps); the proofs "
-             "assume u = gamma + beta", k, int(both.sum()))
+             f"the a_max bound scaled the command of agent {ids[i]} while its RVF was "
+             f"on (first at t = {t[k]:g} s, {n} agent-steps); the proofs "
+             "assume u = gamma + beta", k, n)
 
 
 def _verdict(method: str, broken: list, d_kept: bool) -> str:

@@ -68,10 +68,15 @@ def formation_error(traj: Trajectory, scenario: Scenario) -> np.ndarray:
 def convergence_time(err: np.ndarray, tol: float, dt: float) -> float | None:
     """First time after which ``err`` stays below ``tol``; None if it ends above."""
     above = np.flatnonzero(err >= tol)
-    if above.size == 0:
+    return convergence_after(int(above[-1]) if above.size else -1, err.size, dt)
+
+
+def convergence_after(last: int, size: int, dt: float) -> float | None:
+    """The convergence time of a series of ``size`` errors whose last one at or above the
+    tolerance is at index ``last`` (-1: none)."""
+    if last < 0:
         return 0.0
-    last = int(above[-1])
-    if last == err.size - 1:
+    if last == size - 1:
         return None
     return round((last + 1) * dt, 9)
 
