@@ -1,0 +1,160 @@
+"""The control law of agent/ (formation.py, avoidance.py, control.py, saturation.py) and the
+range sensor (world/sensing.py) for every agent of B runs at once, as numpy arrays.
+
+Each function does the reference's float operations in the reference's order, so each
+element is the reference's result bit for bit:
+- every +, -, *, /, sqrt and comparison is IEEE-rounded the same in numpy and in Python;
+- the sums over neighbours and over the agents avoided run in the agent's order (sorted by
+  id), as ``np.cumsum`` along that axis, which adds one term after the other; absent terms
+  add +0.0, which changes no sum that starts at +0.0 (the reference's starts there, and such
+  a sum is never -0.0); cumsum starts at the first term rather than at +0.0, which differs
+  only in the sign of a zero, removed by adding +0.0;
+- norms are sqrt(x x + y y), the formula the reference uses (never hypot);
+- the smooth saturation's tanh is Python's ``math.tanh``, element by element: numpy's
+  vectorised tanh (SIMD) is not guaranteed to round as the C library's does.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from world.batch_plan import Graph, Law
+
+
+def seq_sum(terms: np.ndarray, axis: int) -> np.ndarray:
+    """0.0 + t_0 + t_1 + ... along ``axis``, added in order (see the module's docstring)."""
+    out = np.zeros(terms.shape[:axis] + terms.shape[axis + 1:])
+    for d in range(terms.shape[axis]):
+        out = out + np.take(terms, d, axis=axis)
+    return out
+
+
+def saturate(x: np.ndarray, m: np.ndarray, lin: np.ndarray, smooth: np.ndarray) -> np.ndarray:
+    """``agent.saturation.saturate`` of (B, ...) values; per run the bound m, the smooth
+    saturation's linear part lin and whether it is smooth (else the hard clip)."""
+    out = np.where(x > m, m, np.where(x < -m, -m, x))
+    if not smooth.any():
+        return out
+    mm, ll = np.broadcast_to(m, x.shape), np.broadcast_to(lin, x.shape)
+    sel = np.broadcast_to(smooth.reshape((-1,) + (1,) * (x.ndim - 1)), x.shape)
+    ax = np.abs(x)
+    bend = sel & (ax > ll)
+    out = np.where(sel, x, out)  # |x| <= L: x itself
+    if bend.any():
+        xs, ms, ls = x[bend], mm[bend], ll[bend]
+        w = ms - ls
+        arg = (np.abs(xs) - ls) / w
+        th = np.array([math.tanh(a) for a in arg.tolist()])
+        y = np.minimum(ls + w * th, ms)
+        out[bend] = np.where(xs > 0, y, -y)
+    return out
+
+
+def gamma(z: np.ndarray, v: np.ndarray, heard: np.ndarray, g: Graph, law: Law) -> np.ndarray:
+    """gamma_i of eq. (10) for (B, N, 2) own states, from the (B, L + 1, 4) states (z, v)
+    heard on the peer links (row L: zeros); the neighbours are summed in the agent's order,
+    padding adding 0.0 + 0.0."""
+    sx = np.zeros_like(z)
+    sv = np.zeros_like(z)
+    for d in range(g.nb.shape[1]):
+        nb = np.take(heard, g.nb[:, d], axis=1)  # (B, N, 4)
+        sx = sx + (nb[..., :2] + g.c[:, d])
+        sv = sv + nb[..., 2:]
+    e = g.n_in * z - sx
+    inner = saturate(law.eta * e + v, law.M1, law.lin1, law.smooth_sat)
+    return -saturate(g.n_in * v - sv + inner, law.M2, law.lin2, law.smooth_sat)
+
+
+def pair_sum(b: np.ndarray, i: np.ndarray, terms: np.ndarray, shape: tuple[int, int]
+             ) -> np.ndarray:
+    """(B, N): 0.0 + the terms of each (b, i), added in the order given (``np.bincount``
+    adds its weights one after the other into a zeroed array)."""
+    flat = np.bincount(b * shape[1] + i, weights=terms, minlength=shape[0] * shape[1])
+    return flat.reshape(shape)
+
+
+def repulsion(z: np.ndarray, others: np.ndarray, candidates: np.ndarray, law: Law
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """beta_i (B, N, 2) and delta_ij (B, N, N) of every run's method (``agent.control.
+    repulsion``: the RVF of eqs. (12)-(14), the RPA comparison, or none).
+
+    z: agent i's own position; others[b, i, j]: what i knows of j's position;
+    candidates[b, i, j]: i avoids j at all (sensor mode: j was sensed; beacons mode: any
+    peer, or a superset of those within D). Only the candidate pairs are computed, as a
+    flat list in (b, i, j) order, which is the reference's order over j (sorted ids).
+    """
+    B, N = z.shape[0], z.shape[1]
+    b, i, j = np.nonzero(candidates & (law.rvf | law.rpa)[:, None, None])
+    p = others[b, i, j, 0] - z[b, i, 0]
+    q = others[b, i, j, 1] - z[b, i, 1]
+    dist = np.sqrt(p * p + q * q)
+    D = law.D.reshape(-1)[b]
+    on = dist <= D
+    band = law.band.reshape(-1)[b]
+    smooth = law.rvf[b] & (band > 0.0)
+    w = np.ones_like(dist)
+    if smooth.any():  # agent.avoidance.smooth_delta
+        s = (D - dist) / np.where(smooth, band, 1.0)
+        ws = np.where(dist >= D, 0.0, np.where(dist <= law.D_minus_band.reshape(-1)[b], 1.0,
+                                               s * s * (3.0 - 2.0 * s)))
+        w = np.where(smooth, ws, w)
+        on = np.where(smooth, ws > 0.0, on)
+    b, i, j, p, q, dist, D, w = (a[on] for a in (b, i, j, p, q, dist, D, w))
+    rvf = law.rvf[b]
+    tx, ty = w * (p - q), w * (p + q)
+    if not rvf.all():  # the RPA's pairs; coincident agents push nothing
+        push = ~rvf & (dist > 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = law.rpa_gain.reshape(-1)[b] * (1.0 / dist - 1.0 / D) / (dist * dist) / dist
+        tx = np.where(rvf, tx, np.where(push, s * -p, 0.0))
+        ty = np.where(rvf, ty, np.where(push, s * -q, 0.0))
+    bx, by = pair_sum(b, i, tx, (B, N)), pair_sum(b, i, ty, (B, N))
+    eps = law.epsilon[..., 0]
+    rows = law.rvf[:, None]
+    beta = np.stack((np.where(rows, -eps * bx, bx), np.where(rows, -eps * by, by)), axis=-1)
+    active = np.zeros((B, N, N), dtype=bool)
+    active[b, i, j] = True
+    return beta, active
+
+
+def bound_norm(u: np.ndarray, law: Law) -> tuple[np.ndarray, np.ndarray]:
+    """Section 4's a_max bound (``agent.control.bound_norm``): (B, N, 2) u and whether it
+    scaled each command."""
+    ux, uy = u[..., 0], u[..., 1]
+    norm = np.sqrt(ux * ux + uy * uy)
+    over = law.a_max_on & (norm > law.a_max)
+    if not over.any():
+        return u, over
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(over, law.a_max / norm, 1.0)
+    out = u.copy()
+    out[over] = u[over] * s[over][:, None]
+    # as the reference: shrink s an ulp at a time while rounding leaves the norm above a_max
+    a_max = np.broadcast_to(law.a_max, norm.shape)
+    while True:
+        ox, oy = out[..., 0], out[..., 1]
+        bad = over & (np.sqrt(ox * ox + oy * oy) > a_max)
+        if not bad.any():
+            return out, over
+        s[bad] = np.nextafter(s[bad], 0.0)
+        out[bad] = u[bad] * s[bad][:, None]
+
+
+def pair_distances(z: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """(B, P) d_ij of the pairs (i, j), as ``world.metrics.pairwise_distances`` computes
+    them; (z_i - z_j)^2 is (z_j - z_i)^2 bit for bit, so d_ij is d_ji, the controller's and
+    the sensor's (``agent.sensing.within``) too."""
+    d = np.take(z, i, axis=1) - np.take(z, j, axis=1)
+    x, y = d[..., 0], d[..., 1]
+    with np.errstate(over="ignore", invalid="ignore"):
+        return np.sqrt(x * x + y * y)
+
+
+def sensed(dpair: np.ndarray, rng: np.ndarray, square: np.ndarray) -> np.ndarray:
+    """(B, N, N): z_j within range of z_i (``agent.sensing.within``), i != j, from the (B, P)
+    pair distances; ``square[i, j]`` is the pair of (i, j), P (never within) on the diagonal."""
+    within = np.zeros((dpair.shape[0], dpair.shape[1] + 1), dtype=bool)
+    within[:, :-1] = dpair <= rng[:, :, 0]
+    return np.take(within, square, axis=1)
