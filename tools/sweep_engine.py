@@ -42,8 +42,10 @@ def batch_engine():
 
 
 def shape(sc: Scenario) -> tuple:
-    """What the runs of one batch must share: the agents and the graph (who listens to whom)."""
-    return (sc.ids, tuple(sorted((e.src, e.dst) for e in sc.edges)))
+    """What the runs of one batch must share (world.batch.batchable's rule): the agents, the
+    formation graph with its labels, dt and the number of steps. A grid that varies one of
+    them is cut into one group per value."""
+    return (sc.ids, tuple(sorted((e.src, e.dst, e.c) for e in sc.edges)), sc.dt, sc.steps)
 
 
 def why_not_batch(scenarios: Sequence[Scenario]) -> str | None:

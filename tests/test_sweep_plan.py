@@ -1,0 +1,82 @@
+"""How a sweep picks its engine and cuts its runs into chunks (tools/sweep.py,
+tools/sweep_engine.py): unit tests of that logic, no process started."""
+
+from __future__ import annotations
+
+import pytest
+
+from tools import sweep as sw
+from tools import sweep_engine as se
+
+from .conftest import TEN, TWO
+
+
+def plan_of(tmp_path, config=TWO, varies=("latency.peer.delay=0:0.1:0.05",), seeds=2,
+            overrides=("scenario.duration=2",)):
+    return sw.plan(str(config), [sw.parse_vary(v) for v in varies], methods=["rvf", "rpa"],
+                   seeds=seeds, out=tmp_path, base_overrides=list(overrides))
+
+
+def test_plan_loads_each_point_as_its_scenario(tmp_path):
+    pl = plan_of(tmp_path)
+    assert len(pl.points) == len(pl.scenarios) == 3 * 2 * 2
+    for p, sc in zip(pl.points, pl.scenarios, strict=True):
+        assert sc.control.method == p.method
+        assert sc.latency.seed == p.seed
+        assert sc.latency.peer.delay == p.values[0]
+        assert sc.duration == 2.0
+
+
+def test_auto_takes_the_batched_engine_and_batch_refusal_is_a_line(tmp_path, monkeypatch):
+    pl = plan_of(tmp_path)
+    assert sw.choose_engine("auto", pl, distributed=False) == ("batch", None)
+    assert sw.choose_engine("reference", pl, distributed=False) == ("reference", None)
+    assert sw.choose_engine("auto", pl, distributed=True) == ("launch", None)
+    with pytest.raises(sw.SweepError, match="--distributed"):
+        sw.choose_engine("batch", pl, distributed=True)
+    # an engine that refuses the grid: auto falls back and says why, batch is an error
+    from world import batch
+
+    monkeypatch.setattr(batch, "batchable", lambda scs: "a reason of the engine's")
+    engine, note = sw.choose_engine("auto", pl, distributed=False)
+    assert engine == "reference"
+    assert note.startswith("sweep: on the reference simulator") and "a reason of the" in note
+    assert "\n" not in note
+    with pytest.raises(sw.SweepError, match="^--engine batch: .*a reason of the engine's$"):
+        sw.choose_engine("batch", pl, distributed=False)
+
+
+def test_chunks_hold_one_shape_at_most_max_batch_and_share_the_workers(tmp_path):
+    pl = plan_of(tmp_path, varies=("latency.peer.delay=0:0.9:0.1", "scenario.duration=1:2:1"),
+                 seeds=3, overrides=())  # 10 x 2 durations x 2 methods x 3 seeds = 120 runs
+    keys = [p.key() for p in pl.points]
+    chunks = se.make_chunks(keys, pl.scenarios, "batch", slots=2, max_batch=25)
+    assert sorted(k for c in chunks for k in c.keys) == sorted(keys)  # every run, once
+    for c in chunks:
+        assert 1 <= len(c.keys) <= 25
+        assert len({se.shape(sc) for sc in c.scenarios}) == 1  # one duration per chunk
+        assert [sc.latency.seed for sc in c.scenarios] == [int(k[-1]) for k in c.keys]
+    assert len(chunks) == 6  # 60 runs per duration: 25 + 25 + 10, twice
+    assert [c.index for c in chunks] == list(range(6))
+    # a small grid is split between the workers, not given to one
+    one = [i for i, sc in enumerate(pl.scenarios) if sc.duration == 1.0][:20]
+    small = se.make_chunks([keys[i] for i in one], [pl.scenarios[i] for i in one], "batch",
+                           slots=2, max_batch=250)
+    assert [len(c.keys) for c in small] == [10, 10]
+    # the reference engine runs one scenario per chunk, so rows come back one by one
+    ref = se.make_chunks(keys, pl.scenarios, "reference", slots=2, max_batch=25)
+    assert len(ref) == 120 and all(len(c.keys) == 1 for c in ref)
+
+
+def test_a_chunk_runs_to_the_rows_of_its_points(tmp_path):
+    pl = plan_of(tmp_path, config=TEN, varies=("controller.epsilon=5:30:25",), seeds=1,
+                 overrides=("scenario.duration=0.5", "latency.peer.jitter=0.02"))
+    keys = [p.key() for p in pl.points]
+    [chunk] = se.make_chunks(keys, pl.scenarios, "batch", slots=1)
+    seen = []
+    se.init_worker(None)
+    rows = se.run_chunk(chunk)
+    ref = se.summarize(chunk.scenarios, "reference", progress=seen.append)
+    assert seen == [1, 2, 3, 4]
+    assert rows == [[*k, *sw.metric_cells(s)] for k, s in zip(keys, ref, strict=True)]
+    assert len(rows[0]) == len(pl.cols)
