@@ -74,7 +74,6 @@ def test_a_chunk_runs_to_the_rows_of_its_points(tmp_path):
     keys = [p.key() for p in pl.points]
     [chunk] = se.make_chunks(keys, pl.scenarios, "batch", slots=1)
     seen = []
-    se.init_worker(None)
     rows = se.run_chunk(chunk)
     ref = se.summarize(chunk.scenarios, "reference", progress=seen.append)
     assert seen == [1, 2, 3, 4]

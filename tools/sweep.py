@@ -265,7 +265,6 @@ class Rows:
         self.written: set[tuple[str, ...]] = set()
         self.failures: list[str] = []
         self.finished = 0  # runs written or failed
-        self.partial: dict[int, int] = {}  # chunk index -> its runs finished so far
         self.total = len(pl.points)
         self.progress = progress
         self.start = time.monotonic()
@@ -281,19 +280,11 @@ class Rows:
         self.failures.append(what)
         self.finished += runs
 
-    def chunk_done(self, index: int) -> None:
-        self.partial.pop(index, None)
+    def chunk_done(self) -> None:
+        """A chunk's rows are in: flush them and move the bar."""
         self.file.flush()
-        self.show()
-
-    def chunk_progress(self, index: int, k: int) -> None:
-        self.partial[index] = max(k, self.partial.get(index, 0))
-        self.show()
-
-    def show(self) -> None:
         if self.progress is not None:
-            done = min(self.total, self.finished + sum(self.partial.values()))
-            self.progress(done, self.total, time.monotonic() - self.start)
+            self.progress(self.finished, self.total, time.monotonic() - self.start)
 
     def close(self) -> None:
         self.file.close()
@@ -351,51 +342,32 @@ def _run_simulated(pl: Plan, rows: Rows, engine: str, jobs: int, cluster: Any,
         else:
             for cells in result:
                 rows.write(cells)
-        rows.chunk_done(chunk.index)
+        rows.chunk_done()
 
     if cluster is not None:
         from tools.sweep_cluster import run_chunks
         run_chunks(cluster, chunks, max_batch, done)
     else:
-        _run_chunks_locally(chunks, jobs, max_batch, done, rows.chunk_progress)
+        _run_chunks_locally(chunks, jobs, max_batch, done)
 
 
-def _run_chunks_locally(chunks, jobs: int, max_batch: int, done, chunk_progress) -> None:
+def _run_chunks_locally(chunks, jobs: int, max_batch: int, done) -> None:
     """The chunks on ``jobs`` worker processes (spawn: a forked child would inherit the
     parent's state), each result handed to ``done`` as it comes back."""
-    import queue as queue_mod
+    from tools.sweep_engine import run_chunk
 
-    from tools.sweep_engine import init_worker, run_chunk
-
-    ctx = multiprocessing.get_context("spawn")
-    progress_q = ctx.Queue()
-    pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=init_worker,
-                                  initargs=(progress_q,))
+    pool = cf.ProcessPoolExecutor(max_workers=jobs,
+                                  mp_context=multiprocessing.get_context("spawn"))
     futures = {pool.submit(run_chunk, c, max_batch): c for c in chunks}
-    pending, finished_chunks = set(futures), set()
     try:
-        while pending:
-            ready, pending = cf.wait(pending, timeout=0.25, return_when=cf.FIRST_COMPLETED)
-            while True:
-                try:
-                    index, k = progress_q.get_nowait()
-                except queue_mod.Empty:
-                    break
-                if index not in finished_chunks:
-                    chunk_progress(index, k)
-            for fut in ready:
-                chunk = futures[fut]
-                finished_chunks.add(chunk.index)
-                exc = fut.exception()
-                done(chunk, exc if exc is not None else fut.result())
+        for fut in cf.as_completed(futures):
+            exc = fut.exception()
+            done(futures[fut], exc if exc is not None else fut.result())
     except KeyboardInterrupt:
         for fut in futures:
             fut.cancel()
         _stop_pool(pool)
         raise
-    finally:
-        progress_q.close()
-        progress_q.cancel_join_thread()
     pool.shutdown(wait=True)
 
 
@@ -416,7 +388,7 @@ def _run_launches(pl: Plan, rows: Rows, jobs: int, mode: str) -> None:
                 rows.fail(f"{_describe(pl, p)}: {exc}", 1)
             else:
                 rows.write(row(p, summary, pl.realtime))
-            rows.chunk_done(-1)
+            rows.chunk_done()
     except KeyboardInterrupt:
         for fut in futures:
             fut.cancel()

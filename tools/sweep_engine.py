@@ -87,27 +87,14 @@ def make_chunks(keys: Sequence[tuple[str, ...]], scenarios: Sequence[Scenario], 
 
 # --- in the worker ------------------------------------------------------------------------
 
-_progress_queue: Any = None  # set in each local worker process by init_worker
-
-
-def init_worker(queue: Any) -> None:
-    """ProcessPoolExecutor initializer: runs finished inside a chunk are put on ``queue`` as
-    (chunk index, runs finished), so the parent's bar counts runs, not chunks."""
-    global _progress_queue
-    _progress_queue = queue
-
 
 def run_chunk(chunk: Chunk, max_batch: int = MAX_BATCH) -> list[list[str]]:
     """The CSV rows of the chunk's runs, in the chunk's order. Any failure fails the chunk
-    (its runs are reported failed, none is written)."""
+    (its runs are reported failed, none is written). A chunk is at most one batch, so its
+    runs finish together and the sweep counts them as the chunk comes back."""
     from tools.sweep import metric_cells
 
-    queue = _progress_queue
-    report: Callable[[int], None] | None = None
-    if queue is not None:
-        def report(k: int) -> None:
-            queue.put((chunk.index, k))
-    summaries = summarize(chunk.scenarios, chunk.engine, max_batch=max_batch, progress=report)
+    summaries = summarize(chunk.scenarios, chunk.engine, max_batch=max_batch)
     return [[*key, *metric_cells(s)] for key, s in zip(chunk.keys, summaries, strict=True)]
 
 
