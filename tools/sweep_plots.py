@@ -171,15 +171,17 @@ def _mark_eps(ax, key_x: str, key_y: str, marks: Sequence[tuple[float, str]],
               x_edges: np.ndarray, y_edges: np.ndarray) -> None:
     """Dashed lines at the epsilon bounds that fall inside the map."""
     box = {"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8}
-    for value, label in marks:
+    for n, (value, label) in enumerate(marks):
+        side = 0.98 if n % 2 == 0 else 0.02  # close bounds: labels on alternate sides
         if key_y == "controller.epsilon" and y_edges[0] <= value <= y_edges[-1]:
             ax.axhline(value, color="k", ls="--", lw=1)
-            ax.annotate(label, (0.98, value), xycoords=("axes fraction", "data"), fontsize=7,
-                        ha="right", va="bottom", bbox=box)
+            ax.annotate(label, (side, value), xycoords=("axes fraction", "data"), fontsize=7,
+                        ha="right" if n % 2 == 0 else "left", va="bottom", bbox=box)
         elif key_x == "controller.epsilon" and x_edges[0] <= value <= x_edges[-1]:
             ax.axvline(value, color="k", ls="--", lw=1)
-            ax.annotate(label, (value, 0.98), xycoords=("data", "axes fraction"), fontsize=7,
-                        ha="left", va="top", rotation=90, bbox=box)
+            ax.annotate(label, (value, side), xycoords=("data", "axes fraction"), fontsize=7,
+                        ha="left", va="top" if n % 2 == 0 else "bottom", rotation=90,
+                        bbox=box)
 
 
 def _save(fig, path: Path) -> Path:

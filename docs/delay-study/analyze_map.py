@@ -5,7 +5,7 @@ only): a grid over latency.peer.delay x controller.epsilon, methods and seeds.
 
 "Violated" means min_distance <= d (0.5 m) in a run, as the sweep's collision column does.
 THEOREM3 holds Theorem 3's epsilon bound for rho = 1..4 with the paper's D, d, M1, M2
-(agent/bounds.py's formula: 28.59, 16.75, 11.84, 9.16).
+(agent/bounds.py's formula: 28.59, 16.75, 11.84, 9.16, ..., 4.29 for rho = 9).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from pathlib import Path
 D_SAFE = 0.5
 D, M1, M2 = 1.0, 0.9, 2.0
 K = 4 * M1**2 * D**2 / (D**2 - D_SAFE**2) + math.sqrt(2) * D * M2
-THEOREM3 = {rho: 2 * K / (D_SAFE**2 * (2 + (rho - 1) * math.sqrt(2))) for rho in (1, 2, 3, 4)}
+THEOREM3 = {rho: 2 * K / (D_SAFE**2 * (2 + (rho - 1) * math.sqrt(2))) for rho in range(1, 10)}
 OTHER = ("eps_below_theorem3", "eps_below_theorem2", "amax_during_rvf", "speed_above_M1bar",
          "sensing_range_below_D", "sensor_noise", "assumption1", "assumption2", "assumption3")
 
@@ -41,7 +41,7 @@ def table(rows: list[dict[str, str]], method: str) -> None:
         if r["method"] == method:
             cells[float(r["controller.epsilon"])][float(r["latency.peer.delay"])].append(r)
     print(f"### {method}\n")
-    print("| epsilon | vs Theorem 3 | runs violating d | first delay violated | "
+    print("| epsilon | Theorem 3 covers | runs violating d | first delay violated | "
           "kept d up to | worst min distance [m] | converged |")
     print("|---|---|---|---|---|---|---|")
     for eps in sorted(cells):
@@ -50,8 +50,9 @@ def table(rows: list[dict[str, str]], method: str) -> None:
         runs = [r for x in delays for r in by_delay[x]]
         bad = [x for x in delays if any(violated(r) for r in by_delay[x])]
         kept = [x for x in delays if x < (bad[0] if bad else float("inf"))]
-        rho = max((k for k, b in THEOREM3.items() if eps > b), default=None)
-        where = "below rho = 4" if rho is None else f"above rho = {rho}"
+        # Theorem 3 covers an encounter with rho agents when eps is above its bound for rho
+        rho = min((k for k, b in THEOREM3.items() if eps > b), default=None)
+        where = "no rho" if rho is None else "every rho" if rho == 1 else f"rho >= {rho}"
         print(f"| {eps:g} | {where} | {sum(map(violated, runs))}/{len(runs)} | "
               f"{f'{bad[0]:g} s' if bad else 'none'} | "
               f"{f'{kept[-1]:g} s' if kept else '-'} | "
