@@ -94,7 +94,7 @@ class _Recorder:
 
     def step(self, k, u, gamma, beta, active, amax) -> None:
         self.u[:, k], self.gamma[:, k], self.beta[:, k] = u, gamma, beta
-        self.active[:, k], self.amax[:, k] = active, amax
+        self.active[:, k], self.amax[:, k] = active.dense(), amax
 
 
 def simulate_batch(scenarios: Sequence[Scenario]) -> list[Trajectory]:

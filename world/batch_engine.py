@@ -28,7 +28,7 @@ class Observer(Protocol):
         of the pairs i < j (``world.metrics.pairwise_distances``)."""
 
     def step(self, k: int, u: np.ndarray, gamma: np.ndarray, beta: np.ndarray,
-             active: np.ndarray, amax: np.ndarray) -> None:
+             active: law.Active, amax: np.ndarray) -> None:
         """Step k's applied input u and what every agent's command was made of."""
 
 
@@ -110,21 +110,24 @@ class Engine:
                 self._world(k, u)
                 observer.step(k, self.held, g, beta, on, amax)
                 self.z, self.v = dynamics.step(self.z, self.v, self.held, self.p.dt)
-                self.finite &= np.isfinite(self.z).all(axis=(1, 2)) \
-                    & np.isfinite(self.v).all(axis=(1, 2))
+                if not (np.isfinite(self.z).all() and np.isfinite(self.v).all()):
+                    self.finite &= np.isfinite(self.z).all(axis=(1, 2)) \
+                        & np.isfinite(self.v).all(axis=(1, 2))
                 self.dpair = law.pair_distances(self.z, self.pi, self.pj)
                 observer.state(k + 1, self.z, self.v, self.dpair)
         return {"sense": self.sense.lost, "peer": self.peer.lost, "actuate": self.act.lost}
 
-    def _readings(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+    def _readings(self, k: int) -> tuple[np.ndarray, np.ndarray | None]:
         """What the range sensor reports at step k: (B, N, N) who is within range of whom and
-        the measured positions ([b, i, j]: what i measures of j)."""
+        the measured positions ([b, i, j]: what i measures of j; None: z itself)."""
         p = self.p
         shape = (p.b, p.n, p.n)
         pos = np.broadcast_to(self.z[:, None, :, :], shape + (2,))
         if not p.sensor.any():
             return np.zeros(shape, dtype=bool), pos
         seen = law.sensed(self.dpair, p.range, self.square) & p.sensor[:, None, None]
+        if p.noise_hash is None and p.sense.zero:
+            return seen, None  # what is sensed is z itself, now
         if p.noise_hash is not None:  # agent.sensing.measured
             u1, u2 = uniforms(p.noise_hash, k)
             amp = p.noise
@@ -161,11 +164,14 @@ class Engine:
         p, g = self.p, self.p.graph
         gam = law.gamma(self.own_z, self.own_v, self.heard, g, p.law)
         if self.any_beacons:
-            others = np.where(p.sensor[:, None, None, None], self.seen_z,
-                              np.take(self.heard[..., :2], p.others, axis=1))
+            seen_z = self.seen_z if self.seen_z is not None else \
+                np.broadcast_to(self.z[:, None], (p.b, p.n, p.n, 2))
+            others = law.dense(np.where(p.sensor[:, None, None, None], seen_z,
+                                        np.take(self.heard[..., :2], p.others, axis=1)))
             present = np.where(p.sensor[:, None, None], self.seen, self.not_self)
         else:  # sensor mode: only the few agents sensed are looked at
-            others, present = self.seen_z, self.seen
+            present = self.seen
+            others = law.shared(self.z) if self.seen_z is None else law.dense(self.seen_z)
         beta, on = law.repulsion(self.own_z, others, present, p.law)
         u, amax = law.bound_norm(gam + beta, p.law)
         return u, gam, beta, on, amax

@@ -17,6 +17,8 @@ element is the reference's result bit for bit:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -67,28 +69,62 @@ def gamma(z: np.ndarray, v: np.ndarray, heard: np.ndarray, g: Graph, law: Law) -
     return -saturate(g.n_in * v - sv + inner, law.M2, law.lin2, law.smooth_sat)
 
 
-def pair_sum(b: np.ndarray, i: np.ndarray, terms: np.ndarray, shape: tuple[int, int]
-             ) -> np.ndarray:
-    """(B, N): 0.0 + the terms of each (b, i), added in the order given (``np.bincount``
+def pair_sum(row: np.ndarray, terms: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(B, N): 0.0 + the terms of each row b N + i, added in the order given (``np.bincount``
     adds its weights one after the other into a zeroed array)."""
-    flat = np.bincount(b * shape[1] + i, weights=terms, minlength=shape[0] * shape[1])
-    return flat.reshape(shape)
+    return np.bincount(row, weights=terms, minlength=shape[0] * shape[1]).reshape(shape)
 
 
-def repulsion(z: np.ndarray, others: np.ndarray, candidates: np.ndarray, law: Law
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """beta_i (B, N, 2) and delta_ij (B, N, N) of every run's method (``agent.control.
-    repulsion``: the RVF of eqs. (12)-(14), the RPA comparison, or none).
+Positions = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
-    z: agent i's own position; others[b, i, j]: what i knows of j's position;
-    candidates[b, i, j]: i avoids j at all (sensor mode: j was sensed; beacons mode: any
-    peer, or a superset of those within D). Only the candidate pairs are computed, as a
-    flat list in (b, i, j) order, which is the reference's order over j (sorted ids).
+
+def dense(others: np.ndarray) -> Positions:
+    """What agent i knows of j's position, [b, i, j] of a (B, N, N, 2) array."""
+    flat = others.reshape(-1, 2)
+    return lambda f, bj: np.take(flat, f, axis=0)
+
+
+def shared(z: np.ndarray) -> Positions:
+    """Every agent knows j's position as z[b, j] ((B, N, 2): exact readings, no delay)."""
+    flat = z.reshape(-1, 2)
+    return lambda f, bj: np.take(flat, bj, axis=0)
+
+
+@dataclass
+class Active:
+    """delta_ij of every agent at one step: the flat indices (b, i, j) of (B, N, N) that are
+    on, sorted, and rho (B, N), how many each agent had on."""
+
+    flat: np.ndarray
+    rho: np.ndarray
+
+    def dense(self) -> np.ndarray:
+        B, N = self.rho.shape
+        out = np.zeros(B * N * N, dtype=bool)
+        out[self.flat] = True
+        return out.reshape(B, N, N)
+
+
+def repulsion(z: np.ndarray, others: Positions, candidates: np.ndarray, law: Law
+              ) -> tuple[np.ndarray, Active]:
+    """beta_i (B, N, 2) and delta_ij of every run's method (``agent.control.repulsion``: the
+    RVF of eqs. (12)-(14), the RPA comparison, or none).
+
+    z: agent i's own position; others: what i knows of j's position; candidates[b, i, j]:
+    i avoids j at all (sensor mode: j was sensed; beacons mode: any peer). Only the candidate
+    pairs are computed, as a flat list in (b, i, j) order, which is the reference's order
+    over j (sorted ids).
     """
     B, N = z.shape[0], z.shape[1]
-    b, i, j = np.nonzero(candidates & (law.rvf | law.rpa)[:, None, None])
-    p = others[b, i, j, 0] - z[b, i, 0]
-    q = others[b, i, j, 1] - z[b, i, 1]
+    if not (law.rvf | law.rpa).all():
+        candidates = candidates & (law.rvf | law.rpa)[:, None, None]
+    f = np.flatnonzero(candidates)
+    row, j = np.divmod(f, N)  # row = b N + i
+    b = row // N
+    zi = np.take(z.reshape(-1, 2), row, axis=0)
+    zj = others(f, b * N + j)
+    p = zj[:, 0] - zi[:, 0]
+    q = zj[:, 1] - zi[:, 1]
     dist = np.sqrt(p * p + q * q)
     D = law.D.reshape(-1)[b]
     on = dist <= D
@@ -101,7 +137,7 @@ def repulsion(z: np.ndarray, others: np.ndarray, candidates: np.ndarray, law: La
                                                s * s * (3.0 - 2.0 * s)))
         w = np.where(smooth, ws, w)
         on = np.where(smooth, ws > 0.0, on)
-    b, i, j, p, q, dist, D, w = (a[on] for a in (b, i, j, p, q, dist, D, w))
+    f, row, b, p, q, dist, D, w = (a[on] for a in (f, row, b, p, q, dist, D, w))
     rvf = law.rvf[b]
     tx, ty = w * (p - q), w * (p + q)
     if not rvf.all():  # the RPA's pairs; coincident agents push nothing
@@ -110,13 +146,11 @@ def repulsion(z: np.ndarray, others: np.ndarray, candidates: np.ndarray, law: La
             s = law.rpa_gain.reshape(-1)[b] * (1.0 / dist - 1.0 / D) / (dist * dist) / dist
         tx = np.where(rvf, tx, np.where(push, s * -p, 0.0))
         ty = np.where(rvf, ty, np.where(push, s * -q, 0.0))
-    bx, by = pair_sum(b, i, tx, (B, N)), pair_sum(b, i, ty, (B, N))
+    bx, by = pair_sum(row, tx, (B, N)), pair_sum(row, ty, (B, N))
     eps = law.epsilon[..., 0]
     rows = law.rvf[:, None]
     beta = np.stack((np.where(rows, -eps * bx, bx), np.where(rows, -eps * by, by)), axis=-1)
-    active = np.zeros((B, N, N), dtype=bool)
-    active[b, i, j] = True
-    return beta, active
+    return beta, Active(f, np.bincount(row, minlength=B * N).reshape(B, N))
 
 
 def bound_norm(u: np.ndarray, law: Law) -> tuple[np.ndarray, np.ndarray]:

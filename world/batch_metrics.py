@@ -18,28 +18,78 @@ import numpy as np
 from agent import bounds
 from world import audit as audit_mod
 from world import metrics
+from world.batch_law import Active
 from world.batch_plan import Plan
+
+CHUNK = 64  # steps kept before the metrics are brought up to date (one op per chunk, not per
+# step: the per-call cost of numpy, not the arithmetic, is what a step of a batch spends)
 
 
 class _First:
-    """Per run, the first (step, agent) at which a (B, N) condition held, and how many."""
+    """Per run, the first (step, agent) at which a (T, B, N) condition held (row-major: the
+    earliest step, then the lowest agent index), and at how many (step, agent) it held."""
 
     def __init__(self, b: int) -> None:
         self.k = np.full(b, -1, dtype=np.int64)
         self.i = np.zeros(b, dtype=np.int64)
         self.count = np.zeros(b, dtype=np.int64)
 
-    def update(self, k: int, mask: np.ndarray) -> None:
-        hit = mask.any(axis=1)
-        new = hit & (self.k < 0)
-        if new.any():
-            self.k[new] = k
-            self.i[new] = mask[new].argmax(axis=1)
-        self.count += mask.sum(axis=1)
+    def update(self, ks: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Take a chunk's mask (steps ``ks``); returns the runs whose first hit it holds and
+        the flat (step, agent) index of that hit in the chunk."""
+        T, B, N = mask.shape
+        flat = mask.transpose(1, 0, 2).reshape(B, T * N)
+        at = flat.argmax(axis=1)
+        new = flat[np.arange(B), at] & (self.k < 0)
+        self.k[new] = ks[at[new] // N]
+        self.i[new] = at[new] % N
+        self.count += flat.sum(axis=1)
+        return new, at
 
     def hit(self, b: int) -> audit_mod.Hit | None:
         k = int(self.k[b])
         return None if k < 0 else audit_mod.Hit(k, int(self.i[b]), int(self.count[b]))
+
+
+def _any_last(x: np.ndarray) -> np.ndarray:
+    """x.any(axis=-1) for a short last axis, as one op per column (numpy's reductions along
+    a short last axis cost per row)."""
+    out = x[..., 0].copy()
+    for c in range(1, x.shape[-1]):
+        out |= x[..., c]
+    return out
+
+
+def _max_last(x: np.ndarray) -> np.ndarray:
+    """x.max(axis=-1) for a short last axis (see ``_any_last``); max does not depend on
+    the order."""
+    out = x[..., 0].copy()
+    for c in range(1, x.shape[-1]):
+        out = np.maximum(out, x[..., c])
+    return out
+
+
+class _Buffer:
+    """The last steps' arrays, kept until a chunk is full."""
+
+    def __init__(self, shapes: dict[str, tuple[tuple[int, ...], type]]) -> None:
+        self.arrays = {name: np.zeros((CHUNK, *shape), dtype=dt)
+                       for name, (shape, dt) in shapes.items()}
+        self.ks = np.zeros(CHUNK, dtype=np.int64)
+        self.used = 0
+
+    def put(self, k: int, **values: np.ndarray) -> bool:
+        """Keep step k's values; True when the chunk is full."""
+        t = self.used
+        for name, x in values.items():
+            self.arrays[name][t] = x
+        self.ks[t] = k
+        self.used += 1
+        return self.used == CHUNK
+
+    def take(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        t, self.used = self.used, 0
+        return self.ks[:t].copy(), {name: a[:t] for name, a in self.arrays.items()}
 
 
 class Streams:
@@ -50,10 +100,11 @@ class Streams:
         B, N = plan.b, plan.n
         scs = plan.scenarios
         self.pairs = metrics.pairs(N)
+        self.nn = N * N
         P = len(self.pairs)
         self.d = np.array([s.control.d for s in scs])[:, None]
         self.tol = np.array([s.convergence_tol for s in scs])
-        self.M1bar = np.array([s.control.M1bar for s in scs])[:, None, None]
+        self.M1bar = np.array([s.control.M1bar for s in scs])[:, None]
         self.D = plan.law.D[:, :, 0]
         self.band = plan.law.band[:, :, 0]
         self.D_minus_band = plan.law.D_minus_band[:, :, 0]
@@ -69,21 +120,25 @@ class Streams:
         self.vmax = np.zeros(B)
         self.fast = _First(B)
         self.jumps = np.zeros(B, dtype=np.int64)
-        self.delta = None
+        self.prev_inside = None  # the last state's d_ij <= D (B, P)
+        self.prev_ws = None  # and its smooth delta_ij, for the smooth switch's runs
         self.absu = np.zeros((B, 2))
         self.normu = np.zeros(B)
         self.switches = np.zeros(B, dtype=np.int64)
-        self.prev_active = np.zeros((B, N, N), dtype=bool)
+        self.prev_on = np.zeros(0, dtype=np.int64)  # the flat indices on at the last step
         self.prev_u = None
         self.tv = np.zeros(B)
         self.amax_steps = np.zeros(B, dtype=np.int64)
         self.amax_agent_steps = np.zeros(B, dtype=np.int64)
         self._audit_tables(plan)
         self.z_final = None
+        self.states = _Buffer({"z": ((B, N, 2), float), "v": ((B, N, 2), float),
+                               "dpair": ((B, P), float)})
+        self.steps = _Buffer({"u": ((B, N, 2), float), "rho": ((B, N), np.int64),
+                              "amax": ((B, N), bool)})
 
     def _audit_tables(self, plan: Plan) -> None:
-        """For the RVF runs: at which rho epsilon is not above Theorem 3's bound; below
-        Theorem 2's."""
+        """For the RVF runs: at which rho epsilon is not above Theorem 3's bound."""
         B, N = plan.b, plan.n
         self.bad_rho = np.zeros((B, N + 1), dtype=bool)  # rho = 0 .. N - 1 (and N: never)
         for b, sc in enumerate(plan.scenarios):
@@ -93,6 +148,7 @@ class Streams:
             for r in range(1, N):
                 self.bad_rho[b, r] = p.epsilon <= bounds.theorem3(p.D, p.d, p.M1, p.M2, r,
                                                                   p.alpha)
+        self.any_rvf = bool(plan.law.rvf.any())
         self.below3 = _First(B)
         self.rho_met = np.zeros((B, N + 1), dtype=bool)
         self.below3_rho = np.zeros(B, dtype=np.int64)
@@ -100,69 +156,103 @@ class Streams:
         self.amax_rvf = _First(B)
 
     def state(self, k: int, z: np.ndarray, v: np.ndarray, dpair: np.ndarray) -> None:
-        if dpair.shape[1]:
-            self._closest(k, dpair)
-            self._jumps(k, dpair)
-        e = metrics.position_errors_of(z, self.plan.scenarios[0])
-        self.err = np.abs(e).reshape(e.shape[0], -1).max(axis=1)
-        self.last_above = np.where(self.err >= self.tol, k, self.last_above)
-        self.speed = np.maximum(self.speed, metrics.norms(v).max(axis=1))
-        av = np.abs(v)
-        self.vmax = np.maximum(self.vmax, av.reshape(av.shape[0], -1).max(axis=1))
-        self.fast.update(k, (av > self.M1bar).any(axis=2))
+        if self.states.put(k, z=z, v=v, dpair=dpair) or k == self.plan.steps:
+            self._states(*self.states.take())
         if k == self.plan.steps:
             self.z_final = z.copy()
-
-    def _closest(self, k: int, dpair: np.ndarray) -> None:
-        m = dpair.min(axis=1)
-        better = m < self.best
-        if better.any():
-            self.best = np.where(better, m, self.best)
-            self.best_k[better] = k
-            self.best_q[better] = dpair[better].argmin(axis=1)
-        self.pair_min = np.minimum(self.pair_min, dpair)
-        self.pair_first = np.where((self.pair_first < 0) & (dpair <= self.d), k,
-                                   self.pair_first)
-
-    def _jumps(self, k: int, dist: np.ndarray) -> None:
-        """``metrics.jumps(metrics.delta_series(...))``: the step switch's 0/1, or the smooth
-        switch (``agent.avoidance.smooth_delta``) element by element."""
-        delta = (dist <= self.D).astype(float)
-        if self.smooth.any():
-            s = (self.D - dist) / np.where(self.band > 0.0, self.band, 1.0)
-            ws = np.where(dist >= self.D, 0.0, np.where(dist <= self.D_minus_band, 1.0,
-                                                        s * s * (3.0 - 2.0 * s)))
-            delta = np.where(self.smooth[:, None], ws, delta)
-        if self.delta is not None:
-            self.jumps += (np.abs(delta - self.delta) >= 0.5).sum(axis=1)
-        self.delta = delta
+            if self.steps.used:
+                self._steps(*self.steps.take())
 
     def step(self, k: int, u: np.ndarray, gamma: np.ndarray, beta: np.ndarray,
-             active: np.ndarray, amax: np.ndarray) -> None:
-        au = np.abs(u)
-        self.absu = np.maximum(self.absu, au.max(axis=1))
-        self.normu = np.maximum(self.normu, metrics.norms(u).max(axis=1))
-        self.switches += (active != self.prev_active).sum(axis=(1, 2))
-        self.prev_active = active
-        if self.prev_u is not None:  # metrics.total_variation's order: step, then agent
-            d = metrics.norms(u - self.prev_u)
-            for i in range(d.shape[1]):
-                self.tv = self.tv + d[:, i]
-        self.prev_u = u.copy()
-        some = amax.any(axis=1)
-        self.amax_steps += some
-        self.amax_agent_steps += amax.sum(axis=1)
-        rho = active.sum(axis=2)
-        below = np.take_along_axis(self.bad_rho, rho, axis=1)
-        new = below.any(axis=1) & (self.below3.k < 0)
-        self.below3.update(k, below)
-        if new.any():
-            self.below3_rho[new] = rho[new, self.below3.i[new]]
-        if below.any():
-            b, i = np.nonzero(below)
-            self.rho_met[b, rho[b, i]] = True
-        self.single.update(k, rho == 1)
-        self.amax_rvf.update(k, amax & active.any(axis=2))
+             active: Active, amax: np.ndarray) -> None:
+        # metrics.switches: the delta_ij that changed since the last step, per run
+        changed = np.setxor1d(self.prev_on, active.flat, assume_unique=True)
+        self.switches += np.bincount(changed // self.nn, minlength=self.plan.b)
+        self.prev_on = active.flat
+        if self.steps.put(k, u=u, rho=active.rho, amax=amax):
+            self._steps(*self.steps.take())
+
+    def _states(self, ks: np.ndarray, a: dict[str, np.ndarray]) -> None:
+        z, v, dpair = a["z"], a["v"], a["dpair"]
+        if dpair.shape[2]:
+            self._closest(ks, dpair)
+            self._jumps(dpair)
+        e = metrics.position_errors_of(z, self.plan.scenarios[0])
+        err = _max_last(np.maximum(np.abs(e[..., 0]), np.abs(e[..., 1])))  # (T, B)
+        above = err >= self.tol
+        last = len(ks) - 1 - above[::-1].argmax(axis=0)
+        self.last_above = np.where(above.any(axis=0), ks[last], self.last_above)
+        self.err = err[-1]
+        self.speed = np.maximum(self.speed, metrics.norms(v).max(axis=0).max(axis=1))
+        av = np.abs(v)
+        self.vmax = np.maximum(self.vmax, av.max(axis=0).max(axis=(1, 2)))
+        self.fast.update(ks, (av[..., 0] > self.M1bar) | (av[..., 1] > self.M1bar))
+
+    def _closest(self, ks: np.ndarray, dpair: np.ndarray) -> None:
+        """The first closest approach (row-major over (step, pair), as np.argmin of the
+        reference), each pair's minimum and the first step it came within d."""
+        m = dpair.min(axis=2)  # (T, B)
+        t = m.argmin(axis=0)
+        best = m.min(axis=0)
+        better = best < self.best
+        if better.any():
+            runs = np.flatnonzero(better)
+            self.best[runs] = best[runs]
+            self.best_k[runs] = ks[t[runs]]
+            self.best_q[runs] = dpair[t[runs], runs].argmin(axis=1)
+        self.pair_min = np.minimum(self.pair_min, dpair.min(axis=0))
+        inside = dpair <= self.d
+        first = inside.argmax(axis=0)
+        new = inside.any(axis=0) & (self.pair_first < 0)
+        self.pair_first = np.where(new, ks[first], self.pair_first)
+
+    def _jumps(self, dist: np.ndarray) -> None:
+        """``metrics.jumps(metrics.delta_series(...))``: changes of the step switch's 0/1 and,
+        for the smooth switch's runs, of ``agent.avoidance.smooth_delta`` by 1/2 or more."""
+        inside = dist <= self.D
+        if self.prev_inside is not None:
+            inside = np.concatenate((self.prev_inside[None], inside))
+        self.prev_inside = inside[-1].copy()
+        flips = (inside[1:] != inside[:-1]).sum(axis=0).sum(axis=1)
+        if self.smooth.any():
+            runs = np.flatnonzero(self.smooth)
+            d, D = dist[:, runs], self.D[runs]
+            s = (D - d) / self.band[runs]
+            ws = np.where(d >= D, 0.0, np.where(d <= self.D_minus_band[runs], 1.0,
+                                                s * s * (3.0 - 2.0 * s)))
+            if self.prev_ws is not None:
+                ws = np.concatenate((self.prev_ws[None], ws))
+            self.prev_ws = ws[-1].copy()
+            flips[runs] = (np.abs(np.diff(ws, axis=0)) >= 0.5).sum(axis=0).sum(axis=1)
+        self.jumps += flips
+
+    def _steps(self, ks: np.ndarray, a: dict[str, np.ndarray]) -> None:
+        u, rho, amax = a["u"], a["rho"], a["amax"]
+        T, B, N = amax.shape
+        self.absu = np.maximum(self.absu, np.abs(u).max(axis=0).max(axis=1))
+        self.normu = np.maximum(self.normu, metrics.norms(u).max(axis=0).max(axis=1))
+        # metrics.total_variation's order: step by step, agent by agent, one after the other
+        uu = u if self.prev_u is None else np.concatenate((self.prev_u, u))
+        d = metrics.norms(np.diff(uu, axis=0)).transpose(1, 0, 2).reshape(B, -1)
+        self.tv = np.cumsum(np.concatenate((self.tv[:, None], d), axis=1), axis=1)[:, -1]
+        self.prev_u = u[-1:].copy()
+        self.amax_steps += _any_last(amax).sum(axis=0)
+        self.amax_agent_steps += amax.sum(axis=0).sum(axis=1)
+        if self.any_rvf:
+            self._rho(ks, rho, amax)
+
+    def _rho(self, ks: np.ndarray, rho: np.ndarray, amax: np.ndarray) -> None:
+        """What the audit's RVF checks read: rho (T, B, N), the agents whose delta_ij was on
+        in each agent's view."""
+        T, B, N = amax.shape
+        flat = rho.transpose(1, 0, 2).reshape(B, T * N)
+        below = np.take_along_axis(self.bad_rho, flat, axis=1)
+        new, at = self.below3.update(ks, below.reshape(B, T, N).transpose(1, 0, 2))
+        self.below3_rho[new] = flat[new, at[new]]
+        b, q = np.nonzero(below)
+        self.rho_met[b, flat[b, q]] = True
+        self.single.update(ks, rho == 1)
+        self.amax_rvf.update(ks, amax & (rho > 0))
 
     def summaries(self, lost: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         t = np.round(np.arange(self.plan.steps + 1) * self.plan.dt, 9)

@@ -42,16 +42,22 @@ def pairwise_distances(z: np.ndarray) -> np.ndarray:
 
 def position_errors_of(z: np.ndarray, scenario: Scenario) -> np.ndarray:
     """ztilde_i = n_i z_i - sum_{j in N_i} (z_j + c_ji) (eq. 6) for z of shape (..., n, 2),
-    summed in the order of the agent's own formula (agent.formation.position_error)."""
+    summed in the order of the agent's own formula (agent.formation.position_error). The
+    lists of neighbours are padded to one length with a zero agent and c = 0, which adds
+    0.0 + 0.0 to a sum that began at +0.0: the same bits."""
     index = {a: k for k, a in enumerate(scenario.ids)}
-    out = np.empty_like(z)
-    for i, a in enumerate(scenario.ids):
-        nbrs = scenario.neighbours_of(a)
-        s = np.zeros(z.shape[:-2] + (2,))
-        for j, c in nbrs:
-            s = s + (z[..., index[j], :] + np.asarray(c))
-        out[..., i, :] = len(nbrs) * z[..., i, :] - s
-    return out
+    nbrs = [scenario.neighbours_of(a) for a in scenario.ids]
+    n, width = len(nbrs), max((len(x) for x in nbrs), default=0)
+    at = np.full((n, width), n)
+    c = np.zeros((n, width, 2))
+    for i, row in enumerate(nbrs):
+        for d, (j, cj) in enumerate(row):
+            at[i, d], c[i, d] = index[j], cj
+    padded = np.concatenate((z, np.zeros(z.shape[:-2] + (1, 2))), axis=-2)
+    s = np.zeros(z.shape)
+    for d in range(width):
+        s = s + (np.take(padded, at[:, d], axis=-2) + c[:, d])
+    return np.array([float(len(x)) for x in nbrs])[:, None] * z - s
 
 
 def position_errors(traj: Trajectory, scenario: Scenario) -> np.ndarray:
