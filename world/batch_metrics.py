@@ -21,24 +21,24 @@ from world import metrics
 from world.batch_law import Active
 from world.batch_plan import Plan
 
-CHUNK = 64  # steps kept before the metrics are brought up to date (one op per chunk, not per
-# step: the per-call cost of numpy, not the arithmetic, is what a step of a batch spends)
+CHUNK = 64  # steps kept before the metrics are brought up to date: one op per chunk, not per
+# step (at a few hundred runs, numpy's cost per call, not the arithmetic, is what counts)
 
 
 class _First:
-    """Per run, the first (step, agent) at which a (T, B, N) condition held (row-major: the
-    earliest step, then the lowest agent index), and at how many (step, agent) it held."""
+    """Per run, the first (step, agent) at which a condition held (row-major: the earliest
+    step, then the lowest agent index, as np.argwhere), and at how many it held."""
 
     def __init__(self, b: int) -> None:
         self.k = np.full(b, -1, dtype=np.int64)
         self.i = np.zeros(b, dtype=np.int64)
         self.count = np.zeros(b, dtype=np.int64)
 
-    def update(self, ks: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """Take a chunk's mask (steps ``ks``); returns the runs whose first hit it holds and
-        the flat (step, agent) index of that hit in the chunk."""
-        T, B, N = mask.shape
-        flat = mask.transpose(1, 0, 2).reshape(B, T * N)
+    def update(self, ks: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Take a chunk's (B, T, N) mask of the steps ``ks``; returns the runs whose first
+        hit it holds and the flat (step, agent) index of each run's first hit in it."""
+        B, T, N = mask.shape
+        flat = mask.reshape(B, T * N)
         at = flat.argmax(axis=1)
         new = flat[np.arange(B), at] & (self.k < 0)
         self.k[new] = ks[at[new] // N]
@@ -51,18 +51,9 @@ class _First:
         return None if k < 0 else audit_mod.Hit(k, int(self.i[b]), int(self.count[b]))
 
 
-def _any_last(x: np.ndarray) -> np.ndarray:
-    """x.any(axis=-1) for a short last axis, as one op per column (numpy's reductions along
-    a short last axis cost per row)."""
-    out = x[..., 0].copy()
-    for c in range(1, x.shape[-1]):
-        out |= x[..., c]
-    return out
-
-
 def _max_last(x: np.ndarray) -> np.ndarray:
-    """x.max(axis=-1) for a short last axis (see ``_any_last``); max does not depend on
-    the order."""
+    """x.max(axis=-1) for a short last axis, one op per column (numpy's reductions along a
+    short last axis cost per row); max does not depend on the order."""
     out = x[..., 0].copy()
     for c in range(1, x.shape[-1]):
         out = np.maximum(out, x[..., c])
@@ -70,10 +61,12 @@ def _max_last(x: np.ndarray) -> np.ndarray:
 
 
 class _Buffer:
-    """The last steps' arrays, kept until a chunk is full."""
+    """The last steps' arrays, kept until a chunk is full: stored step-major (each step a
+    contiguous copy) and handed over run-major ((B, T, ...): a run's chunk is one block),
+    with the (x, y) arrays split into their coordinates."""
 
-    def __init__(self, shapes: dict[str, tuple[tuple[int, ...], type]]) -> None:
-        self.arrays = {name: np.zeros((CHUNK, *shape), dtype=dt)
+    def __init__(self, b: int, shapes: dict[str, tuple[tuple[int, ...], type]]) -> None:
+        self.arrays = {name: np.zeros((CHUNK, b, *shape), dtype=dt)
                        for name, (shape, dt) in shapes.items()}
         self.ks = np.zeros(CHUNK, dtype=np.int64)
         self.used = 0
@@ -89,7 +82,15 @@ class _Buffer:
 
     def take(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         t, self.used = self.used, 0
-        return self.ks[:t].copy(), {name: a[:t] for name, a in self.arrays.items()}
+        out = {}
+        for name, a in self.arrays.items():
+            a = np.moveaxis(a[:t], 0, 1)
+            if a.shape[-1] == 2 and a.ndim == 4:  # (x, y) values
+                out[name + "x"] = np.ascontiguousarray(a[..., 0])
+                out[name + "y"] = np.ascontiguousarray(a[..., 1])
+            else:
+                out[name] = np.ascontiguousarray(a)
+        return self.ks[:t].copy(), out
 
 
 class Streams:
@@ -102,12 +103,13 @@ class Streams:
         self.pairs = metrics.pairs(N)
         self.nn = N * N
         P = len(self.pairs)
-        self.d = np.array([s.control.d for s in scs])[:, None]
-        self.tol = np.array([s.convergence_tol for s in scs])
-        self.M1bar = np.array([s.control.M1bar for s in scs])[:, None]
-        self.D = plan.law.D[:, :, 0]
-        self.band = plan.law.band[:, :, 0]
-        self.D_minus_band = plan.law.D_minus_band[:, :, 0]
+        self.parts = metrics.error_parts(scs[0])
+        self.d = np.array([s.control.d for s in scs])[:, None, None]
+        self.tol = np.array([s.convergence_tol for s in scs])[:, None]
+        self.M1bar = np.array([s.control.M1bar for s in scs])[:, None, None]
+        self.D = plan.law.D  # (B, 1, 1)
+        self.band = plan.law.band
+        self.D_minus_band = plan.law.D_minus_band
         self.smooth = (self.band > 0.0).reshape(-1)
         self.best = np.full(B, np.inf)
         self.best_k = np.zeros(B, dtype=np.int64)
@@ -120,22 +122,21 @@ class Streams:
         self.vmax = np.zeros(B)
         self.fast = _First(B)
         self.jumps = np.zeros(B, dtype=np.int64)
-        self.prev_inside = None  # the last state's d_ij <= D (B, P)
+        self.prev_inside = None  # the last state's d_ij <= D (B, 1, P)
         self.prev_ws = None  # and its smooth delta_ij, for the smooth switch's runs
         self.absu = np.zeros((B, 2))
         self.normu = np.zeros(B)
         self.switches = np.zeros(B, dtype=np.int64)
         self.prev_on = np.zeros(0, dtype=np.int64)  # the flat indices on at the last step
-        self.prev_u = None
+        self.prev_u = None  # the last step's (ux, uy), (B, 1, N) each
         self.tv = np.zeros(B)
         self.amax_steps = np.zeros(B, dtype=np.int64)
         self.amax_agent_steps = np.zeros(B, dtype=np.int64)
         self._audit_tables(plan)
         self.z_final = None
-        self.states = _Buffer({"z": ((B, N, 2), float), "v": ((B, N, 2), float),
-                               "dpair": ((B, P), float)})
-        self.steps = _Buffer({"u": ((B, N, 2), float), "rho": ((B, N), np.int64),
-                              "amax": ((B, N), bool)})
+        xy = ((N, 2), float)
+        self.states = _Buffer(B, {"z": xy, "v": xy, "dpair": ((P,), float)})
+        self.steps = _Buffer(B, {"u": xy, "rho": ((N,), np.int64), "amax": ((N,), bool)})
 
     def _audit_tables(self, plan: Plan) -> None:
         """For the RVF runs: at which rho epsilon is not above Theorem 3's bound."""
@@ -156,7 +157,8 @@ class Streams:
         self.amax_rvf = _First(B)
 
     def state(self, k: int, z: np.ndarray, v: np.ndarray, dpair: np.ndarray) -> None:
-        if self.states.put(k, z=z, v=v, dpair=dpair) or k == self.plan.steps:
+        full = self.states.put(k, z=z, v=v, dpair=dpair)
+        if full or k == self.plan.steps:
             self._states(*self.states.take())
         if k == self.plan.steps:
             self.z_final = z.copy()
@@ -173,81 +175,91 @@ class Streams:
             self._steps(*self.steps.take())
 
     def _states(self, ks: np.ndarray, a: dict[str, np.ndarray]) -> None:
-        z, v, dpair = a["z"], a["v"], a["dpair"]
-        if dpair.shape[2]:
-            self._closest(ks, dpair)
-            self._jumps(dpair)
-        e = metrics.position_errors_of(z, self.plan.scenarios[0])
-        err = _max_last(np.maximum(np.abs(e[..., 0]), np.abs(e[..., 1])))  # (T, B)
+        B, T = a["zx"].shape[:2]
+        if a["dpair"].shape[2]:
+            self._closest(ks, a["dpair"])
+            self._jumps(a["dpair"])
+        at, c, n_in = self.parts
+        ex = metrics.error_component(a["zx"], at, c[..., 0], n_in)
+        ey = metrics.error_component(a["zy"], at, c[..., 1], n_in)
+        err = _max_last(np.maximum(np.abs(ex), np.abs(ey)))  # (B, T)
         above = err >= self.tol
-        last = len(ks) - 1 - above[::-1].argmax(axis=0)
-        self.last_above = np.where(above.any(axis=0), ks[last], self.last_above)
-        self.err = err[-1]
-        self.speed = np.maximum(self.speed, metrics.norms(v).max(axis=0).max(axis=1))
-        av = np.abs(v)
-        self.vmax = np.maximum(self.vmax, av.max(axis=0).max(axis=(1, 2)))
-        self.fast.update(ks, (av[..., 0] > self.M1bar) | (av[..., 1] > self.M1bar))
+        last = T - 1 - above[:, ::-1].argmax(axis=1)
+        self.last_above = np.where(above.any(axis=1), ks[last], self.last_above)
+        self.err = err[:, -1]
+        vx, vy = a["vx"], a["vy"]
+        self.speed = np.maximum(self.speed, np.sqrt(vx * vx + vy * vy).reshape(B, -1).max(1))
+        ax, ay = np.abs(vx), np.abs(vy)
+        self.vmax = np.maximum(self.vmax, np.maximum(ax, ay).reshape(B, -1).max(axis=1))
+        self.fast.update(ks, (ax > self.M1bar) | (ay > self.M1bar))
 
     def _closest(self, ks: np.ndarray, dpair: np.ndarray) -> None:
         """The first closest approach (row-major over (step, pair), as np.argmin of the
         reference), each pair's minimum and the first step it came within d."""
-        m = dpair.min(axis=2)  # (T, B)
-        t = m.argmin(axis=0)
-        best = m.min(axis=0)
+        B, T, P = dpair.shape
+        flat = dpair.reshape(B, T * P)
+        at = flat.argmin(axis=1)
+        best = flat[np.arange(B), at]
         better = best < self.best
-        if better.any():
-            runs = np.flatnonzero(better)
-            self.best[runs] = best[runs]
-            self.best_k[runs] = ks[t[runs]]
-            self.best_q[runs] = dpair[t[runs], runs].argmin(axis=1)
-        self.pair_min = np.minimum(self.pair_min, dpair.min(axis=0))
+        self.best = np.where(better, best, self.best)
+        self.best_k = np.where(better, ks[at // P], self.best_k)
+        self.best_q = np.where(better, at % P, self.best_q)
+        self.pair_min = np.minimum(self.pair_min, dpair.min(axis=1))
         inside = dpair <= self.d
-        first = inside.argmax(axis=0)
-        new = inside.any(axis=0) & (self.pair_first < 0)
+        first = inside.argmax(axis=1)
+        new = inside.any(axis=1) & (self.pair_first < 0)
         self.pair_first = np.where(new, ks[first], self.pair_first)
 
     def _jumps(self, dist: np.ndarray) -> None:
         """``metrics.jumps(metrics.delta_series(...))``: changes of the step switch's 0/1 and,
         for the smooth switch's runs, of ``agent.avoidance.smooth_delta`` by 1/2 or more."""
+        B = dist.shape[0]
         inside = dist <= self.D
         if self.prev_inside is not None:
-            inside = np.concatenate((self.prev_inside[None], inside))
-        self.prev_inside = inside[-1].copy()
-        flips = (inside[1:] != inside[:-1]).sum(axis=0).sum(axis=1)
+            inside = np.concatenate((self.prev_inside, inside), axis=1)
+        self.prev_inside = inside[:, -1:].copy()
+        flips = (inside[:, 1:] != inside[:, :-1]).reshape(B, -1).sum(axis=1)
         if self.smooth.any():
             runs = np.flatnonzero(self.smooth)
-            d, D = dist[:, runs], self.D[runs]
+            d, D = dist[runs], self.D[runs]
             s = (D - d) / self.band[runs]
             ws = np.where(d >= D, 0.0, np.where(d <= self.D_minus_band[runs], 1.0,
                                                 s * s * (3.0 - 2.0 * s)))
             if self.prev_ws is not None:
-                ws = np.concatenate((self.prev_ws[None], ws))
-            self.prev_ws = ws[-1].copy()
-            flips[runs] = (np.abs(np.diff(ws, axis=0)) >= 0.5).sum(axis=0).sum(axis=1)
+                ws = np.concatenate((self.prev_ws, ws), axis=1)
+            self.prev_ws = ws[:, -1:].copy()
+            flips[runs] = (np.abs(np.diff(ws, axis=1)) >= 0.5).reshape(len(runs), -1).sum(1)
         self.jumps += flips
 
     def _steps(self, ks: np.ndarray, a: dict[str, np.ndarray]) -> None:
-        u, rho, amax = a["u"], a["rho"], a["amax"]
-        T, B, N = amax.shape
-        self.absu = np.maximum(self.absu, np.abs(u).max(axis=0).max(axis=1))
-        self.normu = np.maximum(self.normu, metrics.norms(u).max(axis=0).max(axis=1))
+        ux, uy, rho, amax = a["ux"], a["uy"], a["rho"], a["amax"]
+        B = ux.shape[0]
+        self.absu = np.maximum(self.absu, np.stack(
+            (np.abs(ux).reshape(B, -1).max(axis=1), np.abs(uy).reshape(B, -1).max(axis=1)), 1))
+        self.normu = np.maximum(self.normu, np.sqrt(ux * ux + uy * uy).reshape(B, -1).max(1))
         # metrics.total_variation's order: step by step, agent by agent, one after the other
-        uu = u if self.prev_u is None else np.concatenate((self.prev_u, u))
-        d = metrics.norms(np.diff(uu, axis=0)).transpose(1, 0, 2).reshape(B, -1)
+        if self.prev_u is not None:
+            ux = np.concatenate((self.prev_u[0], ux), axis=1)
+            uy = np.concatenate((self.prev_u[1], uy), axis=1)
+        self.prev_u = (ux[:, -1:].copy(), uy[:, -1:].copy())
+        dx, dy = np.diff(ux, axis=1), np.diff(uy, axis=1)
+        d = np.sqrt(dx * dx + dy * dy).reshape(B, -1)
         self.tv = np.cumsum(np.concatenate((self.tv[:, None], d), axis=1), axis=1)[:, -1]
-        self.prev_u = u[-1:].copy()
-        self.amax_steps += _any_last(amax).sum(axis=0)
-        self.amax_agent_steps += amax.sum(axis=0).sum(axis=1)
+        some = amax[..., 0].copy()
+        for c in range(1, amax.shape[2]):
+            some |= amax[..., c]
+        self.amax_steps += some.sum(axis=1)
+        self.amax_agent_steps += amax.reshape(B, -1).sum(axis=1)
         if self.any_rvf:
             self._rho(ks, rho, amax)
 
     def _rho(self, ks: np.ndarray, rho: np.ndarray, amax: np.ndarray) -> None:
-        """What the audit's RVF checks read: rho (T, B, N), the agents whose delta_ij was on
+        """What the audit's RVF checks read: rho (B, T, N), the agents whose delta_ij was on
         in each agent's view."""
-        T, B, N = amax.shape
-        flat = rho.transpose(1, 0, 2).reshape(B, T * N)
+        B = rho.shape[0]
+        flat = rho.reshape(B, -1)
         below = np.take_along_axis(self.bad_rho, flat, axis=1)
-        new, at = self.below3.update(ks, below.reshape(B, T, N).transpose(1, 0, 2))
+        new, at = self.below3.update(ks, below.reshape(rho.shape))
         self.below3_rho[new] = flat[new, at[new]]
         b, q = np.nonzero(below)
         self.rho_met[b, flat[b, q]] = True

@@ -40,11 +40,10 @@ def pairwise_distances(z: np.ndarray) -> np.ndarray:
     return norms(z[..., i, :] - z[..., j, :])
 
 
-def position_errors_of(z: np.ndarray, scenario: Scenario) -> np.ndarray:
-    """ztilde_i = n_i z_i - sum_{j in N_i} (z_j + c_ji) (eq. 6) for z of shape (..., n, 2),
-    summed in the order of the agent's own formula (agent.formation.position_error). The
-    lists of neighbours are padded to one length with a zero agent and c = 0, which adds
-    0.0 + 0.0 to a sum that began at +0.0: the same bits."""
+def error_parts(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The formation graph as eq. (6) reads it: per agent i, the indices of its neighbours
+    j (sorted by id, as the agent sums them) padded with n (a zero agent), the c_ji
+    (0 for padding), shape (n, W, 2), and n_i."""
     index = {a: k for k, a in enumerate(scenario.ids)}
     nbrs = [scenario.neighbours_of(a) for a in scenario.ids]
     n, width = len(nbrs), max((len(x) for x in nbrs), default=0)
@@ -53,11 +52,26 @@ def position_errors_of(z: np.ndarray, scenario: Scenario) -> np.ndarray:
     for i, row in enumerate(nbrs):
         for d, (j, cj) in enumerate(row):
             at[i, d], c[i, d] = index[j], cj
-    padded = np.concatenate((z, np.zeros(z.shape[:-2] + (1, 2))), axis=-2)
-    s = np.zeros(z.shape)
-    for d in range(width):
-        s = s + (np.take(padded, at[:, d], axis=-2) + c[:, d])
-    return np.array([float(len(x)) for x in nbrs])[:, None] * z - s
+    return at, c, np.array([float(len(x)) for x in nbrs])
+
+
+def error_component(zc: np.ndarray, at: np.ndarray, cc: np.ndarray, n_in: np.ndarray
+                    ) -> np.ndarray:
+    """One coordinate of ztilde_i = n_i z_i - sum_{j in N_i} (z_j + c_ji) (eq. 6) for zc of
+    shape (..., n), summed in the agent's order (agent.formation.position_error); the
+    padding adds 0.0 + 0.0 to a sum that began at +0.0: the same bits."""
+    padded = np.concatenate((zc, np.zeros(zc.shape[:-1] + (1,))), axis=-1)
+    s = np.zeros(zc.shape)
+    for d in range(at.shape[1]):
+        s = s + (np.take(padded, at[:, d], axis=-1) + np.ascontiguousarray(cc[:, d]))
+    return n_in * zc - s
+
+
+def position_errors_of(z: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """ztilde (eq. 6) for z of shape (..., n, 2), coordinate by coordinate."""
+    at, c, n_in = error_parts(scenario)
+    return np.stack([error_component(z[..., x], at, c[..., x], n_in) for x in (0, 1)],
+                    axis=-1)
 
 
 def position_errors(traj: Trajectory, scenario: Scenario) -> np.ndarray:
