@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from world import metrics, scenario, simulator
-from world.batch import BatchError, batchable, simulate_batch, summarize_batch
+from world.batch import (
+    BatchError,
+    batchable,
+    simulate_and_summarize,
+    simulate_batch,
+    summarize_batch,
+)
 from world.fates import MessageFates
 from world.step import StateNotFinite
 from world.trajectory import Trajectory
@@ -32,21 +38,30 @@ def assert_same(got: Trajectory, want: Trajectory, what: str) -> None:
     assert got.stats == want.stats, what
 
 
-def check(scenarios, names):
-    trajs = simulate_batch(scenarios)
-    sums = summarize_batch(scenarios)
+def check(scenarios, names, batch=None):
+    """Every run of one batch against its reference run; the summaries."""
+    trajs, sums = batch or simulate_and_summarize(scenarios)
     assert len(trajs) == len(sums) == len(scenarios)
     for sc, traj, summary, name in zip(scenarios, trajs, sums, names, strict=True):
         want_traj, want_summary = reference(sc)
         assert_same(traj, want_traj, name)
         assert summary == want_summary, name
+    # the runs differ, so the batch kept them apart
+    assert len({t.z[-1].tobytes() for t in trajs}) == len(trajs)
     return sums
 
 
-def test_the_two_agent_paper_scenario_and_its_variants_in_one_batch():
+def test_both_paper_scenarios_rvf_and_rpa():
+    two = check([scenario.load(TWO, method=m) for m in ("rvf", "rpa")],
+                ["two agents rvf (Section 4.1)", "two agents rpa"])
+    assert two[0]["converged"] and not two[1]["converged"]  # the paper's 4.1 outcome
+    ten = check([scenario.load(TEN, method=m) for m in ("rvf", "rpa")],
+                ["ten agents rvf (Section 4.2)", "ten agents rpa"])
+    assert all(s["converged"] and s["min_distance"] > 0.5 for s in ten)
+
+
+def test_the_smooth_switch_rpa_and_both_sensing_modes_in_one_batch():
     cases = {
-        "rvf (Section 4.1)": ([], "rvf"),
-        "rpa": ([], "rpa"),
         "smooth switch": (['controller.switch="smooth"'], "rvf"),
         "smooth saturation": (['controller.saturation="smooth"'], "rvf"),
         "beacons mode with delays": (['sensing.mode="beacons"', "latency.peer.delay=0.05",
@@ -58,17 +73,10 @@ def test_the_two_agent_paper_scenario_and_its_variants_in_one_batch():
         "rpa with actuation delay": (["latency.actuate.delay=0.03", "latency.actuate.jitter=0.02",
                                       "latency.actuate.loss=0.1"], "rpa"),
     }
-    scs = [scenario.load(TWO, ov, method=m) for ov, m in cases.values()]
+    scs = [scenario.load(TWO, ["scenario.duration=15", *ov], method=m)
+           for ov, m in cases.values()]
     sums = check(scs, list(cases))
-    # the runs differ, so the batch kept them apart
-    assert len({s["min_distance"] for s in sums}) == len(sums)
-    assert sums[0]["converged"] and not sums[1]["converged"]  # the paper's 4.1 outcome
-
-
-def test_the_ten_agent_paper_scenario_rvf_and_rpa():
-    scs = [scenario.load(TEN, method="rvf"), scenario.load(TEN, method="rpa")]
-    sums = check(scs, ["ten agents rvf (Section 4.2)", "ten agents rpa"])
-    assert all(s["converged"] and s["min_distance"] > 0.5 for s in sums)
+    assert sums[0]["rvf_jumps"] == 0 < sums[2]["rvf_jumps"]  # the smooth switch never jumps
 
 
 def random_scene(seed: int) -> scenario.Scenario:
@@ -100,21 +108,23 @@ def random_scene(seed: int) -> scenario.Scenario:
 
 @pytest.fixture(scope="module")
 def scenes():
-    return [random_scene(s) for s in range(20)]
+    scs = [random_scene(s) for s in range(20)]
+    return scs, simulate_and_summarize(scs)
 
 
 def test_twenty_random_scenes_with_latency_on_every_channel_in_one_batch(scenes):
-    sums = check(scenes, [f"random scene {s}" for s in range(20)])
+    scs, batch = scenes
+    sums = check(scs, [f"random scene {s}" for s in range(20)], batch)
     assert {s["method"] for s in sums} == {"rvf", "rpa"}
     assert all(all(s["messages_lost"].values()) for s in sums)  # every channel lost some
     assert sum(bool(s["collisions"]) for s in sums) > 0  # the scenes are not all trivial
 
 
 def test_batches_split_by_max_batch_give_the_same_summaries_and_report_progress(scenes):
+    scs, (_, sums) = scenes
     seen = []
-    split = summarize_batch(scenes[:7], max_batch=3, progress=seen.append)
-    assert seen == [3, 6, 7]
-    assert split == summarize_batch(scenes[:7])
+    assert summarize_batch(scs[:5], max_batch=2, progress=seen.append) == sums[:5]
+    assert seen == [2, 4, 5]
 
 
 def test_batchable_names_why_scenarios_cannot_share_a_batch():
@@ -128,17 +138,20 @@ def test_batchable_names_why_scenarios_cannot_share_a_batch():
     assert "steps" in batchable([two, scenario.load(TWO, ["scenario.duration=10"])])
     other = scenario.from_dict({**two.resolved, "edges": two.resolved["edges"][:1]})
     assert "graph" in batchable([two, other])
-    replayed = scenario.replace(two, latency=MessageFates(fates={}))
+    replayed = scenario.replace(two, latency=MessageFates(dt=two.dt, steps=two.steps))
     assert "latency" in batchable([two, replayed])
 
 
 def test_a_run_that_flies_apart_ends_as_its_reference_run_does():
     ok = scenario.load(TWO, ["scenario.duration=1"])
+    # 1e-101 m apart: the RPA's 1 / d^3 overflows, and with no a_max bound so does the state
     wild = scenario.load(TWO, ["scenario.duration=1", "controller.a_max_enabled=false",
-                               "controller.epsilon=1e305", "agents.1.position=[0.3, 0.0]",
-                               "agents.2.position=[-0.3, 0.0]"])
+                               "agents.1.position=[1e-101, 0.0]",
+                               "agents.2.position=[-1e-101, 0.0]"], method="rpa")
     with pytest.raises(StateNotFinite) as want:
         simulator.simulate(wild)
-    with pytest.raises(StateNotFinite) as got:
-        summarize_batch([ok, wild])
-    assert str(got.value) == str(want.value)
+    for run in (simulate_batch, summarize_batch):
+        with pytest.raises(StateNotFinite) as got:
+            run([ok, wild])
+        assert str(got.value) == str(want.value)
+    assert simulate_batch([ok])[0].same_as(simulator.simulate(ok))

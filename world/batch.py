@@ -109,6 +109,39 @@ def simulate_batch(scenarios: Sequence[Scenario]) -> list[Trajectory]:
     engine = Engine(plan)
     lost = engine.run(rec)
     _reference_for_broken(scenarios, engine.finite)
+    return _trajectories(plan, rec, lost)
+
+
+class _Both:
+    """Records the trajectories and streams the summaries of one engine run."""
+
+    def __init__(self, *observers) -> None:
+        self.observers = observers
+
+    def state(self, *a) -> None:
+        for o in self.observers:
+            o.state(*a)
+
+    def step(self, *a) -> None:
+        for o in self.observers:
+            o.step(*a)
+
+
+def simulate_and_summarize(scenarios: Sequence[Scenario]
+                           ) -> tuple[list[Trajectory], list[dict]]:
+    """``simulate_batch`` and ``summarize_batch`` of one batch from one run of the engine."""
+    _check(scenarios)
+    if not scenarios:
+        return [], []
+    plan = make_plan(scenarios)
+    rec, streams = _Recorder(plan.b, plan.n, plan.steps), Streams(plan)
+    engine = Engine(plan)
+    lost = engine.run(_Both(rec, streams))
+    _reference_for_broken(scenarios, engine.finite)
+    return _trajectories(plan, rec, lost), streams.summaries(lost)
+
+
+def _trajectories(plan, rec: _Recorder, lost: dict[str, np.ndarray]) -> list[Trajectory]:
     return [Trajectory(ids=plan.ids, dt=plan.dt, z=rec.z[b], v=rec.v[b], u=rec.u[b],
                        gamma=rec.gamma[b], beta=rec.beta[b], active=rec.active[b],
                        amax=rec.amax[b],
