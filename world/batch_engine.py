@@ -88,8 +88,8 @@ class Engine:
         # peer views: what each receiver heard on each link (the sender's own view, z and
         # v), and a row of zeros (link L) that the padding of the neighbour lists reads
         L = len(plan.links)
-        self.heard = np.zeros((B, L + 1, 4))
-        self.heard[:, :L] = np.concatenate((self.z, self.v), axis=-1)[:, plan.src]
+        self.heard_z, self.heard_v = np.zeros((B, L + 1, 2)), np.zeros((B, L + 1, 2))
+        self.heard_z[:, :L], self.heard_v[:, :L] = self.z[:, plan.src], self.v[:, plan.src]
         self.peer = _Link(plan.peer, (B, L), np.arange(B)[:, None] * N + plan.src[None, :],
                           N, 4)
         # the world's held commands (actuate channel)
@@ -152,22 +152,23 @@ class Engine:
         self.seen[b, i], self.seen_z[b, i] = hs[slot, b, i], hp[slot, b, i]
 
     def _beacons(self, k: int) -> None:
-        own = np.concatenate((self.own_z, self.own_v), axis=-1)
         L = len(self.p.links)
         if self.peer.pending is None:
-            self.heard[:, :L] = np.take(own, self.p.src, axis=1)
+            self.heard_z[:, :L] = np.take(self.own_z, self.p.src, axis=1)
+            self.heard_v[:, :L] = np.take(self.own_v, self.p.src, axis=1)
             return
-        newer, zv = self.peer.deliver(k, own)
-        self.heard[:, :L] = np.where(newer, zv, self.heard[:, :L])
+        newer, zv = self.peer.deliver(k, np.concatenate((self.own_z, self.own_v), axis=-1))
+        self.heard_z[:, :L] = np.where(newer, zv[..., :2], self.heard_z[:, :L])
+        self.heard_v[:, :L] = np.where(newer, zv[..., 2:], self.heard_v[:, :L])
 
     def _commands(self):
         p, g = self.p, self.p.graph
-        gam = law.gamma(self.own_z, self.own_v, self.heard, g, p.law)
+        gam = law.gamma(self.own_z, self.own_v, self.heard_z, self.heard_v, g, p.law)
         if self.any_beacons:
             seen_z = self.seen_z if self.seen_z is not None else \
                 np.broadcast_to(self.z[:, None], (p.b, p.n, p.n, 2))
             others = law.dense(np.where(p.sensor[:, None, None, None], seen_z,
-                                        np.take(self.heard[..., :2], p.others, axis=1)))
+                                        np.take(self.heard_z, p.others, axis=1)))
             present = np.where(p.sensor[:, None, None], self.seen, self.not_self)
         else:  # sensor mode: only the few agents sensed are looked at
             present = self.seen

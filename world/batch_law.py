@@ -36,7 +36,8 @@ def seq_sum(terms: np.ndarray, axis: int) -> np.ndarray:
 def saturate(x: np.ndarray, m: np.ndarray, lin: np.ndarray, smooth: np.ndarray) -> np.ndarray:
     """``agent.saturation.saturate`` of (B, ...) values; per run the bound m, the smooth
     saturation's linear part lin and whether it is smooth (else the hard clip)."""
-    out = np.where(x > m, m, np.where(x < -m, -m, x))
+    # agent.saturation.hard: m above m, -m below -m, else x (NaN stays NaN) = clip to [-m, m]
+    out = np.minimum(np.maximum(x, -m), m)
     if not smooth.any():
         return out
     mm, ll = np.broadcast_to(m, x.shape), np.broadcast_to(lin, x.shape)
@@ -54,16 +55,16 @@ def saturate(x: np.ndarray, m: np.ndarray, lin: np.ndarray, smooth: np.ndarray) 
     return out
 
 
-def gamma(z: np.ndarray, v: np.ndarray, heard: np.ndarray, g: Graph, law: Law) -> np.ndarray:
-    """gamma_i of eq. (10) for (B, N, 2) own states, from the (B, L + 1, 4) states (z, v)
-    heard on the peer links (row L: zeros); the neighbours are summed in the agent's order,
-    padding adding 0.0 + 0.0."""
+def gamma(z: np.ndarray, v: np.ndarray, heard_z: np.ndarray, heard_v: np.ndarray, g: Graph,
+          law: Law) -> np.ndarray:
+    """gamma_i of eq. (10) for (B, N, 2) own states, from the (B, L + 1, 2) states heard on
+    the peer links (row L: zeros); the neighbours are summed in the agent's order, padding
+    adding 0.0 + 0.0."""
     sx = np.zeros_like(z)
     sv = np.zeros_like(z)
     for d in range(g.nb.shape[1]):
-        nb = np.take(heard, g.nb[:, d], axis=1)  # (B, N, 4)
-        sx = sx + (nb[..., :2] + g.c[:, d])
-        sv = sv + nb[..., 2:]
+        sx = sx + (np.take(heard_z, g.nb[:, d], axis=1) + g.cd[d])
+        sv = sv + np.take(heard_v, g.nb[:, d], axis=1)
     e = g.n_in * z - sx
     inner = saturate(law.eta * e + v, law.M1, law.lin1, law.smooth_sat)
     return -saturate(g.n_in * v - sv + inner, law.M2, law.lin2, law.smooth_sat)
@@ -181,9 +182,9 @@ def pair_distances(z: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     them; (z_i - z_j)^2 is (z_j - z_i)^2 bit for bit, so d_ij is d_ji, the controller's and
     the sensor's (``agent.sensing.within``) too."""
     d = np.take(z, i, axis=1) - np.take(z, j, axis=1)
-    x, y = d[..., 0], d[..., 1]
     with np.errstate(over="ignore", invalid="ignore"):
-        return np.sqrt(x * x + y * y)
+        d *= d
+        return np.sqrt(d[..., 0] + d[..., 1])
 
 
 def sensed(dpair: np.ndarray, rng: np.ndarray, square: np.ndarray) -> np.ndarray:

@@ -75,6 +75,10 @@ class Graph:
     nb: np.ndarray  # (N, Dm) int: the peer link (j -> i) of each neighbour (L: padding)
     c: np.ndarray  # (N, Dm, 2): c_ji (0 for padding)
 
+    def __post_init__(self) -> None:
+        # c[:, d] for each d, contiguous: numpy's broadcasting is slow on strided views
+        self.cd = [np.ascontiguousarray(self.c[:, d]) for d in range(self.c.shape[1])]
+
 
 @dataclass
 class Plan:
