@@ -34,37 +34,41 @@ class Observer(Protocol):
 
 class _Link:
     """A channel's deliveries into views of ``shape`` (B, L): the stamp of what each view
-    holds, and a ring of the last ``window`` steps' messages, read back when delivered.
-    ``source[b, l]`` is the row of a ring step's (B * S, C) values that link l of run b
-    carries (S values per run: the senders'; C columns)."""
+    holds, and rings of the last ``window`` steps' messages, read back when delivered.
+    ``source[b, l]`` is the row of a ring step's (B * S, 2) values that link l of run b
+    carries (S values per run: the senders')."""
 
     def __init__(self, ch: Channel, shape: tuple[int, int], source: np.ndarray,
-                 width: int, columns: int) -> None:
+                 width: int, values: int) -> None:
         self.ch = ch
         self.stamp = np.full(shape, PRIOR, dtype=np.int64)
         self.pending = None if ch.zero else Pending(ch.window, shape)
         self.lost = np.zeros(shape[0], dtype=np.int64)
         self.source = source
         self.rows = shape[0] * width  # rows of one ring step
-        self.ring = None if ch.zero else np.zeros((ch.window * self.rows, columns))
+        self.rings = [] if ch.zero else [np.zeros((ch.window * self.rows, 2))
+                                         for _ in range(values)]
 
-    def deliver(self, k: int, sent: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """Send step k's messages (``sent``: (B, S, C)); (B, L, 1) the views that get a newer
-        message at k and (B, L, C) what it carries, or None when every message is delivered
-        as it is sent (then each view simply takes what is sent)."""
-        if self.pending is None:
-            return None
+    def deliver(self, k: int, *sent: np.ndarray) -> None:
+        """Send step k's messages (``sent``: (B, S, 2) arrays) and copy into ``views`` ((B,
+        L, 2) arrays, one per value sent) what reaches each at k, if newer than it holds."""
         due, lost = self.ch.due(k)
         if lost is not None:
             self.lost += lost
         s = k % self.ch.window
-        self.ring[s * self.rows:(s + 1) * self.rows] = sent.reshape(self.rows, -1)
+        for ring, x in zip(self.rings, sent, strict=True):
+            ring[s * self.rows:(s + 1) * self.rows] = x.reshape(self.rows, 2)
         self.pending.put(k, due)
         got = self.pending.take(k)
-        newer = got > self.stamp
+        self.newer = (got > self.stamp)[..., None]
         self.stamp = np.maximum(self.stamp, got)
-        at = (got % self.ch.window) * self.rows + self.source
-        return newer[..., None], np.take(self.ring, at, axis=0)
+        self.at = (got % self.ch.window) * self.rows + self.source
+
+    def update(self, *views: np.ndarray) -> None:
+        """Copy into ``views`` ((B, L, 2), one per value sent) what reached them at this
+        step, where it is newer than what they hold (newest by stamp)."""
+        for ring, view in zip(self.rings, views, strict=True):
+            np.copyto(view, np.take(ring, self.at, axis=0), where=self.newer)
 
 
 class Engine:
@@ -81,20 +85,18 @@ class Engine:
         self.own_z, self.own_v = self.z.copy(), self.v.copy()
         self.seen = law.sensed(self.dpair, plan.range, self.square) & plan.sensor[:, None, None]
         self.seen_z = np.broadcast_to(self.z[:, None, :, :], (B, N, N, 2)).copy()
-        self.sense = _Link(plan.sense, (B, N), own, N, 4)
+        self.sense = _Link(plan.sense, (B, N), own, N, 2)
         w = plan.sense.window
         self.ring_seen = None if plan.sense.zero else (np.zeros((w, B, N, N), bool),
                                                        np.zeros((w, B, N, N, 2)))
-        # peer views: what each receiver heard on each link (the sender's own view, z and
-        # v), and a row of zeros (link L) that the padding of the neighbour lists reads
+        # peer views: what each receiver heard on each link (the sender's own view)
         L = len(plan.links)
-        self.heard_z, self.heard_v = np.zeros((B, L + 1, 2)), np.zeros((B, L + 1, 2))
-        self.heard_z[:, :L], self.heard_v[:, :L] = self.z[:, plan.src], self.v[:, plan.src]
+        self.heard_z, self.heard_v = self.z[:, plan.src].copy(), self.v[:, plan.src].copy()
         self.peer = _Link(plan.peer, (B, L), np.arange(B)[:, None] * N + plan.src[None, :],
-                          N, 4)
+                          N, 2)
         # the world's held commands (actuate channel)
         self.held = np.zeros((B, N, 2))
-        self.act = _Link(plan.actuate, (B, N), own, N, 2)
+        self.act = _Link(plan.actuate, (B, N), own, N, 1)
         self.not_self = ~np.eye(N, dtype=bool)[None]
         self.any_beacons = not plan.sensor.all()
         self.finite = np.ones(B, dtype=bool)  # the reference stops a run that is not
@@ -141,25 +143,22 @@ class Engine:
         if self.sense.pending is None:
             self.own_z, self.own_v, self.seen, self.seen_z = self.z, self.v, seen, pos
             return
-        newer, zv = self.sense.deliver(k, np.concatenate((self.z, self.v), axis=-1))
+        self.sense.deliver(k, self.z, self.v)
+        self.sense.update(self.own_z, self.own_v)
         hs, hp = self.ring_seen
         w = self.p.sense.window
         hs[k % w], hp[k % w] = seen, pos
-        self.own_z = np.where(newer, zv[..., :2], self.own_z)
-        self.own_v = np.where(newer, zv[..., 2:], self.own_v)
-        b, i = np.nonzero(newer[..., 0])
+        b, i = np.nonzero(self.sense.newer[..., 0])
         slot = self.sense.stamp[b, i] % w
         self.seen[b, i], self.seen_z[b, i] = hs[slot, b, i], hp[slot, b, i]
 
     def _beacons(self, k: int) -> None:
-        L = len(self.p.links)
         if self.peer.pending is None:
-            self.heard_z[:, :L] = np.take(self.own_z, self.p.src, axis=1)
-            self.heard_v[:, :L] = np.take(self.own_v, self.p.src, axis=1)
+            self.heard_z = np.take(self.own_z, self.p.src, axis=1)
+            self.heard_v = np.take(self.own_v, self.p.src, axis=1)
             return
-        newer, zv = self.peer.deliver(k, np.concatenate((self.own_z, self.own_v), axis=-1))
-        self.heard_z[:, :L] = np.where(newer, zv[..., :2], self.heard_z[:, :L])
-        self.heard_v[:, :L] = np.where(newer, zv[..., 2:], self.heard_v[:, :L])
+        self.peer.deliver(k, self.own_z, self.own_v)
+        self.peer.update(self.heard_z, self.heard_v)
 
     def _commands(self):
         p, g = self.p, self.p.graph
@@ -178,9 +177,9 @@ class Engine:
         return u, gam, beta, on, amax
 
     def _world(self, k: int, u: np.ndarray) -> None:
-        got = self.act.deliver(k, u)
-        if got is None:
+        if self.act.pending is None:
             self.held = u
             return
-        newer, held = got
-        self.held = np.where(newer, held, self.held)
+        self.act.deliver(k, u)
+        self.held = self.held.copy()  # the observers keep the last step's
+        self.act.update(self.held)

@@ -57,14 +57,16 @@ def saturate(x: np.ndarray, m: np.ndarray, lin: np.ndarray, smooth: np.ndarray) 
 
 def gamma(z: np.ndarray, v: np.ndarray, heard_z: np.ndarray, heard_v: np.ndarray, g: Graph,
           law: Law) -> np.ndarray:
-    """gamma_i of eq. (10) for (B, N, 2) own states, from the (B, L + 1, 2) states heard on
-    the peer links (row L: zeros); the neighbours are summed in the agent's order, padding
-    adding 0.0 + 0.0."""
+    """gamma_i of eq. (10) for (B, N, 2) own states, from the (B, L, 2) states heard on the
+    peer links; the neighbours are summed in the agent's order, padding adding 0.0 + 0.0."""
     sx = np.zeros_like(z)
     sv = np.zeros_like(z)
     for d in range(g.nb.shape[1]):
-        sx = sx + (np.take(heard_z, g.nb[:, d], axis=1) + g.cd[d])
-        sv = sv + np.take(heard_v, g.nb[:, d], axis=1)
+        nz, nv = np.take(heard_z, g.nb[:, d], axis=1), np.take(heard_v, g.nb[:, d], axis=1)
+        if g.pad[d] is not None:
+            nz, nv = np.where(g.pad[d], 0.0, nz), np.where(g.pad[d], 0.0, nv)
+        sx = sx + (nz + g.cd[d])
+        sv = sv + nv
     e = g.n_in * z - sx
     inner = saturate(law.eta * e + v, law.M1, law.lin1, law.smooth_sat)
     return -saturate(g.n_in * v - sv + inner, law.M2, law.lin2, law.smooth_sat)

@@ -72,13 +72,13 @@ class Graph:
     agent sums them), padded to the largest in-degree."""
 
     n_in: np.ndarray  # (N, 1) float: n_i
-    nb: np.ndarray  # (N, Dm) int: the peer link (j -> i) of each neighbour (L: padding)
+    nb: np.ndarray  # (N, Dm) int: the peer link (j -> i) of each neighbour (0: padding)
     c: np.ndarray  # (N, Dm, 2): c_ji (0 for padding)
+    pad: list  # per d: (N, 1) bool, the padding (read as zeros), or None: there is none
 
     def __post_init__(self) -> None:
-        # c[:, d] for each d, contiguous: numpy's broadcasting is slow on strided views
+        # c[:, d] contiguous: numpy's broadcasting is slow on strided views
         self.cd = [np.ascontiguousarray(self.c[:, d]) for d in range(self.c.shape[1])]
-
 
 @dataclass
 class Plan:
@@ -114,13 +114,15 @@ def _graph(sc: Scenario, index: dict[tuple[int, int], int]) -> Graph:
     ids = sc.ids
     nbrs = [sc.neighbours_of(a) for a in ids]
     dm = max((len(x) for x in nbrs), default=0)
-    # padding reads link L, a row of zeros in the engine's views: it adds 0.0 + 0.0
-    nb = np.full((len(ids), dm), len(index), dtype=np.int64)
+    # the padding is read as zeros, with c = 0: it adds 0.0 + 0.0
+    nb = np.zeros((len(ids), dm), dtype=np.int64)
+    pad = np.ones((len(ids), dm, 1), dtype=bool)
     c = np.zeros((len(ids), dm, 2))
     for i, row in enumerate(nbrs):
         for d, (j, cj) in enumerate(row):
-            nb[i, d], c[i, d] = index[(j, ids[i])], cj
-    return Graph(np.array([[float(len(x))] for x in nbrs]), nb, c)
+            nb[i, d], pad[i, d], c[i, d] = index[(j, ids[i])], False, cj
+    return Graph(np.array([[float(len(x))] for x in nbrs]), nb, c,
+                 [pad[:, d] if pad[:, d].any() else None for d in range(dm)])
 
 
 def _peer_links(scs: Sequence[Scenario]) -> tuple[list[tuple[int, int]], np.ndarray]:
