@@ -90,7 +90,7 @@ def _sweep(args: argparse.Namespace, varies, methods, sc, client) -> int:
     print(f"sweep: {total} runs ({' x '.join(str(len(v.values)) for v in varies)} values x "
           f"{len(methods)} methods x {args.seeds} seeds) on {on}, on {where}, into "
           f"{args.out}", file=sys.stderr)
-    with bar(None, "sweep", "run") as b:
+    with bar(len(pl.points), "sweep", "run") as b:  # the runs left, known from the start
         def progress(done: int, todo: int, elapsed: float) -> None:
             b.total = todo
             b.update(done - b.n)
