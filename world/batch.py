@@ -9,6 +9,12 @@ values (epsilon, M1, M2, eta, a_max, ...), method (rvf, rpa, none), the switch, 
 saturation, the initial states, the sensing mode, range and noise. ``batchable`` says why
 scenarios cannot share a batch. docs/batch.md describes the engine and its exactness.
 
+Exactness: no function differs from the reference. Every operation is the reference's, in
+its order (where numpy's vectorised function and Python's scalar one disagreed, math.hypot
+and numpy.hypot, numpy's pairwise sums, both sides now use one formula; the smooth
+saturation's tanh is ``math.tanh`` element by element), so each run's trajectory is the
+reference's bit for bit and its summary equal key for key (tests/test_batch.py).
+
 How it is organised: batch_plan.py (the scenarios as arrays), batch_hash.py (the latency
 model for all messages of a step), batch_law.py (the control law and the sensor),
 batch_engine.py (the step loop, the views, the actuation hold), batch_metrics.py (the
