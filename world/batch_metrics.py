@@ -25,6 +25,24 @@ CHUNK = 64  # steps kept before the metrics are brought up to date: one op per c
 # step (at a few hundred runs, numpy's cost per call, not the arithmetic, is what counts)
 
 
+def _any_last(x: np.ndarray) -> np.ndarray:
+    """x.any(axis=-1) for a short last axis, one op per column (numpy's reductions along a
+    short last axis cost per row)."""
+    out = x[..., 0].copy()
+    for c in range(1, x.shape[-1]):
+        out |= x[..., c]
+    return out
+
+
+def _max_last(x: np.ndarray) -> np.ndarray:
+    """x.max(axis=-1) for a short last axis (see ``_any_last``); max does not depend on the
+    order."""
+    out = x[..., 0].copy()
+    for c in range(1, x.shape[-1]):
+        out = np.maximum(out, x[..., c])
+    return out
+
+
 class _First:
     """Per run, the first (step, agent) at which a condition held (row-major: the earliest
     step, then the lowest agent index, as np.argwhere), and at how many it held."""
@@ -34,36 +52,29 @@ class _First:
         self.i = np.zeros(b, dtype=np.int64)
         self.count = np.zeros(b, dtype=np.int64)
 
-    def update(self, ks: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Take a chunk's (B, T, N) mask of the steps ``ks``; returns the runs whose first
-        hit it holds and the flat (step, agent) index of each run's first hit in it."""
-        B, T, N = mask.shape
-        flat = mask.reshape(B, T * N)
-        at = flat.argmax(axis=1)
-        new = flat[np.arange(B), at] & (self.k < 0)
-        self.k[new] = ks[at[new] // N]
-        self.i[new] = at[new] % N
-        self.count += flat.sum(axis=1)
-        return new, at
+    def update(self, ks: np.ndarray, mask: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Take a chunk's (T, B, N) mask of the steps ``ks``; returns the runs whose first
+        hit it holds, and each run's first hit in it (t, i)."""
+        T, B, N = mask.shape
+        some = _any_last(mask)  # (T, B)
+        t = some.argmax(axis=0)
+        runs = np.arange(B)
+        i = mask[t, runs].argmax(axis=1)
+        new = some[t, runs] & (self.k < 0)
+        self.k[new] = ks[t[new]]
+        self.i[new] = i[new]
+        self.count += mask.sum(axis=0).sum(axis=1)
+        return new, t, i
 
     def hit(self, b: int) -> audit_mod.Hit | None:
         k = int(self.k[b])
         return None if k < 0 else audit_mod.Hit(k, int(self.i[b]), int(self.count[b]))
 
 
-def _max_last(x: np.ndarray) -> np.ndarray:
-    """x.max(axis=-1) for a short last axis, one op per column (numpy's reductions along a
-    short last axis cost per row); max does not depend on the order."""
-    out = x[..., 0].copy()
-    for c in range(1, x.shape[-1]):
-        out = np.maximum(out, x[..., c])
-    return out
-
-
 class _Buffer:
-    """The last steps' arrays, kept until a chunk is full: stored step-major (each step a
-    contiguous copy) and handed over run-major ((B, T, ...): a run's chunk is one block),
-    with the (x, y) arrays split into their coordinates."""
+    """The last steps' arrays, step-major ((T, B, ...), each step one contiguous copy), kept
+    until a chunk is full."""
 
     def __init__(self, b: int, shapes: dict[str, tuple[tuple[int, ...], type]]) -> None:
         self.arrays = {name: np.zeros((CHUNK, b, *shape), dtype=dt)
@@ -81,16 +92,9 @@ class _Buffer:
         return self.used == CHUNK
 
     def take(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The chunk's steps and arrays (views, valid until the next ``put``)."""
         t, self.used = self.used, 0
-        out = {}
-        for name, a in self.arrays.items():
-            a = np.moveaxis(a[:t], 0, 1)
-            if a.shape[-1] == 2 and a.ndim == 4:  # (x, y) values
-                out[name + "x"] = np.ascontiguousarray(a[..., 0])
-                out[name + "y"] = np.ascontiguousarray(a[..., 1])
-            else:
-                out[name] = np.ascontiguousarray(a)
-        return self.ks[:t].copy(), out
+        return self.ks[:t].copy(), {name: a[:t] for name, a in self.arrays.items()}
 
 
 class Streams:
@@ -104,12 +108,13 @@ class Streams:
         self.nn = N * N
         P = len(self.pairs)
         self.parts = metrics.error_parts(scs[0])
-        self.d = np.array([s.control.d for s in scs])[:, None, None]
-        self.tol = np.array([s.convergence_tol for s in scs])[:, None]
-        self.M1bar = np.array([s.control.M1bar for s in scs])[:, None, None]
-        self.D = plan.law.D  # (B, 1, 1)
-        self.band = plan.law.band
-        self.D_minus_band = plan.law.D_minus_band
+        # per-run values shaped to broadcast against a chunk's (T, B, ...) arrays
+        self.d = np.array([s.control.d for s in scs])[:, None]
+        self.tol = np.array([s.convergence_tol for s in scs])
+        self.M1bar = np.array([s.control.M1bar for s in scs])[:, None]
+        self.D = plan.law.D[:, :, 0]  # (B, 1)
+        self.band = plan.law.band[:, :, 0]
+        self.D_minus_band = plan.law.D_minus_band[:, :, 0]
         self.smooth = (self.band > 0.0).reshape(-1)
         self.best = np.full(B, np.inf)
         self.best_k = np.zeros(B, dtype=np.int64)
@@ -122,13 +127,13 @@ class Streams:
         self.vmax = np.zeros(B)
         self.fast = _First(B)
         self.jumps = np.zeros(B, dtype=np.int64)
-        self.prev_inside = None  # the last state's d_ij <= D (B, 1, P)
+        self.prev_inside = None  # the last state's d_ij <= D (1, B, P)
         self.prev_ws = None  # and its smooth delta_ij, for the smooth switch's runs
         self.absu = np.zeros((B, 2))
         self.normu = np.zeros(B)
         self.switches = np.zeros(B, dtype=np.int64)
         self.prev_on = np.zeros(0, dtype=np.int64)  # the flat indices on at the last step
-        self.prev_u = None  # the last step's (ux, uy), (B, 1, N) each
+        self.prev_u = None  # the last step's u, (1, B, N, 2)
         self.tv = np.zeros(B)
         self.amax_steps = np.zeros(B, dtype=np.int64)
         self.amax_agent_steps = np.zeros(B, dtype=np.int64)
@@ -175,94 +180,88 @@ class Streams:
             self._steps(*self.steps.take())
 
     def _states(self, ks: np.ndarray, a: dict[str, np.ndarray]) -> None:
-        B, T = a["zx"].shape[:2]
-        if a["dpair"].shape[2]:
-            self._closest(ks, a["dpair"])
-            self._jumps(a["dpair"])
+        z, v, dpair = a["z"], a["v"], a["dpair"]  # (T, B, N, 2), (T, B, N, 2), (T, B, P)
+        if dpair.shape[2]:
+            self._closest(ks, dpair)
+            self._jumps(dpair)
         at, c, n_in = self.parts
-        ex = metrics.error_component(a["zx"], at, c[..., 0], n_in)
-        ey = metrics.error_component(a["zy"], at, c[..., 1], n_in)
-        err = _max_last(np.maximum(np.abs(ex), np.abs(ey)))  # (B, T)
+        ex = metrics.error_component(z[..., 0], at, c[..., 0], n_in)
+        ey = metrics.error_component(z[..., 1], at, c[..., 1], n_in)
+        err = _max_last(np.maximum(np.abs(ex), np.abs(ey)))  # (T, B)
         above = err >= self.tol
-        last = T - 1 - above[:, ::-1].argmax(axis=1)
-        self.last_above = np.where(above.any(axis=1), ks[last], self.last_above)
-        self.err = err[:, -1]
-        vx, vy = a["vx"], a["vy"]
-        self.speed = np.maximum(self.speed, np.sqrt(vx * vx + vy * vy).reshape(B, -1).max(1))
+        last = len(ks) - 1 - above[::-1].argmax(axis=0)
+        self.last_above = np.where(above.any(axis=0), ks[last], self.last_above)
+        self.err = err[-1]
+        vx, vy = v[..., 0], v[..., 1]
+        self.speed = np.maximum(self.speed, np.sqrt(vx * vx + vy * vy).max(axis=0).max(axis=1))
         ax, ay = np.abs(vx), np.abs(vy)
-        self.vmax = np.maximum(self.vmax, np.maximum(ax, ay).reshape(B, -1).max(axis=1))
+        self.vmax = np.maximum(self.vmax, np.maximum(ax, ay).max(axis=0).max(axis=1))
         self.fast.update(ks, (ax > self.M1bar) | (ay > self.M1bar))
 
     def _closest(self, ks: np.ndarray, dpair: np.ndarray) -> None:
         """The first closest approach (row-major over (step, pair), as np.argmin of the
         reference), each pair's minimum and the first step it came within d."""
-        B, T, P = dpair.shape
-        flat = dpair.reshape(B, T * P)
-        at = flat.argmin(axis=1)
-        best = flat[np.arange(B), at]
-        better = best < self.best
-        self.best = np.where(better, best, self.best)
-        self.best_k = np.where(better, ks[at // P], self.best_k)
-        self.best_q = np.where(better, at % P, self.best_q)
-        self.pair_min = np.minimum(self.pair_min, dpair.min(axis=1))
+        m = dpair.min(axis=2)  # (T, B)
+        t = m.argmin(axis=0)
+        runs = np.arange(m.shape[1])
+        best = m[t, runs]
+        better = np.flatnonzero(best < self.best)
+        if better.size:
+            self.best[better] = best[better]
+            self.best_k[better] = ks[t[better]]
+            self.best_q[better] = dpair[t[better], better].argmin(axis=1)
+        self.pair_min = np.minimum(self.pair_min, dpair.min(axis=0))
         inside = dpair <= self.d
-        first = inside.argmax(axis=1)
-        new = inside.any(axis=1) & (self.pair_first < 0)
+        first = inside.argmax(axis=0)
+        new = inside.any(axis=0) & (self.pair_first < 0)
         self.pair_first = np.where(new, ks[first], self.pair_first)
 
     def _jumps(self, dist: np.ndarray) -> None:
         """``metrics.jumps(metrics.delta_series(...))``: changes of the step switch's 0/1 and,
         for the smooth switch's runs, of ``agent.avoidance.smooth_delta`` by 1/2 or more."""
-        B = dist.shape[0]
         inside = dist <= self.D
         if self.prev_inside is not None:
-            inside = np.concatenate((self.prev_inside, inside), axis=1)
-        self.prev_inside = inside[:, -1:].copy()
-        flips = (inside[:, 1:] != inside[:, :-1]).reshape(B, -1).sum(axis=1)
+            inside = np.concatenate((self.prev_inside, inside))
+        self.prev_inside = inside[-1:].copy()
+        flips = (inside[1:] != inside[:-1]).sum(axis=0).sum(axis=1)
         if self.smooth.any():
             runs = np.flatnonzero(self.smooth)
-            d, D = dist[runs], self.D[runs]
+            d, D = dist[:, runs], self.D[runs]
             s = (D - d) / self.band[runs]
             ws = np.where(d >= D, 0.0, np.where(d <= self.D_minus_band[runs], 1.0,
                                                 s * s * (3.0 - 2.0 * s)))
             if self.prev_ws is not None:
-                ws = np.concatenate((self.prev_ws, ws), axis=1)
-            self.prev_ws = ws[:, -1:].copy()
-            flips[runs] = (np.abs(np.diff(ws, axis=1)) >= 0.5).reshape(len(runs), -1).sum(1)
+                ws = np.concatenate((self.prev_ws, ws))
+            self.prev_ws = ws[-1:].copy()
+            flips[runs] = (np.abs(np.diff(ws, axis=0)) >= 0.5).sum(axis=0).sum(axis=1)
         self.jumps += flips
 
     def _steps(self, ks: np.ndarray, a: dict[str, np.ndarray]) -> None:
-        ux, uy, rho, amax = a["ux"], a["uy"], a["rho"], a["amax"]
-        B = ux.shape[0]
-        self.absu = np.maximum(self.absu, np.stack(
-            (np.abs(ux).reshape(B, -1).max(axis=1), np.abs(uy).reshape(B, -1).max(axis=1)), 1))
-        self.normu = np.maximum(self.normu, np.sqrt(ux * ux + uy * uy).reshape(B, -1).max(1))
+        u, rho, amax = a["u"], a["rho"], a["amax"]  # (T, B, N, 2), (T, B, N), (T, B, N)
+        T, B, N = amax.shape
+        ux, uy = u[..., 0], u[..., 1]
+        self.absu = np.maximum(self.absu, np.abs(u).max(axis=0).max(axis=1))
+        self.normu = np.maximum(self.normu, np.sqrt(ux * ux + uy * uy).max(axis=0).max(axis=1))
         # metrics.total_variation's order: step by step, agent by agent, one after the other
-        if self.prev_u is not None:
-            ux = np.concatenate((self.prev_u[0], ux), axis=1)
-            uy = np.concatenate((self.prev_u[1], uy), axis=1)
-        self.prev_u = (ux[:, -1:].copy(), uy[:, -1:].copy())
-        dx, dy = np.diff(ux, axis=1), np.diff(uy, axis=1)
-        d = np.sqrt(dx * dx + dy * dy).reshape(B, -1)
+        uu = u if self.prev_u is None else np.concatenate((self.prev_u, u))
+        self.prev_u = u[-1:].copy()
+        d = metrics.norms(np.diff(uu, axis=0)).transpose(1, 0, 2).reshape(B, -1)
         self.tv = np.cumsum(np.concatenate((self.tv[:, None], d), axis=1), axis=1)[:, -1]
-        some = amax[..., 0].copy()
-        for c in range(1, amax.shape[2]):
-            some |= amax[..., c]
-        self.amax_steps += some.sum(axis=1)
-        self.amax_agent_steps += amax.reshape(B, -1).sum(axis=1)
+        self.amax_steps += _any_last(amax).sum(axis=0)
+        self.amax_agent_steps += amax.sum(axis=0).sum(axis=1)
         if self.any_rvf:
             self._rho(ks, rho, amax)
 
     def _rho(self, ks: np.ndarray, rho: np.ndarray, amax: np.ndarray) -> None:
-        """What the audit's RVF checks read: rho (B, T, N), the agents whose delta_ij was on
+        """What the audit's RVF checks read: rho (T, B, N), the agents whose delta_ij was on
         in each agent's view."""
-        B = rho.shape[0]
-        flat = rho.reshape(B, -1)
-        below = np.take_along_axis(self.bad_rho, flat, axis=1)
-        new, at = self.below3.update(ks, below.reshape(rho.shape))
-        self.below3_rho[new] = flat[new, at[new]]
-        b, q = np.nonzero(below)
-        self.rho_met[b, flat[b, q]] = True
+        T, B, N = rho.shape
+        runs = np.arange(B)
+        below = self.bad_rho.reshape(-1)[runs[:, None] * (N + 1) + rho]
+        new, t, i = self.below3.update(ks, below)
+        self.below3_rho[new] = rho[t[new], runs[new], i[new]]
+        tt, b, ii = np.nonzero(below)
+        self.rho_met[b, rho[tt, b, ii]] = True
         self.single.update(ks, rho == 1)
         self.amax_rvf.update(ks, amax & (rho > 0))
 
