@@ -52,16 +52,20 @@ def point(n: int, duration: float) -> tuple[list[str], str]:
              f"scenario.duration={duration:g}"], ("rvf", "rpa")[(n // 16) % 2])
 
 
-def batch_worker(first: int, count: int, duration: float, max_batch: int) -> tuple[int, int]:
-    """One worker's share: load its scenarios and summarize them; (runs, peak RSS in kB)."""
+def batch_worker(first: int, count: int, duration: float, max_batch: int
+                 ) -> tuple[int, int, float]:
+    """One worker's share: load its scenarios and summarize them; (runs, peak RSS in kB,
+    CPU seconds it used)."""
     from world import scenario
     from world.batch import summarize_batch
 
+    c0 = time.process_time()
     scs = [scenario.load(TEN, ov, method=m)
            for ov, m in (point(n, duration) for n in range(first, first + count))]
     out = summarize_batch(scs, max_batch=max_batch)
     assert len(out) == count and all("audit" in s for s in out)
-    return count, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return count, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, \
+        time.process_time() - c0
 
 
 def batch_rate(b: int, workers: int, duration: float) -> dict:
@@ -73,9 +77,9 @@ def batch_rate(b: int, workers: int, duration: float) -> dict:
         results = [f.result() for f in futs]
     wall = time.perf_counter() - t0
     others = (busy_seconds() - b0 - (own_seconds() - o0)) / wall
-    runs = sum(r for r, _ in results)
-    return {"runs": runs, "wall": wall, "rss_mb": max(m for _, m in results) / 1024,
-            "others": others}
+    runs = sum(r for r, _, _ in results)
+    return {"runs": runs, "wall": wall, "rss_mb": max(m for _, m, _ in results) / 1024,
+            "others": others, "cpu": sum(c for _, _, c in results)}
 
 
 def sweep_rate(jobs: int, duration: float, delays: str) -> dict:
@@ -83,6 +87,7 @@ def sweep_rate(jobs: int, duration: float, delays: str) -> dict:
     out = Path(tempfile.mkdtemp(prefix="bench-batch-"))
     try:
         b0, o0, t0 = busy_seconds(), own_seconds(), time.perf_counter()
+        c0 = _children_cpu()
         r = subprocess.run(
             [sys.executable, "-m", "tools", "sweep", str(TEN), "--vary",
              f"latency.peer.delay={delays}", "--methods", "rvf,rpa", "--seeds", "1",
@@ -95,9 +100,27 @@ def sweep_rate(jobs: int, duration: float, delays: str) -> dict:
         if r.returncode != 0:
             sys.exit(f"sweep failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
         runs = sum(1 for _ in open(out / "results.csv")) - 1
-        return {"runs": runs, "wall": wall, "others": others}
+        return {"runs": runs, "wall": wall, "others": others, "cpu": _children_cpu() - c0}
     finally:
         shutil.rmtree(out, ignore_errors=True)
+
+
+def _children_cpu() -> float:
+    c = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return c.ru_utime + c.ru_stime
+
+
+def _row(what: str, b, procs: int, r: dict, scale: float, ref: dict) -> float:
+    """Print one row as soon as it is measured; returns its runs/s (per 60 s run)."""
+    rate = r["runs"] / r["wall"] / scale
+    ref.setdefault(procs, rate)
+    cpu_ms = 1000 * r["cpu"] * scale / r["runs"]
+    rss = f"{r['rss_mb']:.0f}" if "rss_mb" in r else ""
+    flag = "*" if r["others"] > 0.1 else ""
+    print(f"{what:<28} {b!s:>5} {procs:>5} {r['runs']:>5} {r['wall']:>9.1f} {rate:>7.2f} "
+          f"{rate / ref[procs]:>6.1f} {MAP_RUNS / rate:>13.0f} {rss:>13} {cpu_ms:>8.0f} "
+          f"{2000 / cpu_ms:>9.1f} {r['others']:>5.2f}{flag}", flush=True)
+    return rate
 
 
 def main() -> None:
@@ -116,29 +139,24 @@ def main() -> None:
     print(f"ten-agent paper scenario, {duration:g} s of sim ({int(duration / 0.01)} steps), "
           f"peer jitter 0.02 s and loss 0.05, peer delay 0 to 0.3 s, rvf and rpa"
           + (" (--quick: rates are per 60 s run, divided by 6)" if a.quick else ""))
-    rows = []
+    print(f"\n{'what':<28} {'B':>5} {'procs':>5} {'runs':>5} {'wall [s]':>9} {'runs/s':>7} "
+          f"{'x ref':>6} {'4000 runs [s]':>13} {'peak RSS [MB]':>13} {'CPU ms':>8} "
+          f"{'2 cores/s':>9} {'others':>6}")
+    ref: dict[int, float] = {}
     for jobs in (1, 2):
         r = sweep_rate(jobs, duration, "0:0.06:0.02" if jobs == 1 else "0:0.14:0.02")
-        rows.append((f"reference sweep, {jobs} job{'s' * (jobs > 1)}", "", jobs, r))
+        _row(f"reference sweep, {jobs} job{'s' * (jobs > 1)}", "", jobs, r, scale, ref)
+    best = 0.0
     for b in (int(x) for x in a.batches.split(",")):
         for workers in (1, 2):
-            rows.append((f"batched engine, B = {b}", b, workers, batch_rate(b, workers,
-                                                                            duration)))
-    print(f"\n{'what':<28} {'B':>5} {'procs':>5} {'runs':>5} {'wall [s]':>9} {'runs/s':>7} "
-          f"{'x ref':>6} {'4000 runs [s]':>13} {'peak RSS [MB]':>13} {'others':>6}")
-    ref = {jobs: r["runs"] / r["wall"] / scale for _, b, jobs, r in rows if b == ""}
-    best = 0.0
-    for what, b, procs, r in rows:
-        rate = r["runs"] / r["wall"] / scale
-        if b != "" and procs == 2:
-            best = max(best, rate)
-        rss = f"{r['rss_mb']:.0f}" if "rss_mb" in r else ""
-        flag = "*" if r["others"] > 0.1 else ""
-        print(f"{what:<28} {b!s:>5} {procs:>5} {r['runs']:>5} {r['wall']:>9.1f} {rate:>7.2f} "
-              f"{rate / ref[procs]:>6.1f} {MAP_RUNS / rate:>13.0f} {rss:>13} "
-              f"{r['others']:>5.2f}{flag}")
-    print("(others: cores other processes used meanwhile; * above 0.1. runs/s and the "
-          "4000-run time are per 60 s ten-agent run.)")
+            rate = _row(f"batched engine, B = {b}", b, workers,
+                        batch_rate(b, workers, duration), scale, ref)
+            if workers == 2:
+                best = max(best, rate)
+    print("(runs/s and the 4000-run time are per 60 s ten-agent run; CPU ms: CPU time per run "
+          "of the sweep's or the workers' processes; 2 cores/s: the runs/s that CPU time per "
+          "run gives on two whole cores; others: cores other processes used meanwhile, * "
+          "above 0.1)")
     print(f"\ntargets: >= 50 runs/s on two cores: {best:.1f} -> "
           f"{'met' if best >= 50 else 'NOT met'}; a 4000-run map in under 2 minutes: "
           f"{MAP_RUNS / best:.0f} s -> {'met' if MAP_RUNS / best < 120 else 'NOT met'}")

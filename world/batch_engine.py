@@ -127,7 +127,9 @@ class Engine:
         pos = np.broadcast_to(self.z[:, None, :, :], shape + (2,))
         if not p.sensor.any():
             return np.zeros(shape, dtype=bool), pos
-        seen = law.sensed(self.dpair, p.range, self.square) & p.sensor[:, None, None]
+        seen = law.sensed(self.dpair, p.range, self.square)
+        if self.any_beacons:
+            seen &= p.sensor[:, None, None]
         if p.noise_hash is None and p.sense.zero:
             return seen, None  # what is sensed is z itself, now
         if p.noise_hash is not None:  # agent.sensing.measured

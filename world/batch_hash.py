@@ -26,10 +26,13 @@ LOST = -1  # the due step of a lost message
 
 def mix(x: np.ndarray) -> np.ndarray:
     """splitmix64's finaliser on a uint64 array (``agent.latency._mix``)."""
-    x = x + _GOLDEN
-    x = (x ^ (x >> _S30)) * _M1
-    x = (x ^ (x >> _S27)) * _M2
-    return x ^ (x >> _S31)
+    x = x + _GOLDEN  # a new array; the rest in place (uint64 wraps as the reference masks)
+    x ^= x >> _S30
+    x *= _M1
+    x ^= x >> _S27
+    x *= _M2
+    x ^= x >> _S31
+    return x
 
 
 def uniforms(link_hash: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray]:
@@ -78,8 +81,13 @@ class Channel:
         if self.zero:
             return due, None
         u1, u2 = uniforms(self.hash, step)
-        late = np.ceil((self.delay + self.jitter * u1) / self.dt - _STEP_TOL)
-        due = np.where(self.timed, step + np.maximum(late, 0.0).astype(np.int64), due)
+        late = self.jitter * u1  # ceil((delay + jitter u1) / dt - 1e-9), in place
+        late += self.delay  # (IEEE addition commutes: the same bits as delay + jitter u1)
+        late /= self.dt
+        late -= _STEP_TOL
+        np.ceil(late, out=late)
+        np.maximum(late, 0.0, out=late)
+        due = np.where(self.timed, step + late.astype(np.int64), due)
         if not self.lossy:
             return due, None
         lost = self.timed & (u2 < self.loss)

@@ -35,11 +35,13 @@ def seq_sum(terms: np.ndarray, axis: int) -> np.ndarray:
 
 def saturate(x: np.ndarray, m: np.ndarray, lin: np.ndarray, smooth: np.ndarray) -> np.ndarray:
     """``agent.saturation.saturate`` of (B, ...) values; per run the bound m, the smooth
-    saturation's linear part lin and whether it is smooth (else the hard clip)."""
+    saturation's linear part lin and whether it is smooth (else the hard clip). ``x`` is
+    overwritten when every run clips hard."""
     # agent.saturation.hard: m above m, -m below -m, else x (NaN stays NaN) = clip to [-m, m]
-    out = np.minimum(np.maximum(x, -m), m)
     if not smooth.any():
-        return out
+        np.maximum(x, -m, out=x)
+        return np.minimum(x, m, out=x)
+    out = np.minimum(np.maximum(x, -m), m)
     mm, ll = np.broadcast_to(m, x.shape), np.broadcast_to(lin, x.shape)
     sel = np.broadcast_to(smooth.reshape((-1,) + (1,) * (x.ndim - 1)), x.shape)
     ax = np.abs(x)
@@ -59,17 +61,26 @@ def gamma(z: np.ndarray, v: np.ndarray, heard_z: np.ndarray, heard_v: np.ndarray
           law: Law) -> np.ndarray:
     """gamma_i of eq. (10) for (B, N, 2) own states, from the (B, L, 2) states heard on the
     peer links; the neighbours are summed in the agent's order, padding adding 0.0 + 0.0."""
+    # in place where the operands commute (IEEE + and * do) or keep their order
     sx = np.zeros_like(z)
     sv = np.zeros_like(z)
     for d in range(g.nb.shape[1]):
         nz, nv = np.take(heard_z, g.nb[:, d], axis=1), np.take(heard_v, g.nb[:, d], axis=1)
         if g.pad[d] is not None:
-            nz, nv = np.where(g.pad[d], 0.0, nz), np.where(g.pad[d], 0.0, nv)
-        sx = sx + (nz + g.cd[d])
-        sv = sv + nv
-    e = g.n_in * z - sx
-    inner = saturate(law.eta * e + v, law.M1, law.lin1, law.smooth_sat)
-    return -saturate(g.n_in * v - sv + inner, law.M2, law.lin2, law.smooth_sat)
+            np.copyto(nz, 0.0, where=g.pad[d])
+            np.copyto(nv, 0.0, where=g.pad[d])
+        nz += g.cd[d]  # z_j + c_ji
+        sx += nz
+        sv += nv
+    e = g.n_in * z
+    e -= sx  # n_i z_i - sum (z_j + c_ji)
+    e *= law.eta
+    e += v  # eta e + v_i
+    inner = saturate(e, law.M1, law.lin1, law.smooth_sat)
+    outer = g.n_in * v
+    outer -= sv
+    outer += inner  # n_i v_i - sum v_j + sigma_1(...)
+    return np.negative(saturate(outer, law.M2, law.lin2, law.smooth_sat))
 
 
 def pair_sum(row: np.ndarray, terms: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
