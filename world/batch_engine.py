@@ -99,7 +99,7 @@ class Engine:
         self.act = _Link(plan.actuate, (B, N), own, N, 1)
         self.not_self = ~np.eye(N, dtype=bool)[None]
         self.any_beacons = not plan.sensor.all()
-        self.finite = np.ones(B, dtype=bool)  # the reference stops a run that is not
+        self.finite = np.ones(B, dtype=bool)  # which runs stayed finite (see run)
 
     def run(self, observer: Observer) -> dict[str, np.ndarray]:
         """Step every run to the end; returns the messages each channel lost, per run."""
@@ -112,11 +112,12 @@ class Engine:
                 self._world(k, u)
                 observer.step(k, self.held, g, beta, on, amax)
                 self.z, self.v = dynamics.step(self.z, self.v, self.held, self.p.dt)
-                if not (np.isfinite(self.z).all() and np.isfinite(self.v).all()):
-                    self.finite &= np.isfinite(self.z).all(axis=(1, 2)) \
-                        & np.isfinite(self.v).all(axis=(1, 2))
                 self.dpair = law.pair_distances(self.z, self.pi, self.pj)
                 observer.state(k + 1, self.z, self.v, self.dpair)
+        # A state that stops being finite never is again (NaN and infinities propagate
+        # through every operation of a step, min and max included), so the last one says
+        # which runs the reference would have stopped.
+        self.finite = np.isfinite(self.z).all(axis=(1, 2)) & np.isfinite(self.v).all(axis=(1, 2))
         return {"sense": self.sense.lost, "peer": self.peer.lost, "actuate": self.act.lost}
 
     def _readings(self, k: int) -> tuple[np.ndarray, np.ndarray | None]:

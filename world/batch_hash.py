@@ -35,9 +35,10 @@ def mix(x: np.ndarray) -> np.ndarray:
     return x
 
 
-def uniforms(link_hash: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray]:
-    """``agent.latency.uniforms`` for the links whose hashes are given, at one send step."""
-    h = mix(link_hash ^ np.uint64(step))
+def uniforms(link_hash: np.ndarray, step: int | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``agent.latency.uniforms`` for the links whose hashes are given, at one send step (or
+    at the steps of an array that broadcasts against them)."""
+    h = mix(link_hash ^ np.asarray(step, dtype=np.uint64))
     h2 = mix(h ^ _LCG)
     return (h >> _S11).astype(np.float64) * _UNIT, (h2 >> _S11).astype(np.float64) * _UNIT
 
@@ -73,13 +74,26 @@ class Channel:
                  zip(self.delay[self.timed].tolist(), self.jitter[self.timed].tolist(),
                      strict=True)]
         self.window = max(worst, default=0) + 1  # a message is due at most window - 1 later
+        # fates are computed for this many steps at once (numpy's cost per call amortised)
+        self.chunk = max(1, min(64, 2_000_000 // max(1, exists.size)))
+        self.first = 0
+        self.fates: tuple[np.ndarray, np.ndarray | None] = (np.zeros((0, *exists.shape)), None)
 
     def due(self, step: int) -> tuple[np.ndarray, np.ndarray | None]:
         """(B, L) int64: the step each message sent at ``step`` is delivered at (LOST: never,
         also for links that do not exist); and how many each run lost (None: none can be)."""
-        due = np.where(self.exists, step, LOST)
         if self.zero:
-            return due, None
+            return np.where(self.exists, step, LOST), None
+        t = step - self.first
+        if not 0 <= t < len(self.fates[0]):
+            self.first, t = step, 0
+            self.fates = self._fates(np.arange(step, step + self.chunk)[:, None, None])
+        due, lost = self.fates
+        return due[t], None if lost is None else lost[t]
+
+    def _fates(self, step: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """``due`` for the (T, 1, 1) send steps ``step``: (T, B, L) and (T, B)."""
+        due = np.where(self.exists, step, LOST)
         u1, u2 = uniforms(self.hash, step)
         late = self.jitter * u1  # ceil((delay + jitter u1) / dt - 1e-9), in place
         late += self.delay  # (IEEE addition commutes: the same bits as delay + jitter u1)
@@ -92,7 +106,7 @@ class Channel:
             return due, None
         lost = self.timed & (u2 < self.loss)
         due[lost] = LOST
-        return due, lost.sum(axis=1)
+        return due, lost.sum(axis=-1)
 
 
 class Pending:
