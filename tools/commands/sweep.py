@@ -23,7 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=at_least_one, default=1, metavar="N",
                    help="latency seeds 0..N-1 for each point (default 1)")
     p.add_argument("--jobs", type=at_least_one, default=1, metavar="J",
-                   help="worker processes, each running one chunk of runs at a time")
+                   help="local worker processes, each running one chunk of runs at a time "
+                   "(with --distributed: launches at a time)")
     p.add_argument("--engine", choices=("auto", "batch", "reference"), default="auto",
                    help="auto (default): the batched engine (world/batch.py, many runs of one "
                    "shape stepped as arrays) when it can run the grid, else the reference "
