@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import atexit
 import ctypes
+import importlib
 import os
 import select
 import shutil
@@ -141,3 +142,15 @@ def bind_to_parent() -> None:
         pass
     if os.getppid() != parent:  # it died before we could ask: nothing to take part in
         sys.exit(143)
+
+
+def enter(module: str) -> None:
+    """The body of an entry point (``python -m agent|world|tools``): import ``module`` and exit
+    with what its ``main()`` returns. A SIGTERM, or the launcher's end, that lands before main
+    handles it (while importing, or while the command line is parsed) ends the process quietly
+    with 130, as Ctrl-C would: no traceback."""
+    try:
+        code = importlib.import_module(module).main()
+    except KeyboardInterrupt:
+        code = 130
+    sys.exit(code)

@@ -288,8 +288,12 @@ def test_a_paused_agent_is_counted_late_and_told_the_truth(tmp_path):
     assert paused and max(paused) >= 1, late  # counted late while paused
     summary = json.loads(out)
     rt = summary["realtime"]
-    assert rt["missed_deadline"] >= 300, rt
     assert "2" in rt["dead_agents"], rt  # its link expired: zero input from then on
+    # Missed while paused, until its 2 s lease expired (dead agents miss no more deadlines):
+    # every step from the pause to its death, give or take the status period.
+    dead = rt["dead_agents"]["2"]
+    assert stopped + 150 <= dead <= stopped + 400, (stopped, rt)
+    assert rt["missed_deadline"] >= dead - stopped - 30, (stopped, rt)
     assert "agent 2" in err and "was stopped (SIGSTOP or Ctrl-Z) and continued" in err, err
     assert "the world left" not in err
 

@@ -1,14 +1,7 @@
 """``python -m tools COMMAND``: the ``formation`` command (the launcher starts its recorder
 so)."""
 
-import sys
-
-from agent.lifeline import bind_to_parent
+from agent.lifeline import bind_to_parent, enter
 
 bind_to_parent()  # before the heavy imports: a launcher that dies meanwhile takes us along
-try:
-    from tools.cli import main
-except KeyboardInterrupt:  # SIGTERM, or the launcher's end, while importing: no traceback
-    sys.exit(130)
-
-sys.exit(main())
+enter("tools.cli")

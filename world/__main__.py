@@ -1,13 +1,6 @@
 """``python -m world CONFIG [--run RUN] ...``: the world process."""
 
-import sys
-
-from agent.lifeline import bind_to_parent
+from agent.lifeline import bind_to_parent, enter
 
 bind_to_parent()  # before the heavy imports: a launcher that dies meanwhile takes us along
-try:
-    from world.main import main
-except KeyboardInterrupt:  # SIGTERM, or the launcher's end, while importing: no traceback
-    sys.exit(130)
-
-sys.exit(main())
+enter("world.main")
