@@ -3,6 +3,11 @@
 formation error(t) = max_i,c |ztilde_i,c(t)|, the largest component of ztilde = (L x I2) z - c
 (eq. 6), computed from the true states. Convergence is the first time after which it stays
 below the scenario's tolerance.
+
+Every formula here is written so that numpy gives the same bits whatever the array's shape
+(the batched engine, world/batch_metrics.py, computes them step by step for many runs at
+once): norms are sqrt(x x + y y), never hypot (whose last bit differs between math, numpy's
+SIMD and scalar loops), and sums run in an explicit order (never numpy's pairwise sum).
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from world.audit import audit
-from world.scenario import Scenario, formation_offsets, laplacian, target_shape
+from world.scenario import Scenario, target_shape
 from world.trajectory import Trajectory
 
 
@@ -20,20 +25,58 @@ def pairs(n: int) -> list[tuple[int, int]]:
     return [(i, j) for i in range(n) for j in range(i + 1, n)]
 
 
+def norms(a: np.ndarray) -> np.ndarray:
+    """||a|| over the last axis (of length 2), as sqrt(x x + y y)."""
+    x, y = a[..., 0], a[..., 1]
+    return np.sqrt(x * x + y * y)
+
+
 def pairwise_distances(z: np.ndarray) -> np.ndarray:
-    """(K+1, P) distances for the pairs of ``pairs(n)``."""
-    n = z.shape[1]
+    """(..., P) distances for the pairs of ``pairs(n)``, z of shape (..., n, 2)."""
+    n = z.shape[-2]
     if n < 2:
-        return np.zeros((z.shape[0], 0))
+        return np.zeros((*z.shape[:-2], 0))
     i, j = np.triu_indices(n, k=1)
-    diff = z[:, i, :] - z[:, j, :]
-    return np.hypot(diff[..., 0], diff[..., 1])
+    return norms(z[..., i, :] - z[..., j, :])
+
+
+def error_parts(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The formation graph as eq. (6) reads it: per agent i, the indices of its neighbours
+    j (sorted by id, as the agent sums them) padded with n (a zero agent), the c_ji
+    (0 for padding), shape (n, W, 2), and n_i."""
+    index = {a: k for k, a in enumerate(scenario.ids)}
+    nbrs = [scenario.neighbours_of(a) for a in scenario.ids]
+    n, width = len(nbrs), max((len(x) for x in nbrs), default=0)
+    at = np.full((n, width), n)
+    c = np.zeros((n, width, 2))
+    for i, row in enumerate(nbrs):
+        for d, (j, cj) in enumerate(row):
+            at[i, d], c[i, d] = index[j], cj
+    return at, c, np.array([float(len(x)) for x in nbrs])
+
+
+def error_component(zc: np.ndarray, at: np.ndarray, cc: np.ndarray, n_in: np.ndarray
+                    ) -> np.ndarray:
+    """One coordinate of ztilde_i = n_i z_i - sum_{j in N_i} (z_j + c_ji) (eq. 6) for zc of
+    shape (..., n), summed in the agent's order (agent.formation.position_error); the
+    padding adds 0.0 + 0.0 to a sum that began at +0.0: the same bits."""
+    padded = np.concatenate((zc, np.zeros(zc.shape[:-1] + (1,))), axis=-1)
+    s = np.zeros(zc.shape)
+    for d in range(at.shape[1]):
+        s = s + (np.take(padded, at[:, d], axis=-1) + np.ascontiguousarray(cc[:, d]))
+    return n_in * zc - s
+
+
+def position_errors_of(z: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """ztilde (eq. 6) for z of shape (..., n, 2), coordinate by coordinate."""
+    at, c, n_in = error_parts(scenario)
+    return np.stack([error_component(z[..., x], at, c[..., x], n_in) for x in (0, 1)],
+                    axis=-1)
 
 
 def position_errors(traj: Trajectory, scenario: Scenario) -> np.ndarray:
     """ztilde over time, (K+1, n, 2), from the true states (eq. 6)."""
-    lap, c = laplacian(scenario), formation_offsets(scenario)
-    return np.einsum("ij,kjc->kic", lap, traj.z) - c
+    return position_errors_of(traj.z, scenario)
 
 
 def formation_error(traj: Trajectory, scenario: Scenario) -> np.ndarray:
@@ -45,10 +88,15 @@ def formation_error(traj: Trajectory, scenario: Scenario) -> np.ndarray:
 def convergence_time(err: np.ndarray, tol: float, dt: float) -> float | None:
     """First time after which ``err`` stays below ``tol``; None if it ends above."""
     above = np.flatnonzero(err >= tol)
-    if above.size == 0:
+    return convergence_after(int(above[-1]) if above.size else -1, err.size, dt)
+
+
+def convergence_after(last: int, size: int, dt: float) -> float | None:
+    """The convergence time of a series of ``size`` errors whose last one at or above the
+    tolerance is at index ``last`` (-1: none)."""
+    if last < 0:
         return 0.0
-    last = int(above[-1])
-    if last == err.size - 1:
+    if last == size - 1:
         return None
     return round((last + 1) * dt, 9)
 
@@ -85,8 +133,8 @@ def total_variation(u: np.ndarray) -> float:
     """sum over steps and agents of ||u_i(k+1) - u_i(k)|| [m/s^2]: how much the input moves."""
     if u.shape[0] < 2:
         return 0.0
-    d = np.diff(u, axis=0)
-    return float(np.hypot(d[..., 0], d[..., 1]).sum())
+    # step by step, agent by agent: the order a streaming sum (world/batch_metrics.py) keeps
+    return float(np.cumsum(norms(np.diff(u, axis=0)).ravel())[-1])
 
 
 def shape_error(z_final: np.ndarray, scenario: Scenario) -> float:
@@ -158,9 +206,8 @@ def summarize(traj: Trajectory, scenario: Scenario) -> dict[str, Any]:
     out["max_abs_u"] = float(absu.max()) if absu.size else 0.0
     out["max_abs_u_xy"] = [float(absu[..., 0].max()), float(absu[..., 1].max())] \
         if absu.size else [0.0, 0.0]
-    out["max_norm_u"] = float(np.hypot(traj.u[..., 0], traj.u[..., 1]).max()) \
-        if absu.size else 0.0
-    out["max_speed"] = float(np.hypot(traj.v[..., 0], traj.v[..., 1]).max())
+    out["max_norm_u"] = float(norms(traj.u).max()) if absu.size else 0.0
+    out["max_speed"] = float(norms(traj.v).max())
     out["rvf_switches"] = switches(traj.active)
     out["rvf_jumps"] = jumps(delta_series(traj.z, scenario)) if p.method != "none" else 0
     out["u_total_variation"] = total_variation(traj.u)

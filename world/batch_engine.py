@@ -1,0 +1,185 @@
+"""The batched engine's step loop: B runs of one shape stepped together, as world/simulator.py
+steps one (its docstring gives the order of a step: sense, beacons, commands, the world).
+
+Each run's state lives in row b of every array; no operation mixes rows, so a run's numbers
+are what it would compute alone. The views are the brains' (agent/brain.py): agent i's own
+state (with, in sensor mode, the readings that came with it) newest by stamp, the newest
+beacon of every peer by its step, and the world's held command newest by stamp, zero
+before the first. A message is delivered by its channel's latency (world/batch_hash.py);
+what a delayed message carries is read back from a ring of the last ``window`` steps.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from agent.brain import PRIOR
+from world import batch_law as law
+from world import dynamics
+from world.batch_hash import Channel, Pending, uniforms
+from world.batch_plan import Plan
+
+
+class Observer(Protocol):
+    def state(self, k: int, z: np.ndarray, v: np.ndarray, dpair: np.ndarray) -> None:
+        """The true state at step k (k = 0 .. K), (B, N, 2) each, and the (B, P) distances
+        of the pairs i < j (``world.metrics.pairwise_distances``)."""
+
+    def step(self, k: int, u: np.ndarray, gamma: np.ndarray, beta: np.ndarray,
+             active: law.Active, amax: np.ndarray) -> None:
+        """Step k's applied input u and what every agent's command was made of."""
+
+
+class _Link:
+    """A channel's deliveries into views of ``shape`` (B, L): the stamp of what each view
+    holds, and rings of the last ``window`` steps' messages, read back when delivered.
+    ``source[b, l]`` is the row of a ring step's (B * S, 2) values that link l of run b
+    carries (S values per run: the senders')."""
+
+    def __init__(self, ch: Channel, shape: tuple[int, int], source: np.ndarray,
+                 width: int, values: int) -> None:
+        self.ch = ch
+        self.stamp = np.full(shape, PRIOR, dtype=np.int64)
+        self.pending = None if ch.zero else Pending(ch.window, shape)
+        self.lost = np.zeros(shape[0], dtype=np.int64)
+        self.source = source
+        self.rows = shape[0] * width  # rows of one ring step
+        self.rings = [] if ch.zero else [np.zeros((ch.window * self.rows, 2))
+                                         for _ in range(values)]
+
+    def deliver(self, k: int, *sent: np.ndarray) -> None:
+        """Send step k's messages (``sent``: (B, S, 2) arrays) and copy into ``views`` ((B,
+        L, 2) arrays, one per value sent) what reaches each at k, if newer than it holds."""
+        due, lost = self.ch.due(k)
+        if lost is not None:
+            self.lost += lost
+        s = k % self.ch.window
+        for ring, x in zip(self.rings, sent, strict=True):
+            ring[s * self.rows:(s + 1) * self.rows] = x.reshape(self.rows, 2)
+        self.pending.put(k, due)
+        got = self.pending.take(k)
+        self.newer = (got > self.stamp)[..., None]
+        self.stamp = np.maximum(self.stamp, got)
+        self.at = (got % self.ch.window) * self.rows + self.source
+
+    def update(self, *views: np.ndarray) -> None:
+        """Copy into ``views`` ((B, L, 2), one per value sent) what reached them at this
+        step, where it is newer than what they hold (newest by stamp)."""
+        for ring, view in zip(self.rings, views, strict=True):
+            np.copyto(view, np.take(ring, self.at, axis=0), where=self.newer)
+
+
+class Engine:
+    def __init__(self, plan: Plan) -> None:
+        self.p = plan
+        B, N = plan.b, plan.n
+        self.z, self.v = plan.z0.copy(), plan.v0.copy()
+        self.pi, self.pj = np.triu_indices(N, k=1)
+        self.square = np.full((N, N), len(self.pi), dtype=np.int64)
+        self.square[self.pi, self.pj] = self.square[self.pj, self.pi] = np.arange(len(self.pi))
+        self.dpair = law.pair_distances(self.z, self.pi, self.pj)
+        own = np.arange(B)[:, None] * N + np.arange(N)[None, :]  # (B, N): run b's agent i
+        # own views (sense channel): own state, and in sensor mode the readings with it
+        self.own_z, self.own_v = self.z.copy(), self.v.copy()
+        self.seen = law.sensed(self.dpair, plan.range, self.square) & plan.sensor[:, None, None]
+        self.seen_z = np.broadcast_to(self.z[:, None, :, :], (B, N, N, 2)).copy()
+        self.sense = _Link(plan.sense, (B, N), own, N, 2)
+        w = plan.sense.window
+        self.ring_seen = None if plan.sense.zero else (np.zeros((w, B, N, N), bool),
+                                                       np.zeros((w, B, N, N, 2)))
+        # peer views: what each receiver heard on each link (the sender's own view)
+        L = len(plan.links)
+        self.heard_z, self.heard_v = self.z[:, plan.src].copy(), self.v[:, plan.src].copy()
+        self.peer = _Link(plan.peer, (B, L), np.arange(B)[:, None] * N + plan.src[None, :],
+                          N, 2)
+        # the world's held commands (actuate channel)
+        self.held = np.zeros((B, N, 2))
+        self.act = _Link(plan.actuate, (B, N), own, N, 1)
+        self.not_self = ~np.eye(N, dtype=bool)[None]
+        self.any_beacons = not plan.sensor.all()
+        self.finite = np.ones(B, dtype=bool)  # the reference stops a run that is not
+
+    def run(self, observer: Observer) -> dict[str, np.ndarray]:
+        """Step every run to the end; returns the messages each channel lost, per run."""
+        with np.errstate(over="ignore", invalid="ignore"):  # a run flying apart: see batch.py
+            observer.state(0, self.z, self.v, self.dpair)
+            for k in range(self.p.steps):
+                self._sense(k)
+                self._beacons(k)
+                u, g, beta, on, amax = self._commands()
+                self._world(k, u)
+                observer.step(k, self.held, g, beta, on, amax)
+                self.z, self.v = dynamics.step(self.z, self.v, self.held, self.p.dt)
+                if not (np.isfinite(self.z).all() and np.isfinite(self.v).all()):
+                    self.finite &= np.isfinite(self.z).all(axis=(1, 2)) \
+                        & np.isfinite(self.v).all(axis=(1, 2))
+                self.dpair = law.pair_distances(self.z, self.pi, self.pj)
+                observer.state(k + 1, self.z, self.v, self.dpair)
+        return {"sense": self.sense.lost, "peer": self.peer.lost, "actuate": self.act.lost}
+
+    def _readings(self, k: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """What the range sensor reports at step k: (B, N, N) who is within range of whom and
+        the measured positions ([b, i, j]: what i measures of j; None: z itself)."""
+        p = self.p
+        shape = (p.b, p.n, p.n)
+        pos = np.broadcast_to(self.z[:, None, :, :], shape + (2,))
+        if not p.sensor.any():
+            return np.zeros(shape, dtype=bool), pos
+        seen = law.sensed(self.dpair, p.range, self.square) & p.sensor[:, None, None]
+        if p.noise_hash is None and p.sense.zero:
+            return seen, None  # what is sensed is z itself, now
+        if p.noise_hash is not None:  # agent.sensing.measured
+            u1, u2 = uniforms(p.noise_hash, k)
+            amp = p.noise
+            noisy = np.stack((pos[..., 0] + amp * (2.0 * u1 - 1.0),
+                              pos[..., 1] + amp * (2.0 * u2 - 1.0)), axis=-1)
+            pos = np.where((amp > 0.0)[..., None], noisy, pos)
+        return seen, pos
+
+    def _sense(self, k: int) -> None:
+        seen, pos = self._readings(k)
+        if self.sense.pending is None:
+            self.own_z, self.own_v, self.seen, self.seen_z = self.z, self.v, seen, pos
+            return
+        self.sense.deliver(k, self.z, self.v)
+        self.sense.update(self.own_z, self.own_v)
+        hs, hp = self.ring_seen
+        w = self.p.sense.window
+        hs[k % w], hp[k % w] = seen, pos
+        b, i = np.nonzero(self.sense.newer[..., 0])
+        slot = self.sense.stamp[b, i] % w
+        self.seen[b, i], self.seen_z[b, i] = hs[slot, b, i], hp[slot, b, i]
+
+    def _beacons(self, k: int) -> None:
+        if self.peer.pending is None:
+            self.heard_z = np.take(self.own_z, self.p.src, axis=1)
+            self.heard_v = np.take(self.own_v, self.p.src, axis=1)
+            return
+        self.peer.deliver(k, self.own_z, self.own_v)
+        self.peer.update(self.heard_z, self.heard_v)
+
+    def _commands(self):
+        p, g = self.p, self.p.graph
+        gam = law.gamma(self.own_z, self.own_v, self.heard_z, self.heard_v, g, p.law)
+        if self.any_beacons:
+            seen_z = self.seen_z if self.seen_z is not None else \
+                np.broadcast_to(self.z[:, None], (p.b, p.n, p.n, 2))
+            others = law.dense(np.where(p.sensor[:, None, None, None], seen_z,
+                                        np.take(self.heard_z, p.others, axis=1)))
+            present = np.where(p.sensor[:, None, None], self.seen, self.not_self)
+        else:  # sensor mode: only the few agents sensed are looked at
+            present = self.seen
+            others = law.shared(self.z) if self.seen_z is None else law.dense(self.seen_z)
+        beta, on = law.repulsion(self.own_z, others, present, p.law)
+        u, amax = law.bound_norm(gam + beta, p.law)
+        return u, gam, beta, on, amax
+
+    def _world(self, k: int, u: np.ndarray) -> None:
+        if self.act.pending is None:
+            self.held = u
+            return
+        self.act.deliver(k, u)
+        self.held = self.held.copy()  # the observers keep the last step's
+        self.act.update(self.held)
