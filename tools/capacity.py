@@ -12,19 +12,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from world.options import meminfo_mb
+
 AGENT_MB = 20.0
 AGENT_THREADS = 16
 BASE_MB = 400.0  # world, recorder, launcher, and room for the rest of the machine
-
-
-def _meminfo_mb(field: str) -> float | None:
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith(field + ":"):
-                return int(line.split()[1]) / 1024
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
 
 
 def _int_file(path: str) -> int | None:
@@ -37,7 +29,7 @@ def _int_file(path: str) -> int | None:
 def max_agents() -> tuple[int, str]:
     """The most agents a launch may start here, and what limits it (one phrase)."""
     limits = []
-    mem = _meminfo_mb("MemAvailable")
+    mem = meminfo_mb("MemAvailable")
     if mem is not None:
         limits.append((int((mem - BASE_MB) // AGENT_MB),
                        f"{mem / 1024:.1f} GB of memory available at {AGENT_MB:g} MB per agent"))

@@ -16,6 +16,13 @@ from world.scenario import Scenario, formation_offsets, laplacian, target_shape
 from world.trajectory import Trajectory
 
 
+def memory_needed(n: int, steps: int) -> int:
+    """About how many bytes a run of ``n`` agents over ``steps`` steps holds at its peak: its
+    trajectory (81 n + n^2 bytes a step, world/trajectory.py) and the pairwise arrays of its
+    summary below (measured: 28 n^2 bytes a step for 100 agents), with a margin."""
+    return (steps + 1) * (32 * n * n + 100 * n)
+
+
 def pairs(n: int) -> list[tuple[int, int]]:
     return [(i, j) for i in range(n) for j in range(i + 1, n)]
 
@@ -106,11 +113,12 @@ def _closest(traj: Trajectory, d: float, t: np.ndarray) -> dict[str, Any]:
                 "collisions": []}
     k, q = np.unravel_index(int(np.argmin(dist)), dist.shape)
     collisions = []
-    for q2, (a, b) in enumerate(prs):
+    closest = dist.min(axis=0)
+    for q2 in np.flatnonzero(closest <= d):  # only the pairs that came within d (2M for 2000)
+        a, b = prs[q2]
         inside = np.flatnonzero(dist[:, q2] <= d)
-        if inside.size:
-            collisions.append({"pair": [ids[a], ids[b]], "first_time": float(t[inside[0]]),
-                               "min_distance": float(dist[:, q2].min())})
+        collisions.append({"pair": [ids[a], ids[b]], "first_time": float(t[inside[0]]),
+                           "min_distance": float(closest[q2])})
     return {"min_distance": float(dist[k, q]), "min_distance_time": float(t[k]),
             "min_distance_pair": [ids[prs[q][0]], ids[prs[q][1]]], "collisions": collisions}
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
+import unicodedata
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from dataclasses import fields as dataclass_fields
@@ -80,9 +81,12 @@ def _integer(x: Any) -> int:
     return x
 
 
+AGENT_ID_LIMIT = 2**32  # the wire carries agent ids as u32 (docs/protocol.md)
+
+
 def _agent_id(x: Any) -> int:
-    if isinstance(x, bool) or not isinstance(x, int) or x < 0:
-        raise _Bad("must be an integer >= 0")
+    if isinstance(x, bool) or not isinstance(x, int) or not 0 <= x < AGENT_ID_LIMIT:
+        raise _Bad("must be an integer in [0, 2^32)")
     return x
 
 
@@ -92,10 +96,24 @@ def _boolean(x: Any) -> bool:
     return x
 
 
-def _string(x: Any) -> str:
-    if not isinstance(x, str):
-        raise _Bad("must be a string")
-    return x
+def _text(limit: int, what: str, newlines: bool):
+    """A string of at most ``limit`` characters with no control character (a NUL, an escape:
+    what a terminal, a log or a file name would choke on); newlines and tabs only when
+    ``newlines``."""
+    allowed = "\n\t" if newlines else ""
+
+    def check(x: Any) -> str:
+        if not isinstance(x, str):
+            raise _Bad(f"must be a string ({what})")
+        if len(x) > limit:
+            raise _Bad(f"must be {what} of at most {limit} characters (it has {len(x)})")
+        for k, ch in enumerate(x):
+            if unicodedata.category(ch) in ("Cc", "Cs") and ch not in allowed:
+                raise _Bad(f"must be {what} without control characters (U+{ord(ch):04X} at "
+                           f"character {k})")
+        return x
+
+    return check
 
 
 def _choice(options: Iterable[str]):
@@ -133,13 +151,18 @@ def _fraction(x: Any) -> float:
     return _number(lambda v: 0 < v < 1, "a number in (0, 1)")(x)
 
 
+NAME_MAX = 200  # characters; the run id is derived from it (agent/protocol/keys.py)
+DESCRIPTION_MAX = 10_000
+MAX_STEPS = 2**53  # duration / dt: beyond it step numbers are no longer exact as floats
+
 _LAW = ControlParams()  # the control law's defaults, written once in agent/params.py
 _SENSOR = Sensing()  # the sensor's, in agent/sensing.py
 
 SECTIONS: dict[str, dict[str, Field]] = {
     "scenario": {
-        "name": Field(_string, None, "a short name; defaults to the file's stem"),
-        "description": Field(_string, ""),
+        "name": Field(_text(NAME_MAX, "a short name", newlines=False), None,
+                      "a short name; defaults to the file's stem"),
+        "description": Field(_text(DESCRIPTION_MAX, "a description", newlines=True), ""),
         "method": Field(_choice(METHODS), _LAW.method, "collision avoidance: rvf, rpa or none"),
         "dt": Field(_positive, 0.01, "control period [s]"),
         "duration": Field(_positive, REQUIRED, "simulated time [s]"),
@@ -236,38 +259,84 @@ class Scenario(RunSpec):
 # Loading.
 
 
-def load(path: str | Path, overrides: Iterable[str] = (), method: str | None = None) -> Scenario:
-    """Read, override (``KEY=VALUE`` strings, as ``--set`` gives them) and validate a scenario."""
+def load(path: str | Path, overrides: Iterable[str] = (), method: str | None = None, *,
+         checked: Callable[[Scenario], None] | None = None) -> Scenario:
+    """Read, override (``KEY=VALUE`` strings, as ``--set`` gives them) and validate a scenario.
+    ``checked`` is called with it once it is valid, before the paper's assumptions are
+    checked (seconds for thousands of agents): to refuse it, or to say that this takes a
+    while."""
     path = Path(path)
     where = str(path)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ScenarioError(f"{where}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{where}: cannot read: {exc}") from None
+    except IsADirectoryError:
+        raise ScenarioError(f"{where}: is a directory, not a scenario file (TOML)") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{where}: not a text file (TOML is UTF-8): byte {exc.start} "
+                            "is not UTF-8") from None
+    except OSError as exc:
+        raise ScenarioError(f"{where}: cannot read: {exc.strerror or exc}") from None
     try:
-        data = tomllib.loads(text)
+        data = _toml(text, where)
+        data = apply_overrides(data, overrides)
+        if method is not None:
+            _table(data, "scenario", f"--method {method}")["method"] = method
+        return from_dict(data, where=where, default_name=path.stem, checked=checked)
+    except RecursionError:  # arrays or tables inside each other thousands of times over
+        raise ScenarioError(f"{where}: nested too deeply for a scenario (arrays or tables "
+                            "inside each other hundreds of times; a scenario needs three "
+                            "levels at most)") from None
+
+
+def _toml(text: str, where: str) -> dict:
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{where}: TOML syntax error: {exc}") from None
-    data = apply_overrides(data, overrides)
-    if method is not None:
-        data.setdefault("scenario", {})["method"] = method
-    return from_dict(data, where=where, default_name=path.stem)
+    except RecursionError:
+        raise ScenarioError(f"{where}: TOML nested too deeply (arrays or tables inside each "
+                            "other hundreds of times; a scenario needs three levels at "
+                            "most)") from None
+
+
+def _shown(value: Any, limit: int = 60) -> str:
+    """``repr(value)``, cut to ``limit`` characters: an error line stays one short line."""
+    try:
+        text = repr(value)
+    except RecursionError:
+        text = f"a {type(value).__name__} nested too deeply to show"
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _clip(text: str, limit: int = 60) -> str:
+    """``text`` as it can be printed in one short line: control characters escaped, cut to
+    ``limit`` characters."""
+    shown = "".join(repr(ch)[1:-1] if unicodedata.category(ch) in ("Cc", "Cs") else ch
+                    for ch in str(text)[:limit + 1])
+    return shown if len(shown) <= limit else shown[:limit - 3] + "..."
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
     """'controller.epsilon=10' -> (['controller', 'epsilon'], 10). Values are TOML values;
     a bare word that is not one (rpa, auto) is taken as a string."""
+    where = f"--set {_clip(text)}"
     key, sep, raw = text.partition("=")
     key = key.strip()
     if not sep or not key:
-        raise ScenarioError(f"--set {text}: expected KEY=VALUE, e.g. controller.epsilon=10")
+        raise ScenarioError(f"{where}: expected KEY=VALUE, e.g. controller.epsilon=10")
+    parts = [p.strip() for p in key.split(".")]
+    if not all(parts):
+        raise ScenarioError(f"{where}: the key '{_clip(key)}' has an empty part; keys are "
+                            "dotted names such as controller.epsilon")
     try:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()
-    return key.split("."), value
+    except RecursionError:
+        raise ScenarioError(f"{where}: the value is nested too deeply") from None
+    return parts, value
 
 
 def apply_overrides(data: dict, overrides: Iterable[str]) -> dict:
@@ -275,31 +344,37 @@ def apply_overrides(data: dict, overrides: Iterable[str]) -> dict:
     data = copy.deepcopy(data)
     for text in overrides:
         parts, value = parse_override(text)
-        _set_key(data, parts, value, f"--set {text}")
+        _set_key(data, parts, value, f"--set {_clip(text)}")
     return data
+
+
+def _table(data: dict, key: str, where: str, name: str | None = None) -> dict:
+    """``data[key]``, a table (made if missing), or the error that the file's is not one."""
+    table = data.setdefault(key, {})
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where}: {name or key} in the file is {_shown(table, 30)}, not a "
+                            f"table, so it has no keys to set")
+    return table
 
 
 def _set_key(data: dict, parts: list[str], value: Any, where: str) -> None:
     head = parts[0]
-    key = ".".join(parts)
+    key = _clip(".".join(parts))
     if head in SECTIONS:
         fields = SECTIONS[head]
         if len(parts) != 2 or parts[1] not in fields:
             raise ScenarioError(
                 f"{where}: unknown key '{key}'; valid keys: "
                 + ", ".join(f"{head}.{k}" for k in fields))
-        section = data.setdefault(head, {})
-        if not isinstance(section, dict):
-            raise ScenarioError(f"{where}: [{head}] in the file is not a table")
-        section[parts[1]] = value
+        _table(data, head, where)[parts[1]] = value
         return
     if head == "latency":
-        section = data.setdefault("latency", {})
         if parts[1:] == ["seed"]:
-            section["seed"] = value
+            _table(data, "latency", where)["seed"] = value
             return
         if len(parts) == 3 and parts[1] in CHANNELS and parts[2] in LINK_KEYS:
-            section.setdefault(parts[1], {})[parts[2]] = value
+            section = _table(data, "latency", where)
+            _table(section, parts[1], where, f"latency.{parts[1]}")[parts[2]] = value
             return
         raise ScenarioError(
             f"{where}: unknown key '{key}'; valid keys: latency.seed and latency.CHANNEL.KEY "
@@ -309,13 +384,17 @@ def _set_key(data: dict, parts: list[str], value: Any, where: str) -> None:
             raise ScenarioError(
                 f"{where}: unknown key '{key}'; agents are set as agents.ID.position or "
                 "agents.ID.velocity, ID being an agent's id")
-        for agent in data.get("agents", []):
-            if isinstance(agent, dict) and str(agent.get("id")) == parts[1]:
+        agents = data.get("agents", [])
+        if not isinstance(agents, list):
+            raise ScenarioError(f"{where}: agents in the file is {_shown(agents, 30)}, not an "
+                                "array of [[agents]] tables, so it has no agent to set")
+        tables = [a for a in agents if isinstance(a, dict)]
+        for agent in tables:
+            if str(agent.get("id")) == parts[1]:
                 agent[parts[2]] = value
                 return
-        ids = [str(a.get("id")) for a in data.get("agents", []) if isinstance(a, dict)]
-        raise ScenarioError(
-            f"{where}: no agent with id {parts[1]}; ids are " + ", ".join(ids))
+        ids = ", ".join(_shown(a.get("id"), 20) for a in tables[:20]) or "none"
+        raise ScenarioError(f"{where}: no agent with id {key.split('.')[1]}; ids are {ids}")
     raise ScenarioError(
         f"{where}: unknown key '{key}'; keys start with one of: " + ", ".join(TOP_LEVEL))
 
@@ -326,7 +405,8 @@ def _check_table(table: Any, fields: Mapping[str, Field], where: str, name: str)
     for key in table:
         if key not in fields:
             raise ScenarioError(
-                f"{where}: {name}.{key}: unknown key; valid keys in {name}: " + ", ".join(fields))
+                f"{where}: {name}.{_clip(key)}: unknown key; valid keys in {name}: "
+                + ", ".join(fields))
     out = {}
     for key, f in fields.items():
         if key not in table:
@@ -339,17 +419,19 @@ def _check_table(table: Any, fields: Mapping[str, Field], where: str, name: str)
             out[key] = f.check(table[key])
         except _Bad as bad:
             raise ScenarioError(
-                f"{where}: {name}.{key}: {bad}, got {table[key]!r}") from None
+                f"{where}: {name}.{key}: {bad}, got {_shown(table[key])}") from None
     return out
 
 
 def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
-              default_name: str = "scenario") -> Scenario:
-    """Validate TOML data into a Scenario."""
+              default_name: str = "scenario",
+              checked: Callable[[Scenario], None] | None = None) -> Scenario:
+    """Validate TOML data into a Scenario (``checked`` as in ``load``)."""
     for key in data:
         if key not in TOP_LEVEL:
             raise ScenarioError(
-                f"{where}: {key}: unknown key; valid top-level tables: " + ", ".join(TOP_LEVEL))
+                f"{where}: {_clip(key)}: unknown key; valid top-level tables: "
+                + ", ".join(TOP_LEVEL))
     sec = {name: _check_table(data.get(name, {}), fields, where, name)
            for name, fields in SECTIONS.items()}
     s, c = sec["scenario"], sec["controller"]
@@ -377,6 +459,8 @@ def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
         agent_radius=s["agent_radius"], epsilon_setting=c["epsilon"],
         epsilon_margin=c["epsilon_margin"], convergence_tol=sec["metrics"]["convergence_tol"],
         resolved=resolved)
+    if checked is not None:
+        checked(scenario)
     return _with_warnings(scenario)
 
 
@@ -397,6 +481,12 @@ def _check_consistency(s: dict, c: dict, where: str) -> None:
     if s["dt"] > s["duration"]:
         raise ScenarioError(
             f"{where}: scenario.dt: dt = {s['dt']} must not exceed duration = {s['duration']}")
+    steps = s["duration"] / s["dt"]  # inf when it overflows
+    if not steps <= MAX_STEPS:
+        raise ScenarioError(
+            f"{where}: scenario.dt: duration / dt = {s['duration']:g} / {s['dt']:g} = "
+            f"{steps:.3g} steps; at most 2^53 = {MAX_STEPS:.3g} (a larger dt or a shorter "
+            "duration)")
 
 
 def _check_agents(agents_raw: Any, where: str) -> tuple[AgentStart, ...]:
@@ -461,13 +551,13 @@ def _check_latency(raw: Any, where: str, ids: set[int]) -> LatencyModel:
         raise ScenarioError(f"{where}: latency: must be a table")
     for key in raw:
         if key not in LATENCY_KEYS:
-            raise ScenarioError(f"{where}: latency.{key}: unknown key; valid keys in latency: "
-                                + ", ".join(LATENCY_KEYS))
+            raise ScenarioError(f"{where}: latency.{_clip(key)}: unknown key; valid keys in "
+                                "latency: " + ", ".join(LATENCY_KEYS))
     seed = raw.get("seed", 0)
     try:
         seed = _integer(seed)
     except _Bad as bad:
-        raise ScenarioError(f"{where}: latency.seed: {bad}, got {seed!r}") from None
+        raise ScenarioError(f"{where}: latency.seed: {bad}, got {_shown(seed)}") from None
     channels = {ch: LinkModel(**_check_table(raw.get(ch, {}), LINK_KEYS, where, f"latency.{ch}"))
                 for ch in CHANNELS}
     links_raw = raw.get("links", [])
@@ -514,30 +604,81 @@ def formation_offsets(scenario: Scenario) -> np.ndarray:
     return c
 
 
+LSTSQ_MAX = 400  # agents; above, lstsq's SVD takes seconds to minutes (54 s for 2000)
+
+
 def target_shape(scenario: Scenario) -> tuple[np.ndarray, float]:
     """A formation that satisfies every c_ji (least squares), centred on its mean, and the
     residual max |L z - c|: above zero when no formation satisfies the labels."""
     lap, c = laplacian(scenario), formation_offsets(scenario)
-    z, *_ = np.linalg.lstsq(lap, c, rcond=None)
+    if scenario.n > LSTSQ_MAX and has_spanning_tree(scenario):
+        z = _centred_least_squares(lap, c)
+    else:
+        z, *_ = np.linalg.lstsq(lap, c, rcond=None)
     residual = float(np.max(np.abs(lap @ z - c))) if scenario.n else 0.0
     return z - z.mean(axis=0), residual
 
 
+def _centred_least_squares(lap: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """The least-squares z of L z = c with sum(z) = 0, by the normal equations (an LU
+    factorisation: 3.5 s for 2000 agents where lstsq took 54 s) and two rounds of iterative
+    refinement. When the graph has a spanning tree L's null space is span(1), so
+    L^T L + 1 1^T is positive definite and its solution is the centred least-squares one."""
+    a = lap.T @ lap + 1.0
+    z = np.linalg.solve(a, lap.T @ c)
+    for _ in range(2):
+        z += np.linalg.solve(a, lap.T @ (c - lap @ z))
+    return z
+
+
 def has_spanning_tree(scenario: Scenario) -> bool:
-    """Assumption 1: some agent reaches every other one along the edges j -> i."""
+    """Assumption 1: some agent reaches every other one along the edges j -> i. Only the
+    agent a depth-first search finishes last can (every other one is reached from it or
+    reaches nothing it does not), so one search and one check: O(n + |E|)."""
     out: dict[int, list[int]] = {a: [] for a in scenario.ids}
     for e in scenario.edges:
         out[e.src].append(e.dst)
+    seen: set[int] = set()
+    last = None
     for root in scenario.ids:
-        seen, stack = {root}, [root]
-        while stack:
-            for nxt in out[stack.pop()]:
-                if nxt not in seen:
-                    seen.add(nxt)
-                    stack.append(nxt)
-        if len(seen) == scenario.n:
-            return True
-    return False
+        if root in seen:
+            continue
+        seen.add(root)
+        stack = [(root, iter(out[root]))]
+        while stack:  # iterative DFS: a root is finished when its stack empties
+            node, rest = stack[-1]
+            nxt = next((x for x in rest if x not in seen), None)
+            if nxt is None:
+                stack.pop()
+            else:
+                seen.add(nxt)
+                stack.append((nxt, iter(out[nxt])))
+        last = root
+    if last is None:
+        return False
+    reached, stack = {last}, [last]
+    while stack:
+        for nxt in out[stack.pop()]:
+            if nxt not in reached:
+                reached.add(nxt)
+                stack.append(nxt)
+    return len(reached) == scenario.n
+
+
+def _close_pairs(s: Scenario, dist: float) -> list[tuple[int, int, float]]:
+    """(i, j, |z_i - z_j|) of the agents that start within ``dist`` of each other, in the
+    order of ``s.agents``: numpy finds the candidates a row at a time (quick for thousands),
+    math.dist decides, as it always did."""
+    pos = np.array([a.position for a in s.agents], dtype=float).reshape(-1, 2)
+    out = []
+    with np.errstate(over="ignore", invalid="ignore"):  # far-off agents: inf is "not close"
+        for k in range(len(pos) - 1):
+            d = np.hypot(*(pos[k + 1:] - pos[k]).T)
+            for m in np.flatnonzero(d <= dist * (1 + 1e-9)):
+                a, b = s.agents[k], s.agents[k + 1 + int(m)]
+                if (exact := math.dist(a.position, b.position)) <= dist:
+                    out.append((a.id, b.id, exact))
+    return out
 
 
 def _with_warnings(s: Scenario) -> Scenario:
@@ -554,12 +695,9 @@ def _with_warnings(s: Scenario) -> Scenario:
         norm = math.hypot(*e.c)
         if norm <= p.D:
             w.append(f"Assumption 2: |c_{e.src},{e.dst}| = {norm:.3g} is not above D = {p.D:g}")
-    for k, a in enumerate(s.agents):
-        for b in s.agents[k + 1:]:
-            dist = math.dist(a.position, b.position)
-            if dist <= p.D:
-                w.append(f"Assumption 3: agents {a.id} and {b.id} start {dist:.3g} m apart, "
-                         f"within D = {p.D:g}")
+    for i, j, dist in _close_pairs(s, p.D):
+        w.append(f"Assumption 3: agents {i} and {j} start {dist:.3g} m apart, "
+                 f"within D = {p.D:g}")
     sens = s.sensing
     if sens.mode == "sensor" and sens.range < p.D:
         w.append(f"sensing.range: the range sensor reaches {sens.range:g} m, less than "

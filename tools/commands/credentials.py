@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     from agent.protocol import run_id_for
     from tools.security import SecurityError, for_scenario
 
-    sc = load_scenario(args)
+    sc = load_scenario(args, runs=False)
     run_id = args.run or run_id_for(sc.name)
     check_run(run_id)
     out = Path(args.out)

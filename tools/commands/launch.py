@@ -44,16 +44,19 @@ def run(args: argparse.Namespace) -> int:
     from tools.security import SecurityError
     from world.summary import format_summary
 
-    sc = load_scenario(args)  # a bad scenario is reported before any process starts
+    def fits(sc) -> None:
+        cap, why = max_agents()
+        if sc.n > cap:
+            raise UsageError(f"{args.config}: {sc.n} agents are more than this machine holds "
+                             f"in one launch: at most {cap} ({why})")
+
+    # a bad scenario, or one too big for this machine, is reported before any process starts
+    sc = load_scenario(args, check=fits)
     warn(sc)
     from tools.load import check
 
     if (why_not := check(args.load)) is not None:
         raise UsageError(f"--load {args.load:g}: {why_not}")
-    cap, why = max_agents()
-    if sc.n > cap:
-        raise UsageError(f"{args.config}: {sc.n} agents are more than this machine holds in "
-                         f"one launch: at most {cap} ({why})")
     record = None
     if not args.no_record:
         record = Path(args.record) if args.record else default_log_path(sc.name)
