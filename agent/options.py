@@ -8,7 +8,9 @@ nothing from ``tools``.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import math
+import re
 import signal
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -49,17 +51,65 @@ def number_type(parse: Callable[[str], Any], ok: Callable[[Any], bool], what: st
 
 positive_float = number_type(float, lambda x: x > 0, "a number > 0")
 non_negative_float = number_type(float, lambda x: x >= 0, "a number >= 0")
-agent_id = number_type(int, lambda x: x >= 0, "an agent id (integer >= 0)")
+agent_id = number_type(int, lambda x: 0 <= x < 2**32, "an agent id (an integer in [0, 2^32))")
 at_least_one = number_type(int, lambda x: x >= 1, "an integer >= 1")
 tcp_port = number_type(int, lambda x: 0 <= x <= 65535, "a TCP port (0-65535)")
 
 
+# Zenoh's own check of an endpoint is its form PROTOCOL/ADDRESS only (tcp/foo and
+# tcp/127.0.0.1:99999 pass it, and fail when the session opens, in whichever process opens it):
+# the command line checks what the address of each protocol must be, before anything starts.
+_ENDPOINT = re.compile(r"^(?P<proto>[a-z][a-z0-9-]*)/(?P<addr>[^?#\s]+)(?P<rest>[?#]\S*)?$")
+_HOSTNAME = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+                       r"(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")
+IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+OTHER_PROTOCOLS = ("unixsock-stream", "unixpipe", "serial", "vsock")
+
+
+def _host_port(addr: str) -> str | None:
+    """What is wrong with HOST:PORT (None if nothing)."""
+    host, sep, port = addr.rpartition(":")
+    if not sep or not host:
+        return "the address needs a port, HOST:PORT"
+    if not port.isdigit() or not 1 <= int(port) <= 65535:
+        return f"the port must be a number in 1-65535, got {port[:20]!r}"
+    if host.startswith("[") and host.endswith("]"):
+        try:
+            ipaddress.IPv6Address(host[1:-1])
+        except ValueError:
+            return f"{host[:60]!r} is not an IPv6 address"
+        return None
+    if not _HOSTNAME.match(host):
+        return f"{host[:60]!r} is not a host name or an IPv4 address"
+    return None
+
+
+def endpoint(text: str) -> str:
+    """An argparse type: a Zenoh endpoint, e.g. tcp/127.0.0.1:7447."""
+    example = "e.g. tcp/127.0.0.1:7447"
+    m = _ENDPOINT.match(text)
+    if m is None:
+        raise argparse.ArgumentTypeError(
+            f"expected a Zenoh endpoint PROTOCOL/HOST:PORT, {example}; got {text[:80]!r}")
+    proto = m["proto"]
+    if proto in IP_PROTOCOLS:
+        why = _host_port(m["addr"])
+        if why is not None:
+            raise argparse.ArgumentTypeError(f"{text[:80]!r}: {why}, {example}")
+    elif proto not in OTHER_PROTOCOLS:
+        raise argparse.ArgumentTypeError(
+            f"{text[:80]!r}: unknown protocol {proto!r}; one of "
+            f"{', '.join(IP_PROTOCOLS + OTHER_PROTOCOLS)}, {example}")
+    return text
+
+
 def add_zenoh_args(p: argparse.ArgumentParser, *, listen_default: bool) -> None:
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", type=endpoint,
                    help="Zenoh endpoint to connect to, e.g. tcp/192.0.2.1:7447" + (
                        "" if listen_default else f" (default {DEFAULT_ENDPOINT})"))
     if listen_default:
         p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                       type=endpoint,
                        help=f"Zenoh endpoint to listen on (default {DEFAULT_ENDPOINT})")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--credentials", metavar="DIR",

@@ -75,10 +75,12 @@ def make_config(mode: str, *, listen: Sequence[str] = (), connect: Sequence[str]
         # (measured: 50 -> 34 MB per agent of a 50-agent run).
         conf.insert_json5("transport/shared_memory/enabled", "false")
     conf.insert_json5("mode", json.dumps(mode))
-    if listen or config_file is None:
-        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    if connect or config_file is None:
-        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    for key, endpoints in (("listen", listen), ("connect", connect)):
+        if endpoints or config_file is None:
+            try:
+                conf.insert_json5(f"{key}/endpoints", json.dumps(list(endpoints)))
+            except Exception as exc:  # ZError: an endpoint not of the form PROTOCOL/ADDRESS
+                raise BusError(f"--{key} {' '.join(endpoints)}: {one_line(exc)}") from exc
     return conf
 
 

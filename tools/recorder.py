@@ -308,5 +308,9 @@ class LogWriter(Transcriber):
 
 
 def default_log_path(scenario_name: str, directory: str | Path = "runs") -> Path:
+    """``runs/<run id>-<time>.mcap``: the run id of the name (agent/protocol/keys.py), which
+    is a file name whatever the name holds (a '/', a '*', thousands of characters)."""
+    from agent.protocol import run_id_for
+
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    return Path(directory) / f"{scenario_name}-{stamp}.mcap"
+    return Path(directory) / f"{run_id_for(scenario_name)}-{stamp}.mcap"

@@ -453,7 +453,7 @@ def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
         "latency": latency.to_dict(),
     }
     scenario = Scenario(
-        dt=s["dt"], duration=s["duration"], control=_control_params(s, c),
+        dt=s["dt"], duration=s["duration"], control=_control_params(s, c, where),
         agents=agents, edges=edges, latency=latency, sensing=sensing,
         name=name, path=where, description=s["description"], seed=s["seed"],
         agent_radius=s["agent_radius"], epsilon_setting=c["epsilon"],
@@ -534,11 +534,16 @@ def _sensing(t: dict, c: dict) -> Sensing:
     return Sensing(t["mode"], c["D"] if t["range"] is None else t["range"], t["noise"])
 
 
-def _control_params(s: dict, c: dict) -> ControlParams:
+def _control_params(s: dict, c: dict, where: str) -> ControlParams:
     """The control law's parameters, with "auto" epsilon resolved to margin x Theorem 2."""
     if c["epsilon"] == "auto":
-        epsilon = c["epsilon_margin"] * bounds.theorem2(c["D"], c["d"], c["M1"], c["M2"],
-                                                        c["alpha"])
+        bound = bounds.theorem2(c["D"], c["d"], c["M1"], c["M2"], c["alpha"])
+        epsilon = c["epsilon_margin"] * bound
+        if not math.isfinite(epsilon):
+            raise ScenarioError(
+                f"{where}: controller.epsilon: \"auto\" gives epsilon_margin x Theorem 2's "
+                f"bound = {c['epsilon_margin']:g} x {bound:g}, not a finite number; give "
+                "epsilon as a number, or smaller D, M1, M2, alpha or epsilon_margin")
     else:
         epsilon = c["epsilon"]
     law = {f.name: c[f.name] for f in dataclass_fields(ControlParams)

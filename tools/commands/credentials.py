@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from agent.options import DEFAULT_ENDPOINT, UsageError
+from agent.options import DEFAULT_ENDPOINT, UsageError, endpoint
 from world.options import add_scenario_args, load_scenario
 
 HELP = ("write the credentials of a closed run of a scenario (one user per agent, the world, "
@@ -18,7 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR",
                    help="a new directory (mode 0700) for the credentials")
     p.add_argument("--run", default=None, help="the run id (default: from the scenario's name)")
-    p.add_argument("--endpoint", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
+    p.add_argument("--endpoint", default=DEFAULT_ENDPOINT, metavar="ENDPOINT", type=endpoint,
                    help="where the world will listen and the others connect, e.g. "
                    f"tls/192.0.2.10:7447 (default {DEFAULT_ENDPOINT})")
     p.add_argument("--tls-address", action="append", default=[], metavar="ADDRESS",

@@ -7,7 +7,13 @@ import json
 import sys
 from pathlib import Path
 
-from agent.options import EXIT_FAILED, UsageError, add_json_flag, non_negative_float
+from agent.options import (
+    EXIT_FAILED,
+    UsageError,
+    add_json_flag,
+    endpoint,
+    non_negative_float,
+)
 from world.options import add_scenario_args, load_scenario, warn
 
 HELP = "run a scenario as a world process and one process per agent over Zenoh"
@@ -16,7 +22,7 @@ HELP = "run a scenario as a world process and one process per agent over Zenoh"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_scenario_args(p)
     add_json_flag(p)
-    p.add_argument("--listen", metavar="ENDPOINT",
+    p.add_argument("--listen", metavar="ENDPOINT", type=endpoint,
                    help="where the world listens, e.g. tcp/127.0.0.1:7447 for formation view "
                    "to connect to (default: a free port on 127.0.0.1)")
     rec = p.add_mutually_exclusive_group()

@@ -17,9 +17,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                       type=options.endpoint,
                        help="listen as a Zenoh peer, as a world does, for consumers to "
                        f"connect to (default {options.DEFAULT_ENDPOINT})")
     where.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                       type=options.endpoint,
                        help="join a Zenoh router or peer as a client instead")
     creds = p.add_mutually_exclusive_group()
     creds.add_argument("--credentials", metavar="DIR",

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
-from agent.options import UsageError, add_json_flag
+from agent.options import EXIT_FAILED, UsageError, add_json_flag
 from world.options import add_scenario_args, load_scenario, warn
 
 HELP = "run a scenario on the reference simulator"
@@ -35,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from agent.protocol import run_id_for
     from tools.progress import bar, counter
     from world import metrics, simulator
+    from world.step import StateNotFinite
     from world.summary import format_summary
 
     sc = load_scenario(args)
@@ -49,6 +51,9 @@ def run(args: argparse.Namespace) -> int:
         with bar(sc.steps, "simulating", "step") as b:
             traj = simulator.simulate(sc, progress=counter(b),
                                       tap=writer.wire if writer else None, run=run)
+    except StateNotFinite as exc:  # valid keys whose dynamics overflow: a run that failed
+        print(f"formation: error: the run failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     finally:
         if writer is not None:
             log_stats = writer.close()
