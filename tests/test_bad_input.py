@@ -5,6 +5,7 @@ Broken assumptions of the paper are warnings: the run goes on and they are kept.
 from __future__ import annotations
 
 import json
+import tomllib
 
 import pytest
 
@@ -148,3 +149,350 @@ def test_epsilon_auto_uses_theorem_2_with_margin(formation):
     s = json.loads(r.stdout)
     assert s["epsilon"] == pytest.approx(1.1 * 28.5937, rel=1e-4)
     assert s["warnings"] == []
+
+
+# --------------------------------------------------------------------------------------------
+# Issue 11, point 5: every input that gave a traceback or a wrong outcome on simulate or launch
+# is one line naming the file and key (or option) and what would be valid, exit status 2,
+# before any process starts. The command runs in this process (tools.cli.main, the
+# ``formation`` entry point), except where the bug was in a child process. The two log inputs
+# of the list (a corrupted chunk, absurd metadata) are in tests/test_logrecover.py:
+# test_a_corrupt_chunk_is_skipped_and_the_rest_read, test_damage_anywhere_is_never_more_than_a_
+# one_line_error, test_absurd_metadata_is_one_line and test_metadata_that_does_not_fit_the_log.
+
+
+@pytest.fixture
+def cli(capsys):
+    """``formation ARGS`` in this process: (returncode, stdout, stderr), as a subprocess's."""
+    from types import SimpleNamespace
+
+    from tools import cli as entry
+
+    def run(*args):
+        capsys.readouterr()
+        try:
+            rc = entry.main([str(a) for a in args])
+        except SystemExit as exc:  # argparse's errors
+            rc = exc.code
+        out, err = capsys.readouterr()
+        return SimpleNamespace(returncode=rc, stdout=out, stderr=err)
+
+    return run
+
+
+@pytest.fixture
+def no_process(monkeypatch):
+    """Any attempt to start a process fails the test: what is refused is refused first."""
+    import subprocess
+
+    def refuse(*args, **kw):
+        raise AssertionError(f"a process was started: {args}")
+
+    monkeypatch.setattr(subprocess, "Popen", refuse)
+
+
+def named(name: str) -> str:
+    return edit('name = "paper_two_agents"', f"name = {json.dumps(name)}")
+
+
+NOT_A_TABLE = "scenario = 5\n[controller]\n" + BASE.split("[controller]")[1]
+
+ISSUE_11 = {
+    # id: (scenario text, extra arguments, strings the one line must contain)
+    "duration-1e12": (edit("duration = 30.0", "duration = 1e12"), [],
+                      ["scenario.duration", "100,000,000,000,000 steps", "need about",
+                       "available", "shorten scenario.duration"]),
+    "dt-1e-300": (edit("dt = 0.01 ", "dt = 1e-300 "), [],
+                  ["scenario.dt", "3e+301 steps", "at most 2^53"]),
+    "steps-overflow": (edit("dt = 0.01 ", "dt = 1e-300 ").replace("duration = 30.0",
+                                                                 "duration = 1e300"), [],
+                       ["scenario.dt", "inf steps", "at most 2^53"]),
+    "nested-3000": ("x = " + "[" * 3000 + "]" * 3000 + "\n" + BASE, [],
+                    ["nested too deeply", "three levels at most"]),
+    "nested-in-a-key": (edit("position = [3.0, 0.0]", "position = " + "[" * 3000 + "]" * 3000),
+                        [], ["nested too deeply"]),
+    "name-100000": (named("a" * 100_000), [],
+                    ["scenario.name", "at most 200 characters (it has 100000)", "..."]),
+    "name-NUL": (named("a\0b"), [], ["scenario.name", "without control characters", "U+0000",
+                                     r"'a\x00b'"]),
+    "name-escape": (named("\x1b[2J"), [], ["scenario.name", "U+001B"]),
+    "agent-id-2^32": (edit("id = 2", "id = 4294967296"), [],
+                      ["agents[1].id", "an integer in [0, 2^32)", "4294967296"]),
+    "edge-to-2^32": (edit("from = 2\nto = 1", "from = 4294967296\nto = 1"), [],
+                     ["edges[0].from", "[0, 2^32)"]),
+    "set-into-latency-5": ("latency = 5\n" + BASE, ["--set", "latency.seed=1"],
+                           ["--set latency.seed=1", "latency in the file is 5, not a table"]),
+    "set-into-latency-peer-5": ("latency = {peer = 5}\n" + BASE,
+                                ["--set", "latency.peer.delay=0.1"],
+                                ["--set latency.peer.delay=0.1", "latency.peer in the file is 5"]),
+    "set-into-agents-5": ("agents = 5\n" + BASE.split("[[agents]]")[0],
+                          ["--set", "agents.1.position=[0,0]"],
+                          ["--set agents.1.position=[0,0]", "agents in the file is 5",
+                           "not an array of [[agents]] tables"]),
+    "set-into-scenario-5": (NOT_A_TABLE, ["--set", "scenario.dt=0.1"],
+                            ["--set scenario.dt=0.1", "scenario in the file is 5"]),
+    "method-into-scenario-5": (NOT_A_TABLE, ["--method", "rpa"],
+                               ["--method rpa", "scenario in the file is 5"]),
+    "epsilon-auto-overflows": (BASE, ["--set", "controller.epsilon=auto", "--set",
+                                      "controller.epsilon_margin=1e308"],
+                               ["controller.epsilon", "not a finite number"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(ISSUE_11))
+def test_issue_11_input_is_one_line(case, tmp_path, cli, no_process, monkeypatch):
+    from world import options
+
+    monkeypatch.setattr(options, "available_memory", lambda: 16 * 2**30)
+    text, extra, needles = ISSUE_11[case]
+    path = write(tmp_path, text)
+    line = check_one_line_error(cli("simulate", path, *extra), *needles)
+    assert str(path) in line or line.startswith("formation: error: --")
+    # launch refuses it with the same line, before any process starts
+    assert check_one_line_error(cli("launch", path, "--no-record", *extra)) == line
+
+
+def test_agent_id_2_to_the_32_on_the_agent_command_line(cli, no_process):
+    line = check_one_line_error(cli("agent", "--run", "r", "--id", str(2**32)),
+                                "--id", "an agent id (an integer in [0, 2^32))")
+    assert line.startswith("formation agent: error:")
+    assert cli("agent", "--run", "r", "--id", "-1").returncode == 2
+
+
+@pytest.mark.parametrize("depth", [10, 100, 300, 1000, 3000])
+def test_nesting_at_any_depth_loads_or_is_one_line(depth, tmp_path, cli):
+    """Wherever Python's recursion gives out (in tomllib, in copying, in showing the value),
+    the outcome is the same one line."""
+    deep = "[" * depth + "1.0, 2.0" + "]" * depth
+    path = write(tmp_path, edit("position = [3.0, 0.0]", f"position = {deep}"))
+    for args in (["simulate", path], ["simulate", TWO, "--set", f"agents.1.position={deep}"]):
+        r = cli(*args)
+        check_one_line_error(r, "agents[0].position" if depth < 100 else "")
+
+
+@pytest.mark.parametrize("name", ["ünïcødé 名前", "a/b", "**"])
+def test_a_name_that_is_no_run_id_runs_and_records(name, tmp_path, cli):
+    """A run id is derived from any name (agent/protocol/keys.py): simulate --record writes a
+    whole log under it, nothing beside the log, and report reads it back."""
+    from agent.protocol import check_run, run_id_for
+    from tools import logread
+
+    path = write(tmp_path, named(name))
+    out = tmp_path / "out"
+    out.mkdir()
+    log = out / "run.mcap"
+    r = cli("simulate", path, "--set", "scenario.duration=0.2", "--record", log, "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["scenario"] == name
+    assert sorted(p.name for p in out.iterdir()) == ["run.layout.json", "run.mcap"]
+    opened = logread.open_log(log)
+    assert opened.recovery.complete and opened.scenario.name == name
+    assert opened.meta["run"] == run_id_for(name) == check_run(run_id_for(name))
+    assert logread.trajectory(opened).steps == 20
+    assert cli("report", log, "--json").returncode == 0
+
+
+@pytest.mark.parametrize("name", ["ünïcødé 名前", "a/b", "**"])
+def test_default_log_path_is_a_file_name_for_any_name(name, tmp_path):
+    from tools.recorder import default_log_path
+
+    p = default_log_path(name, tmp_path)
+    assert p.parent == tmp_path and "/" not in p.name and "*" not in p.name
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["ünïcødé 名前", "a/b", "**"])
+def test_launch_of_a_name_that_is_no_run_id(name, tmp_path):
+    """The bug was in the launched processes (a --run the user never gave was blamed): a real
+    launch, recorded to its default path under runs/ in its own directory."""
+    from .conftest import run_formation
+
+    path = write(tmp_path, named(name))
+    r = run_formation("launch", path, "--set", "scenario.duration=0.2", "--json",
+                      cwd=tmp_path, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr and "--run" not in r.stderr
+    s = json.loads(r.stdout)
+    assert s["scenario"] == name and s["steps"] == 20
+    logs = list((tmp_path / "runs").iterdir())
+    assert {p.suffix for p in logs} == {".mcap", ".npz", ".json"}, logs  # flat: no runs/a/
+
+
+@pytest.mark.parametrize("option", ["--listen", "--connect"])
+@pytest.mark.parametrize("value, needle", [
+    ("garbage", "expected a Zenoh endpoint PROTOCOL/HOST:PORT"),
+    ("tcp/127.0.0.1:99999", "the port must be a number in 1-65535"),
+    ("tcp/foo", "the address needs a port"),
+    ("tcp/", "expected a Zenoh endpoint"),
+    ("xyz/127.0.0.1:7447", "unknown protocol 'xyz'"),
+    ("tcp/[nope]:7447", "not an IPv6 address"),
+    ("tcp/a b:7447", "expected a Zenoh endpoint"),
+])
+def test_a_bad_endpoint_is_one_line_before_anything_starts(option, value, needle, cli,
+                                                           no_process):
+    commands = {"--listen": [["world", TWO], ["launch", TWO, "--no-record"],
+                             ["replay", "no-such.mcap"]],
+                "--connect": [["agent", "--run", "r", "--id", "1"], ["record", "--run", "r",
+                                                                     "--out", "x.mcap"],
+                              ["view", "--run", "r"], ["replay", "no-such.mcap"]]}
+    for args in commands[option]:
+        line = check_one_line_error(cli(*args, option, value), f"argument {option}", needle)
+        assert line.startswith(f"formation {args[0]}: error:")
+
+
+def test_good_endpoints_pass():
+    from agent.options import endpoint
+
+    for e in ["tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/localhost:7447", "udp/10.0.0.1:1",
+              "tls/host.example:7447", "tcp/127.0.0.1:7447#iface=lo", "unixsock-stream/x.sock"]:
+        assert endpoint(e) == e
+
+
+def test_zenoh_refusing_an_endpoint_is_a_bus_error():
+    from agent.bus import BusError
+    from agent.zenoh_bus import make_config
+
+    with pytest.raises(BusError, match="--listen garbage: .*Endpoints must be of the form"):
+        make_config("peer", listen=["garbage"])
+
+
+def ring(n: int) -> str:
+    from tools.swarm import ring_scenario
+
+    return ring_scenario(n)
+
+
+@pytest.fixture
+def no_assumption_checks(monkeypatch):
+    """The paper's assumptions (work in n^3) must not be reached."""
+    from world import scenario
+
+    def refuse(sc):
+        raise AssertionError("the assumptions were checked")
+
+    monkeypatch.setattr(scenario, "_with_warnings", refuse)
+
+
+def test_2000_agents_simulate_refuses_at_once(tmp_path, cli, monkeypatch, no_assumption_checks):
+    """2000 agents over the ring's 60 s need hundreds of GB: refused in one line before the
+    checks that grow as n^3."""
+    from world import options
+
+    monkeypatch.setattr(options, "available_memory", lambda: 16 * 2**30)
+    path = write(tmp_path, ring(2000))
+    check_one_line_error(cli("simulate", path), "scenario.duration", "2000 agents over 6,000 "
+                         "steps", "need about 716 GB", "16 GB available")
+
+
+def test_2000_agents_launch_is_capped_at_once(tmp_path, cli, monkeypatch, no_process,
+                                               no_assumption_checks):
+    from tools import capacity
+
+    monkeypatch.setattr(capacity, "meminfo_mb", lambda field: 8192.0)
+    path = write(tmp_path, ring(2000))
+    check_one_line_error(cli("launch", path, "--no-record"), str(path), "2000 agents are more "
+                         "than this machine holds in one launch: at most 389",
+                         "8.0 GB of memory available at 20 MB per agent")
+
+
+def test_2000_agents_that_fit_say_so_before_the_long_checks(tmp_path, monkeypatch, capsys):
+    """A scenario of thousands of agents that is run: a line on stderr before the checks
+    whose work grows as n^3 (seconds; lstsq took a minute before)."""
+    from world import options, scenario
+
+    monkeypatch.setattr(options, "available_memory", lambda: 2**50)
+    seen = []
+
+    def spy(sc):
+        seen.append(capsys.readouterr().err)
+        return sc
+
+    monkeypatch.setattr(scenario, "_with_warnings", spy)
+    path = write(tmp_path, ring(2000))
+    args = argparse_args(path)
+    assert options.load_scenario(args).n == 2000
+    assert seen and "2000 agents: checking the paper's assumptions" in seen[0]
+
+
+def argparse_args(path, *overrides):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(config=str(path), overrides=list(overrides), method=None)
+
+
+def test_many_agents_checks_equal_the_exact_ones(monkeypatch):
+    """Above LSTSQ_MAX agents the target shape comes from the normal equations: it equals
+    lstsq's, for consistent labels and for labels no formation satisfies."""
+    import dataclasses
+
+    import numpy as np
+
+    from agent.spec import Edge
+    from world import scenario
+
+    sc = scenario.from_dict(tomllib.loads(ring(60)))
+    bent = dataclasses.replace(sc, edges=(Edge(sc.edges[0].src, sc.edges[0].dst, (0.5, -0.25)),
+                                          *sc.edges[1:]))
+    for s in (sc, bent):
+        monkeypatch.setattr(scenario, "LSTSQ_MAX", 10**9)
+        exact, exact_residual = scenario.target_shape(s)
+        monkeypatch.setattr(scenario, "LSTSQ_MAX", 10)
+        fast, residual = scenario.target_shape(s)
+        assert np.allclose(fast, exact, rtol=0, atol=1e-9)
+        assert residual == pytest.approx(exact_residual, abs=1e-9)
+    assert residual > 1e-3  # the bent one: the warning's condition holds either way
+
+
+def _graph(n, edges):
+    import dataclasses
+
+    from agent.spec import AgentStart, Edge
+    from world import scenario
+
+    return dataclasses.replace(
+        scenario.from_dict(tomllib.loads(BASE)),
+        agents=tuple(AgentStart(i, (10.0 * i, 0.0)) for i in range(1, n + 1)),
+        edges=tuple(Edge(a, b, (1.0, 0.0)) for a, b in edges))
+
+
+def _reaches_all_from_some_root(n, edges):
+    """Assumption 1 the slow way: a search from every agent."""
+    for root in range(1, n + 1):
+        seen, stack = {root}, [root]
+        while stack:
+            x = stack.pop()
+            for a, b in edges:
+                if a == x and b not in seen:
+                    seen.add(b)
+                    stack.append(b)
+        if len(seen) == n:
+            return True
+    return False
+
+
+@pytest.mark.parametrize("n, edges, tree", [
+    (3, [(1, 2), (2, 3)], True), (3, [(2, 1), (3, 1)], False), (3, [(3, 1), (1, 2)], True),
+    (4, [(1, 2), (3, 4)], False), (4, [(4, 3), (3, 2), (2, 1), (1, 4)], True),
+    (4, [(2, 1), (3, 1), (4, 1), (1, 2)], False), (1, [], True),
+])
+def test_spanning_tree_in_one_search(n, edges, tree):
+    from world import scenario
+
+    assert scenario.has_spanning_tree(_graph(n, edges)) is tree
+
+
+def test_spanning_tree_in_one_search_agrees_with_a_search_from_every_agent():
+    import random
+
+    from world import scenario
+
+    rnd = random.Random(5)
+    answers = set()
+    for _ in range(300):
+        n = rnd.randint(1, 7)
+        edges = list({(a, b) for a, b in ((rnd.randint(1, n), rnd.randint(1, n))
+                                          for _ in range(rnd.randint(0, 2 * n))) if a != b})
+        tree = _reaches_all_from_some_root(n, edges)
+        assert scenario.has_spanning_tree(_graph(n, edges)) is tree, (n, edges)
+        answers.add(tree)
+    assert answers == {True, False}

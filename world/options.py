@@ -46,10 +46,10 @@ def load_scenario(args: argparse.Namespace, *, runs: bool = True,
     from world import scenario
 
     def checked(sc: Scenario) -> None:
-        if runs:
-            check_memory(sc)
         if check is not None:
             check(sc)
+        if runs:
+            check_memory(sc)
         if sc.n >= MANY_AGENTS:
             print(f"formation: {sc.path}: {sc.n} agents: checking the paper's assumptions "
                   "(their work grows as n^3)...", file=sys.stderr, flush=True)
