@@ -103,6 +103,29 @@ def endpoint(text: str) -> str:
     return text
 
 
+def check_output(option: str, path: str | Path, *, directory: bool = False) -> None:
+    """A UsageError unless a file (or, with ``directory``, a directory) can be written at
+    ``path``: checked before a run, which would otherwise end by losing what it made. The
+    missing directories on the way are made (as writing would make them); whether the
+    directory takes a file is tried with a file of its own, removed at once (root's access
+    bits say yes to /proc)."""
+    import tempfile
+
+    p = Path(path)
+    if p.is_dir() and not directory:
+        raise UsageError(f"{option} {path}: is a directory; give a file's path")
+    if p.exists() and directory and not p.is_dir():
+        raise UsageError(f"{option} {path}: is a file; give a directory")
+    where = p if directory else p.parent
+    try:
+        where.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=where):
+            pass
+    except OSError as exc:
+        raise UsageError(f"{option} {path}: cannot write in {where}: "
+                         f"{exc.strerror or exc}") from None
+
+
 def add_zenoh_args(p: argparse.ArgumentParser, *, listen_default: bool) -> None:
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", type=endpoint,
                    help="Zenoh endpoint to connect to, e.g. tcp/192.0.2.1:7447" + (

@@ -496,3 +496,133 @@ def test_spanning_tree_in_one_search_agrees_with_a_search_from_every_agent():
         assert scenario.has_spanning_tree(_graph(n, edges)) is tree, (n, edges)
         answers.add(tree)
     assert answers == {True, False}
+
+
+# --------------------------------------------------------------------------------------------
+# Beyond the issue's list: files that are not scenarios, --set syntax, outputs that cannot be
+# written (refused before the run, which would otherwise end by losing what it made).
+
+
+def special_files(tmp_path) -> dict:
+    (tmp_path / "empty.toml").write_text("")
+    (tmp_path / "binary.toml").write_bytes(bytes(range(256)) * 4)
+    (tmp_path / "nul.toml").write_bytes(b"\0\0\0")
+    (tmp_path / "adir.toml").mkdir()
+    return {name: tmp_path / f"{name}.toml" for name in ("empty", "binary", "nul", "adir")}
+
+
+@pytest.mark.parametrize("file, needles", [
+    ("empty", ["scenario.duration: missing key"]),
+    ("binary", ["not a text file (TOML is UTF-8): byte 128 is not UTF-8"]),
+    ("nul", ["TOML syntax error"]),
+    ("adir", ["is a directory, not a scenario file"]),
+    ("missing", ["no such file"]),
+])
+@pytest.mark.parametrize("command", ["simulate", "launch", "world", "layout", "credentials"])
+def test_a_file_that_is_no_scenario(file, needles, command, tmp_path, cli, no_process):
+    path = special_files(tmp_path).get(file, tmp_path / "missing.toml")
+    extra = {"launch": ["--no-record"], "credentials": ["--out", tmp_path / "creds"]}
+    line = check_one_line_error(cli(command, path, *extra.get(command, [])), *needles)
+    assert str(path) in line
+
+
+def test_a_byte_order_mark_is_no_key(tmp_path, cli):
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + BASE.encode())
+    r = cli("simulate", path, "--set", "scenario.duration=0.1", "--json")
+    assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.parametrize("override, needles", [
+    ("=1", ["--set =1", "KEY=VALUE"]),
+    ("controller..eta=1", ["the key 'controller..eta' has an empty part"]),
+    (".=1", ["has an empty part"]),
+    ("controller.eta=[1", ["controller.eta", "must be a number > 0", "'[1'"]),
+    ("controller.eta={a=1}", ["controller.eta", "must be a number > 0"]),
+    ("controller.eta=\0", ["controller.eta", r"'\x00'"]),
+    ("agents.1.position=[nan, 0]", ["agents[0].position", "two numbers"]),
+    ("agents.1.position=[inf, 0]", ["agents[0].position", "two numbers"]),
+    ("agents.x.position=[1,0]", ["no agent with id x; ids are 1, 2"]),
+    ("agents.1.position.x=1", ["unknown key 'agents.1.position.x'"]),
+    ("agents.1.id=7", ["unknown key 'agents.1.id'"]),
+    ("latency.peer=1", ["unknown key 'latency.peer'"]),
+    ("latency.links.0.delay=1", ["unknown key 'latency.links.0.delay'"]),
+    ("edges.0.c=[1,1]", ["unknown key 'edges.0.c'"]),
+    ("scenario.dt=inf", ["scenario.dt", "must be a number > 0, got inf"]),
+    ("scenario.dt=nan", ["scenario.dt", "must be a number > 0, got nan"]),
+    ("scenario.seed=1e400", ["scenario.seed", "must be an integer"]),
+    ("scenario.seed=1.5", ["scenario.seed", "must be an integer"]),
+    ("scenario.name=" + "x" * 300, ["scenario.name", "at most 200 characters (it has 300)"]),
+    ("scenario.description=\"\\u0007\"", ["scenario.description", "U+0007"]),
+    ("x" * 5000 + "=1", ["unknown key", "..."]),
+])
+def test_bad_set_in_process(override, needles, cli):
+    line = check_one_line_error(cli("simulate", TWO, "--set", override), *needles)
+    assert len(line) < 400
+
+
+@pytest.mark.parametrize("args, needles", [
+    (["simulate", TWO, "--save", "/proc/nope.npz"], ["--save /proc/nope.npz", "cannot write"]),
+    (["simulate", TWO, "--plots", "/proc/nope"], ["--plots /proc/nope", "cannot write"]),
+    (["launch", TWO, "--record", "/proc/x.mcap"], ["--record /proc/x.mcap", "cannot write"]),
+    (["launch", TWO, "--no-record", "--save", "/proc/x.npz"], ["--save /proc/x.npz"]),
+    (["world", TWO, "--save", "/proc/x.npz"], ["--save /proc/x.npz", "cannot write"]),
+])
+def test_an_output_that_cannot_be_written_is_refused_before_the_run(args, needles, cli,
+                                                                     no_process):
+    check_one_line_error(cli(*args), *needles)
+
+
+def test_save_into_a_directory_is_refused(tmp_path, cli):
+    check_one_line_error(cli("simulate", TWO, "--save", tmp_path), "is a directory")
+
+
+def test_an_overflowing_state_is_a_failed_run(cli):
+    """Valid keys whose dynamics leave the floats (a start at 1e308 m moving at 1e308 m/s):
+    the run failed, in one line, exit status 1, and no summary."""
+    r = cli("simulate", TWO, "--set", "agents.1.position=[1e308,0]", "--set",
+            "agents.1.velocity=[1e308,0]", "--set", "scenario.duration=1")
+    assert r.returncode == 1 and r.stdout == ""
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith("formation: error: the run failed:") and "not finite" in line
+
+
+WRONG = ["x", True, [], [1.0, 2.0], {"a": 1}, float("nan"), float("inf"), -1, 0, 10**30, 1e308,
+         5, [[1, 2]], "auto"]
+
+
+def _leaf_keys(data, path=()):
+    """Every key path of a scenario's data; of arrays of tables, the first two entries."""
+    if isinstance(data, dict):
+        for k, v in data.items():
+            yield path + (k,)
+            yield from _leaf_keys(v, path + (k,))
+    elif isinstance(data, list) and data and all(isinstance(e, dict) for e in data):
+        for i, e in enumerate(data[:2]):
+            yield from _leaf_keys(e, path + (i,))
+
+
+@pytest.mark.parametrize("config", sorted(p.name for p in TWO.parent.glob("*.toml")))
+def test_every_key_of_the_shipped_scenarios_with_every_wrong_value(config):
+    """Each key of configs/*.toml given each of WRONG's values: valid, or one ScenarioError
+    line that names the file; never anything else."""
+    import copy
+
+    from world import scenario
+
+    base = tomllib.loads((TWO.parent / config).read_text())
+    outcomes = set()
+    for path in _leaf_keys(base):
+        for value in WRONG:
+            data = copy.deepcopy(base)
+            node = data
+            for p in path[:-1]:
+                node = node[p]
+            node[path[-1]] = value
+            try:
+                scenario.from_dict(data, where=config)
+                outcomes.add("valid")
+            except scenario.ScenarioError as exc:
+                assert "\n" not in str(exc) and str(exc).startswith(config), exc
+                outcomes.add("refused")
+    assert outcomes == {"valid", "refused"}

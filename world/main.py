@@ -40,6 +40,8 @@ def run(args: argparse.Namespace) -> int:
 
     bind_to_parent()
     sc = load_scenario(args)
+    if args.save:
+        options.check_output("--save", args.save)
     warn(sc)
     run_id = args.run or run_id_for(sc.name)
     options.check_run(run_id)

@@ -268,7 +268,7 @@ def load(path: str | Path, overrides: Iterable[str] = (), method: str | None = N
     path = Path(path)
     where = str(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark (Notepad's) is no key
     except FileNotFoundError:
         raise ScenarioError(f"{where}: no such file") from None
     except IsADirectoryError:

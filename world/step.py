@@ -66,7 +66,8 @@ class WorldStep:
         for i in idle:
             self.held[i] = 0.0
         self.traj.u[k] = self.held
-        self.z, self.v = dynamics.step(self.z, self.v, self.held, self.dt)
+        with np.errstate(over="ignore", invalid="ignore"):  # a state that overflows is
+            self.z, self.v = dynamics.step(self.z, self.v, self.held, self.dt)  # found next
         if not (np.isfinite(self.z).all() and np.isfinite(self.v).all()):
             bad = np.flatnonzero(~(np.isfinite(self.z).all(axis=1)
                                    & np.isfinite(self.v).all(axis=1)))

@@ -11,6 +11,7 @@ from agent.options import (
     EXIT_FAILED,
     UsageError,
     add_json_flag,
+    check_output,
     endpoint,
     non_negative_float,
 )
@@ -71,6 +72,9 @@ def run(args: argparse.Namespace) -> int:
                              "or add --overwrite")
     # whatever ends the run, what the world holds of its trajectory goes beside the log
     save = args.save or (str(record.with_suffix(".npz")) if record else None)
+    for option, path in (("--record", record), ("--save", save)):
+        if path is not None:
+            check_output(option, path)
     try:
         summary = launch(args.config, sc=sc, overrides=args.overrides, method=args.method,
                          mode=args.mode, save=save, start_timeout=args.start_timeout,

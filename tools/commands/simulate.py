@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from agent.options import EXIT_FAILED, UsageError, add_json_flag
+from agent.options import EXIT_FAILED, UsageError, add_json_flag, check_output
 from world.options import add_scenario_args, load_scenario, warn
 
 HELP = "run a scenario on the reference simulator"
@@ -40,6 +40,9 @@ def run(args: argparse.Namespace) -> int:
     from world.summary import format_summary
 
     sc = load_scenario(args)
+    for option, path, is_dir in (("--save", args.save, False), ("--plots", args.plots, True)):
+        if path:
+            check_output(option, path, directory=is_dir)
     warn(sc)
     if args.latency_from:
         sc = with_measured_latency(sc, args)
