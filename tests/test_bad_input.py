@@ -626,3 +626,12 @@ def test_every_key_of_the_shipped_scenarios_with_every_wrong_value(config):
                 assert "\n" not in str(exc) and str(exc).startswith(config), exc
                 outcomes.add("refused")
     assert outcomes == {"valid", "refused"}
+
+
+@pytest.mark.parametrize("args, needles", [
+    (["--D", "1e308", "--d", "0.5", "--M1", "1e308", "--M2", "1e308"], ["the bounds overflow"]),
+    (["--D", "1", "--d", "0.5", "--M1", "0.9", "--M2", "2", "--n", "1000000000"],
+     ["--n 1000000000", "at most 10000"]),
+])
+def test_bound_that_overflows_or_never_ends(args, needles, cli):
+    check_one_line_error(cli("bound", *args), *needles)

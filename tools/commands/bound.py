@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 from agent import bounds
 from agent.options import UsageError, at_least_one, non_negative_float, positive_float
 
 HELP = "the epsilon bounds of Theorems 2 and 3"
+MAX_ROWS = 10_000
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,9 +30,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.d >= args.D:
         raise UsageError(f"--d {args.d:g}: the safety distance must be below D = {args.D:g}")
+    if args.rho is None and args.n > MAX_ROWS:
+        raise UsageError(f"--n {args.n}: a table of at most {MAX_ROWS} agents; give --rho for "
+                         "one value")
     t2 = bounds.theorem2(args.D, args.d, args.M1, args.M2, args.alpha)
     rhos = [args.rho] if args.rho else list(range(1, args.n))
     rows = [(r, bounds.theorem3(args.D, args.d, args.M1, args.M2, r, args.alpha)) for r in rhos]
+    if not all(math.isfinite(b) for b in (t2, *(b for _, b in rows))):
+        raise UsageError(f"--D {args.D:g} --d {args.d:g} --M1 {args.M1:g} --M2 {args.M2:g}: "
+                         "the bounds overflow (not finite numbers); give smaller values")
     if args.json:
         print(json.dumps({"theorem2": t2, "theorem3": {str(r): b for r, b in rows},
                           "M1bar": args.M1 + args.alpha}))
