@@ -567,6 +567,7 @@ def test_bad_set_in_process(override, needles, cli):
     (["launch", TWO, "--record", "/proc/x.mcap"], ["--record /proc/x.mcap", "cannot write"]),
     (["launch", TWO, "--no-record", "--save", "/proc/x.npz"], ["--save /proc/x.npz"]),
     (["world", TWO, "--save", "/proc/x.npz"], ["--save /proc/x.npz", "cannot write"]),
+    (["record", "--run", "r", "--out", "/proc/x.mcap"], ["--out /proc/x.mcap", "cannot write"]),
 ])
 def test_an_output_that_cannot_be_written_is_refused_before_the_run(args, needles, cli,
                                                                      no_process):

@@ -27,6 +27,7 @@ def run(args: argparse.Namespace) -> int:
 
     bind_to_parent()
     options.use_credentials(args, "recorder")
+    options.check_output("--out", args.out)  # before the wait for a world, not after it
     conf = options.client_setup(args)
     bus = None
     try:
