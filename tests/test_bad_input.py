@@ -221,18 +221,19 @@ ISSUE_11 = {
     "edge-to-2^32": (edit("from = 2\nto = 1", "from = 4294967296\nto = 1"), [],
                      ["edges[0].from", "[0, 2^32)"]),
     "set-into-latency-5": ("latency = 5\n" + BASE, ["--set", "latency.seed=1"],
-                           ["--set latency.seed=1", "latency in the file is 5, not a table"]),
+                           ["--set latency.seed=1", "latency in", "bad.toml is 5, not a table"]),
     "set-into-latency-peer-5": ("latency = {peer = 5}\n" + BASE,
                                 ["--set", "latency.peer.delay=0.1"],
-                                ["--set latency.peer.delay=0.1", "latency.peer in the file is 5"]),
+                                ["--set latency.peer.delay=0.1", "latency.peer in",
+                                 "bad.toml is 5"]),
     "set-into-agents-5": ("agents = 5\n" + BASE.split("[[agents]]")[0],
                           ["--set", "agents.1.position=[0,0]"],
-                          ["--set agents.1.position=[0,0]", "agents in the file is 5",
+                          ["--set agents.1.position=[0,0]", "agents in", "bad.toml is 5",
                            "not an array of [[agents]] tables"]),
     "set-into-scenario-5": (NOT_A_TABLE, ["--set", "scenario.dt=0.1"],
-                            ["--set scenario.dt=0.1", "scenario in the file is 5"]),
+                            ["--set scenario.dt=0.1", "scenario in", "bad.toml is 5"]),
     "method-into-scenario-5": (NOT_A_TABLE, ["--method", "rpa"],
-                               ["--method rpa", "scenario in the file is 5"]),
+                               ["--method rpa", "scenario in", "bad.toml is 5"]),
     "epsilon-auto-overflows": (BASE, ["--set", "controller.epsilon=auto", "--set",
                                       "controller.epsilon_margin=1e308"],
                                ["controller.epsilon", "not a finite number"]),
@@ -247,7 +248,7 @@ def test_issue_11_input_is_one_line(case, tmp_path, cli, no_process, monkeypatch
     text, extra, needles = ISSUE_11[case]
     path = write(tmp_path, text)
     line = check_one_line_error(cli("simulate", path, *extra), *needles)
-    assert str(path) in line or line.startswith("formation: error: --")
+    assert str(path) in line  # names the file
     # launch refuses it with the same line, before any process starts
     assert check_one_line_error(cli("launch", path, "--no-record", *extra)) == line
 

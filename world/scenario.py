@@ -280,9 +280,9 @@ def load(path: str | Path, overrides: Iterable[str] = (), method: str | None = N
         raise ScenarioError(f"{where}: cannot read: {exc.strerror or exc}") from None
     try:
         data = _toml(text, where)
-        data = apply_overrides(data, overrides)
+        data = apply_overrides(data, overrides, source=where)
         if method is not None:
-            _table(data, "scenario", f"--method {method}")["method"] = method
+            _table(data, "scenario", f"--method {method}", source=where)["method"] = method
         return from_dict(data, where=where, default_name=path.stem, checked=checked)
     except RecursionError:  # arrays or tables inside each other thousands of times over
         raise ScenarioError(f"{where}: nested too deeply for a scenario (arrays or tables "
@@ -339,25 +339,27 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return parts, value
 
 
-def apply_overrides(data: dict, overrides: Iterable[str]) -> dict:
-    """Return a copy of ``data`` with every ``KEY=VALUE`` applied; unknown keys are errors."""
+def apply_overrides(data: dict, overrides: Iterable[str], source: str = "the file") -> dict:
+    """Return a copy of ``data`` (read from ``source``) with every ``KEY=VALUE`` applied;
+    unknown keys are errors."""
     data = copy.deepcopy(data)
     for text in overrides:
         parts, value = parse_override(text)
-        _set_key(data, parts, value, f"--set {_clip(text)}")
+        _set_key(data, parts, value, f"--set {_clip(text)}", source)
     return data
 
 
-def _table(data: dict, key: str, where: str, name: str | None = None) -> dict:
+def _table(data: dict, key: str, where: str, name: str | None = None, *,
+           source: str = "the file") -> dict:
     """``data[key]``, a table (made if missing), or the error that the file's is not one."""
     table = data.setdefault(key, {})
     if not isinstance(table, dict):
-        raise ScenarioError(f"{where}: {name or key} in the file is {_shown(table, 30)}, not a "
+        raise ScenarioError(f"{where}: {name or key} in {source} is {_shown(table, 30)}, not a "
                             f"table, so it has no keys to set")
     return table
 
 
-def _set_key(data: dict, parts: list[str], value: Any, where: str) -> None:
+def _set_key(data: dict, parts: list[str], value: Any, where: str, source: str) -> None:
     head = parts[0]
     key = _clip(".".join(parts))
     if head in SECTIONS:
@@ -366,15 +368,15 @@ def _set_key(data: dict, parts: list[str], value: Any, where: str) -> None:
             raise ScenarioError(
                 f"{where}: unknown key '{key}'; valid keys: "
                 + ", ".join(f"{head}.{k}" for k in fields))
-        _table(data, head, where)[parts[1]] = value
+        _table(data, head, where, source=source)[parts[1]] = value
         return
     if head == "latency":
         if parts[1:] == ["seed"]:
-            _table(data, "latency", where)["seed"] = value
+            _table(data, "latency", where, source=source)["seed"] = value
             return
         if len(parts) == 3 and parts[1] in CHANNELS and parts[2] in LINK_KEYS:
-            section = _table(data, "latency", where)
-            _table(section, parts[1], where, f"latency.{parts[1]}")[parts[2]] = value
+            section = _table(data, "latency", where, source=source)
+            _table(section, parts[1], where, f"latency.{parts[1]}", source=source)[parts[2]] = value
             return
         raise ScenarioError(
             f"{where}: unknown key '{key}'; valid keys: latency.seed and latency.CHANNEL.KEY "
@@ -386,7 +388,7 @@ def _set_key(data: dict, parts: list[str], value: Any, where: str) -> None:
                 "agents.ID.velocity, ID being an agent's id")
         agents = data.get("agents", [])
         if not isinstance(agents, list):
-            raise ScenarioError(f"{where}: agents in the file is {_shown(agents, 30)}, not an "
+            raise ScenarioError(f"{where}: agents in {source} is {_shown(agents, 30)}, not an "
                                 "array of [[agents]] tables, so it has no agent to set")
         tables = [a for a in agents if isinstance(a, dict)]
         for agent in tables:
