@@ -105,12 +105,13 @@ extreme = st.one_of(st.floats(allow_nan=False, allow_infinity=False),
 
 
 def value_for(section: str, key: str, field: scenario.Field, wild: bool):
-    """Mostly a plausible value; in a wild example, one time in five any value at all and
-    one in five (for a number) any finite float, 1e308 or 5e-324 included."""
+    """Mostly a plausible value; in a wild example, one time in ten any value at all and one
+    in ten (for a number) any finite float, 1e308 or 5e-324 included: one or two keys of a
+    scenario go wild, so that the others let it reach what that value does further on."""
     if not wild:
         return plausible(section, key, field)
     numeric = field is not None and _takes_numbers(field)
-    return st.integers(0, 4).flatmap(
+    return st.integers(0, 9).flatmap(
         lambda k: any_value if k == 0 else extreme if k == 1 and numeric
         else plausible(section, key, field))
 

@@ -96,6 +96,11 @@ def _boolean(x: Any) -> bool:
     return x
 
 
+# Unicode's control characters, surrogates and line and paragraph separators: what breaks a
+# line (str.splitlines breaks at \x1c-\x1e, \x85, \u2028 and \u2029 too) or a terminal.
+CONTROL = ("Cc", "Cs", "Zl", "Zp")
+
+
 def _text(limit: int, what: str, newlines: bool):
     """A string of at most ``limit`` characters with no control character (a NUL, an escape:
     what a terminal, a log or a file name would choke on); newlines and tabs only when
@@ -108,7 +113,7 @@ def _text(limit: int, what: str, newlines: bool):
         if len(x) > limit:
             raise _Bad(f"must be {what} of at most {limit} characters (it has {len(x)})")
         for k, ch in enumerate(x):
-            if unicodedata.category(ch) in ("Cc", "Cs") and ch not in allowed:
+            if unicodedata.category(ch) in CONTROL and ch not in allowed:
                 raise _Bad(f"must be {what} without control characters (U+{ord(ch):04X} at "
                            f"character {k})")
         return x
@@ -266,7 +271,7 @@ def load(path: str | Path, overrides: Iterable[str] = (), method: str | None = N
     checked (seconds for thousands of agents): to refuse it, or to say that this takes a
     while."""
     path = Path(path)
-    where = str(path)
+    where = _clip(str(path), 4096)  # a file name may hold a newline too
     try:
         text = path.read_text(encoding="utf-8-sig")  # a byte-order mark (Notepad's) is no key
     except FileNotFoundError:
@@ -313,7 +318,7 @@ def _shown(value: Any, limit: int = 60) -> str:
 def _clip(text: str, limit: int = 60) -> str:
     """``text`` as it can be printed in one short line: control characters escaped, cut to
     ``limit`` characters."""
-    shown = "".join(repr(ch)[1:-1] if unicodedata.category(ch) in ("Cc", "Cs") else ch
+    shown = "".join(repr(ch)[1:-1] if unicodedata.category(ch) in CONTROL else ch
                     for ch in str(text)[:limit + 1])
     return shown if len(shown) <= limit else shown[:limit - 3] + "..."
 
