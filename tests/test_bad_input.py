@@ -556,6 +556,11 @@ def test_a_byte_order_mark_is_no_key(tmp_path, cli):
     ("scenario.name=" + "x" * 300, ["scenario.name", "at most 200 characters (it has 300)"]),
     ("scenario.description=\"\\u0007\"", ["scenario.description", "U+0007"]),
     ("x" * 5000 + "=1", ["unknown key", "..."]),
+    # the fuzzer's finding (tests/test_fuzz_scenarios.py): str.splitlines breaks at these
+    ("\x1e", [r"--set \x1e: expected KEY=VALUE"]),
+    ("a\u2028b", [r"--set a\u2028b: expected KEY=VALUE"]),
+    ("scenario.name=\"a\u2029b\"", ["scenario.name", "U+2029"]),
+    ("scenario.nope\x85=1", [r"--set scenario.nope\x85=1: unknown key 'scenario.nope'"]),
 ])
 def test_bad_set_in_process(override, needles, cli):
     line = check_one_line_error(cli("simulate", TWO, "--set", override), *needles)
