@@ -321,7 +321,7 @@ def _shortened(sc, sets: list[str]) -> list[str]:
     return [*sets, f"scenario.duration={sc.dt * steps!r}"]
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(max(120, EXAMPLES * 0.3))  # ~5x the time measured per example
 @settings(max_examples=EXAMPLES, deadline=None, derandomize=False,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                  HealthCheck.function_scoped_fixture])
