@@ -20,14 +20,22 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
+from agent.protocol import MESSAGES
+from tools.log_schema import SCHEMAS
+
 from . import procs
 from .conftest import TWO, run_formation
 
 
 def studio_problems(schema: dict, where: str = "") -> list[str]:
-    """What Foxglove Studio 1.48's JSON Schema parser would reject in ``schema``."""
+    """What Foxglove Studio 1.48's JSON Schema parser (parseJsonSchema.ts of
+    @foxglove/mcap-support, as bundled in studio-base 1.48.0) would reject in ``schema``."""
     out = []
     kind = schema.get("type")
+    if not where and kind != "object":
+        out.append(f"<root>: type {kind!r}, not an object")
+    if kind == "string" and schema.get("contentEncoding") not in (None, "base64"):
+        out.append(f"{where}: contentEncoding {schema['contentEncoding']!r}")
     if "type" not in schema and "enum" in schema:
         out.append(f"{where or '<root>'}: enum without a type")
     if "type" not in schema and "enum" not in schema and "oneOf" not in schema:
@@ -55,6 +63,8 @@ def studio_problems(schema: dict, where: str = "") -> list[str]:
             out.append(f"{where}: array without items")
         elif items.get("type") not in ("boolean", "string", "number", "integer", "object"):
             out.append(f"{where}[]: array item type {items.get('type')!r}")
+        elif items.get("type") == "string" and "contentEncoding" in items:
+            out.append(f"{where}[]: contentEncoding of an array item")
         else:
             out += studio_problems(items, f"{where}[]")
     return out
@@ -104,6 +114,25 @@ def test_the_rules_catch_the_schemas_studio_dropped():
     assert studio_problems(old_status) == ["state: enum without a type",
                                            "info: object without properties"]
     assert studio_problems({"type": "object", "properties": {"x": {"type": "null"}}})
+    assert studio_problems({"type": "array", "items": {"type": "number"}})  # a root not an object
+    assert studio_problems({"type": "object", "properties": {
+        "b": {"type": "array", "items": {"type": "string", "contentEncoding": "base64"}}}})
+
+
+@pytest.mark.parametrize("name", sorted(SCHEMAS))
+def test_every_schema_a_log_can_carry(name):
+    """Every channel schema the recorder, ``simulate --record`` and ``formation view`` write
+    (tools/log_schema.py), including those only a launch has (hello, status, report, delays),
+    keeps to what Studio 1.48 and Lichtblick parse; and it is a valid JSON Schema."""
+    assert studio_problems(SCHEMAS[name]) == [], name
+    jsonschema.Draft202012Validator.check_schema(SCHEMAS[name])
+    assert SCHEMAS[name].get("title", name) == name
+
+
+def test_the_log_schemas_are_every_message_of_the_protocol():
+    """No channel escapes the rules above: each wire message has its schema in the table."""
+    assert {cls.NAME for cls in MESSAGES} <= set(SCHEMAS)
+    assert {"formation.Diagnostics", "formation.Delays"} <= set(SCHEMAS)
 
 
 def test_every_channel_of_a_simulated_log(sim_log):
@@ -116,6 +145,9 @@ def test_every_channel_of_a_simulated_log(sim_log):
 def test_every_channel_of_a_ten_agent_launch(ten_launch):
     seen = check_log(ten_launch["mcap"])
     assert seen["formation.Status"] > 0  # the world's progress and its "done"
+    # the channels only a launch has: every agent's hello and final report, the delays
+    assert seen["formation.Hello"] >= 10 and seen["formation.Report"] == 10
+    assert seen["formation.Delays"] > 0
     assert seen["formation.Diagnostics"] == ten_launch["summary"]["steps"] + 1
 
 
