@@ -16,6 +16,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from tools import layout as layout_mod
 from tools import scene
 
 BACKGROUND = (244, 244, 245)
@@ -91,6 +92,7 @@ def _decoded(path, topics):
 
 
 def test_scene_of_a_real_log(sim_log):
+    facts = layout_mod.facts_of_log(sim_log)
     msgs = _decoded(sim_log, ["/scene", "/tf", "formation/paper_two_agents/state"])
     scenes = [(t, m) for topic, t, m in msgs if topic == "/scene"]
     frames = {t: m for topic, t, m in msgs if topic == "/tf"}
@@ -117,17 +119,31 @@ def test_scene_of_a_real_log(sim_log):
             assert tuple(round(v, 6) for v in c) in palette
             for line in e.lines:  # circles and trail: never the disc's colour at full alpha
                 assert line.color.a < 1 or (line.color.r, line.color.g, line.color.b) != c
+            assert all(line.scale_invariant for line in e.lines)
             label = e.texts[0]
             r = disc.size.x / 2
-            gap = math.hypot(label.pose.position.x - x, label.pose.position.y - y)
-            assert gap > r + label.font_size / 2, "the label's box would cover its disc"
-            assert label.text == str(k + 1) and not label.scale_invariant
+            assert r == 0.2  # the scenario's agent_radius: at this zoom a disc is wide enough
+            assert label.scale_invariant and label.font_size == scene.LABEL_PX
+            # the label's box (LABEL_PX high, a digit 0.6 of that wide) clear of the disc at
+            # the layout's zoom, on the side away from the centroid
+            mpp = layout_mod.view_height(facts) / scene.PANEL_PX
+            dx, dy = label.pose.position.x - x, label.pose.position.y - y
+            half_w, half_h = 0.3 * len(label.text) * scene.LABEL_PX * mpp, \
+                0.5 * scene.LABEL_PX * mpp
+            assert math.hypot(max(abs(dx) - half_w, 0), max(abs(dy) - half_h, 0)) > r
+            assert dx * x + dy * y > 0
+            assert scene.DISC_PX * mpp <= 2 * r  # the disc is DISC_PX across at least
+            assert label.text == str(k + 1)
         graph = by_id["graph"].lines[0]
-        assert graph.color.a == 1.0 and all(p.z == scene.Z_GRAPH for p in graph.points)
-        trail_z = {p.z for a in (1, 2) for p in by_id[f"agent/{a}"].lines[2].points}
-        assert trail_z == {scene.Z_TRAIL} and scene.Z_TRAIL < scene.Z_REPULSION < scene.Z_GRAPH
+        # Studio draws lines in the order of their poses' heights, whatever their points' z
+        assert graph.color.a == 1.0 and graph.pose.position.z == scene.Z_GRAPH
+        trails = [by_id[f"agent/{a}"].lines[2] for a in (1, 2)]
+        assert {t.pose.position.z for t in trails} == {scene.Z_TRAIL}
+        assert scene.Z_TRAIL < scene.Z_GRAPH < scene.Z_REPULSION
         for line in by_id["active_repulsion"].lines:
-            assert all(p.z == scene.Z_REPULSION for p in line.points)
+            assert line.pose.position.z == scene.Z_REPULSION
+        for e in update.entities:
+            assert all(p.z == 0 for line in e.lines for p in line.points)
 
 
 def test_a_trail_reaches_back_to_the_start_in_bounded_size():

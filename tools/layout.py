@@ -11,8 +11,8 @@ replayed or live. It depends on the number of agents (one series per agent) and 
 (the camera's zoom):
 
 - a 3D panel that follows the frame "formation" (at the agents' centroid, tools/scene.py),
-  top-down and orthographic, zoomed out to hold every agent and its target, on a
-  1 m grid that covers everywhere the agents went;
+  top-down and orthographic, zoomed out to hold every agent with its D circle at every moment,
+  on a 1 m grid that covers everywhere the agents went and the view around them;
 - the smallest pairwise distance, with the run's d and D (from /diagnostics) beside it;
 - the formation error max |ztilde_i|;
 - each agent's applied input, u_x and u_y in separate plots of at most ``PER_PLOT`` agents,
@@ -35,15 +35,17 @@ from typing import Any
 import numpy as np
 
 from tools.recorder import DIAGNOSTICS_TOPIC, SCENE_TOPIC
-from tools.scene import FOLLOW_FRAME, FRAME, agent_hex
+from tools.scene import FOLLOW_FRAME, FRAME, SWARM, agent_hex
+from tools.scene import view_height as view_height_of
 from world.scenario import Scenario
 
-PER_AGENT_MAX = 10  # more agents than this: plots of aggregates, not one series per agent
+PER_AGENT_MAX = SWARM  # more agents than this: plots of aggregates, not one series per agent
 # series per plot: Foxglove draws the first on top, and with more, the last ones (quiet agents
 # near zero) vanish under the others
 PER_PLOT = 5
-ASPECT_MIN = 0.75  # the narrowest 3D panel (width / height) the zoom is chosen for
-MARGIN = 0.6  # [m] beyond the D circles: the id labels
+# the 3D panel's share of the width: more for a swarm, which has three plots and fills the
+# view with its ring
+THREE_D_SHARE, THREE_D_SHARE_SWARM = 55, 70
 LAYOUT_SUFFIX = ".layout.json"
 
 
@@ -114,12 +116,17 @@ def _agent(a: int) -> str:
     return f"{DIAGNOSTICS_TOPIC}.agents[:]{{id=={a}}}"
 
 
+def view_height(f: RunFacts) -> float:
+    """How many metres the 3D panel shows top to bottom (tools/scene.py says what it holds)."""
+    return view_height_of(f.spread, f.target_spread, f.D, len(f.ids))
+
+
 def _three_d(f: RunFacts) -> dict[str, Any]:
-    # every agent with its D circle, and every formation target (they are drawn too)
-    radius = max(f.spread + f.D, f.target_spread + 0.3) + MARGIN
-    height = 2 * radius / ASPECT_MIN  # an orthographic view shows `distance` metres top to bottom
+    height = view_height(f)
     x0, y0, x1, y1 = f.bounds
-    size = int(math.ceil(max(x1 - x0, y1 - y0) + 2 * (f.D + 2)))
+    # the grid covers everywhere the agents went and the view around them (up to a panel
+    # twice as wide as it is high)
+    size = int(math.ceil(max(x1 - x0, y1 - y0) + 2 * height))
     size += size % 2  # even: grid lines on whole metres
     centre = [float(round((x0 + x1) / 2)), float(round((y0 + y1) / 2)), 0.0]
     n = len(f.ids)
@@ -187,7 +194,7 @@ def layout(f: RunFacts) -> dict[str, Any]:
         "userNodes": {},
         "playbackConfig": {"speed": 1.0},
         "layout": {"direction": "row", "first": "3D!formation", "second": _column(list(plots)),
-                   "splitPercentage": 55},
+                   "splitPercentage": THREE_D_SHARE if per_agent else THREE_D_SHARE_SWARM},
     }
 
 

@@ -14,7 +14,7 @@ Colours: every agent has one of ``PALETTE`` (saturated hues); circles, graph edg
 repulsion segments use greys and red, which no agent colour comes near (tests check the
 CIE76 distance), so a disc is never mistaken for a circle or a segment.
 Drawing order, bottom to top (z in metres; the 3D panel looks down): trails and circles, the
-repulsion segments, the graph edges (opaque, so trails never hide them), the discs, the labels.
+graph edges (opaque, so trails never hide them), the repulsion segments, the discs, the labels.
 """
 
 from __future__ import annotations
@@ -70,8 +70,27 @@ SAFETY_CIRCLE = ((0.35, 0.35, 0.35), 0.9)  # safety distance d: dark grey
 GRAPH_EDGE = ((0.2, 0.2, 0.2), 1.0)  # formation graph: near black, opaque
 REPULSION = ((0.85, 0.05, 0.05), 0.9)  # active repulsion: red
 LABEL_TEXT = ((0.0, 0.0, 0.0), 1.0)  # black: Foxglove boxes dark text in white
-# heights [m] of each kind, bottom to top (discs are 0.05 m tall, centred on z = 0)
-Z_TRAIL, Z_REPULSION, Z_GRAPH, Z_LABEL = 0.0, 0.005, 0.012, 0.3
+# What the scene draws in pixels, whatever the zoom (Foxglove's scale-invariant lines and
+# texts): a swarm's view is ~75 m high, where a 0.02 m line is a fifth of a pixel and a 0.3 m
+# text 3 px high. A disc is drawn at least DISC_PX across at the layout's zoom (the agent's
+# radius is for pictures only: collisions are counted at d): a swarm's 0.2 m disc would be
+# 4 px across.
+DISC_PX = 10.0  # [px]
+LABEL_PX, LABEL_PX_SWARM = 16.0, 12.0  # id labels' font size [px], beyond SWARM agents
+CIRCLE_PX, TRAIL_PX, GRAPH_PX, REPULSION_PX = 1.25, 1.5, 1.25, 4.0  # line widths [px]
+# The view a layout gives the 3D panel (tools/layout.py): top-down, orthographic, every agent
+# with its D circle and label at every moment, for a panel at least ASPECT_MIN as wide as it
+# is high (ASPECT_MIN_SWARM beyond SWARM agents, whose layout gives the 3D panel more width)
+ASPECT_MIN, ASPECT_MIN_SWARM, SWARM = 0.75, 0.9, 10
+MARGIN = 0.6  # [m] beyond the D circles
+PANEL_PX = 800  # a 3D panel's height on a 1600 x 900 screen [px], for placing the labels
+# Heights [m] of each kind, bottom to top (discs are 0.05 m tall, centred on z = 0). Studio
+# draws every line as transparent, without depth, in the order of their poses' heights
+# (three.js sorts transparent objects back to front by their origin): so a line's height is
+# its pose's, and its points lie at z = 0 of that pose. An active repulsion lies above the
+# graph edges: it is the event to see, and under an opaque edge a close pair's red segment
+# showed only as two hairlines beside it.
+Z_TRAIL, Z_GRAPH, Z_REPULSION, Z_LABEL = 0.0, 0.005, 0.012, 0.3
 
 
 def agent_rgb(k: int) -> RGB:
@@ -91,11 +110,19 @@ def _pose(x: float, y: float, z: float = 0.0) -> Pose:
     return Pose(position=Vector3(x=x, y=y, z=z), orientation=_IDENTITY)
 
 
+def _line(kind: LinePrimitiveLineType, pts: list[tuple[float, float]], px: float,
+          color: Color, height: float) -> LinePrimitive:
+    """A line ``px`` pixels wide at any zoom, at ``height`` (its pose's: see Z_TRAIL)."""
+    return LinePrimitive(type=kind, pose=_pose(0.0, 0.0, height), thickness=px,
+                         scale_invariant=True, points=[Point3(x=x, y=y, z=0.0) for x, y in pts],
+                         color=color)
+
+
 def _circle(x: float, y: float, radius: float, color: Color, n: int = 48) -> LinePrimitive:
-    pts = [Point3(x=x + radius * math.cos(2 * math.pi * k / n),
-                  y=y + radius * math.sin(2 * math.pi * k / n), z=Z_TRAIL) for k in range(n)]
-    return LinePrimitive(type=LinePrimitiveLineType.LineLoop, pose=_pose(0.0, 0.0),
-                         thickness=0.02, scale_invariant=False, points=pts, color=color)
+    pts = [(x + radius * math.cos(2 * math.pi * k / n), y + radius * math.sin(2 * math.pi * k / n))
+           for k in range(n)]
+    return _line(LinePrimitiveLineType.LineLoop, pts, CIRCLE_PX, color, Z_TRAIL)
+
 
 
 def timestamp(ns: int) -> Timestamp:
@@ -145,8 +172,35 @@ class Trail:
             return [*self.pts, self.last]
         return list(self.pts)
 
-    def points(self, dx: float = 0.0, dy: float = 0.0) -> list[Point3]:
-        return [Point3(x=x + dx, y=y + dy, z=Z_TRAIL) for x, y in self.xy()]
+    def points(self, dx: float = 0.0, dy: float = 0.0) -> list[tuple[float, float]]:
+        return [(x + dx, y + dy) for x, y in self.xy()]
+
+
+def view_height(spread: float, target_spread: float, D: float, n: int) -> float:
+    """How many metres the layout's 3D panel shows top to bottom (orthographic: the camera's
+    distance is the height), for n agents that go at most ``spread`` metres from their
+    centroid, and formation targets at most ``target_spread``: every agent with its D circle
+    and every target (where the agents are heading: in the two-agent scenario they start 7 m
+    from the centroid, the agents 3 m)."""
+    radius = max(spread + D, target_spread + 0.3) + MARGIN
+    return 2 * radius / (ASPECT_MIN if n <= SWARM else ASPECT_MIN_SWARM)
+
+
+def metres_per_px(sc: Scenario) -> float:
+    """About how many metres a pixel of the layout's view is, from the start (the spread of
+    the shipped scenarios is largest there), near enough to place a label."""
+    z = [a.position for a in sc.agents]
+    cx, cy = centroid(z)
+    index = {a.id: k for k, a in enumerate(sc.agents)}
+    spread = target_spread = 0.0
+    for k, a in enumerate(sc.agents):
+        spread = max(spread, math.hypot(z[k][0] - cx, z[k][1] - cy))
+        nb = sc.neighbours_of(a.id)
+        if nb:
+            tx = sum(z[index[j]][0] + c[0] for j, c in nb) / len(nb)
+            ty = sum(z[index[j]][1] + c[1] for j, c in nb) / len(nb)
+            target_spread = max(target_spread, math.hypot(tx - cx, ty - cy))
+    return view_height(spread, target_spread, sc.control.D, len(z)) / PANEL_PX
 
 
 class SceneBuilder:
@@ -163,6 +217,15 @@ class SceneBuilder:
         self.index = {a: k for k, a in enumerate(self.ids)}
         self.trails = {a: Trail() for a in self.ids}
         self.neighbours = {a: scenario.neighbours_of(a) for a in self.ids}
+        # at the layout's zoom: a disc at least DISC_PX across, and a label's centre far
+        # enough from its disc's for its box (label_px high, a digit about 0.6 of that wide)
+        # to keep 2 px clear of the disc
+        mpp = metres_per_px(scenario)
+        self.radius = max(scenario.agent_radius, DISC_PX / 2 * mpp)
+        self.label_px = LABEL_PX if len(self.ids) <= SWARM else LABEL_PX_SWARM
+        digits = max(len(str(a)) for a in self.ids)
+        half_box = math.hypot(0.3 * digits, 0.5) * self.label_px
+        self.label_distance = self.radius + (2 + half_box) * mpp
 
     def _stamp(self, t: float) -> Timestamp:
         return timestamp(self.origin + int(round(t * 1e9)))
@@ -178,7 +241,7 @@ class SceneBuilder:
                active_pairs: Sequence[tuple[int, int]]) -> SceneUpdate:
         """The scene at sim time t; z[k] is the position of agent ids[k]."""
         p = self.sc.control
-        r = self.sc.agent_radius
+        r = self.radius
         ts = self._stamp(t)
         cx, cy = centroid(z)
         for k, a in enumerate(self.ids):
@@ -193,9 +256,11 @@ class SceneBuilder:
             if target is not None:
                 spheres.append(SpherePrimitive(pose=_pose(*target), color=_color(rgb, 0.5),
                                                size=Vector3(x=0.2, y=0.2, z=0.2)))
-            # the label (in metres, so it keeps its place by the disc at any zoom) sits above
-            # and to the right of the disc, its white box clear of the disc
-            off = r + 0.3
+            # the label sits beside the disc, away from the centroid (outside a ring, outside
+            # a formation's outline: where no other agent is), its white box clear of the disc
+            norm = math.hypot(x, y)
+            ux, uy = (x / norm, y / norm) if norm > 1e-9 else (math.sqrt(0.5), math.sqrt(0.5))
+            lx, ly = x + self.label_distance * ux, y + self.label_distance * uy
             entities.append(SceneEntity(
                 timestamp=ts, frame_id=FOLLOW_FRAME, id=f"agent/{a}",
                 cylinders=[CylinderPrimitive(
@@ -203,32 +268,27 @@ class SceneBuilder:
                     bottom_scale=1.0, top_scale=1.0, color=_color(rgb))],
                 lines=[_circle(x, y, p.D, _color(*D_CIRCLE)),
                        _circle(x, y, p.d, _color(*SAFETY_CIRCLE)),
-                       LinePrimitive(type=LinePrimitiveLineType.LineStrip,
-                                     pose=_pose(0.0, 0.0), thickness=0.03,
-                                     scale_invariant=False,
-                                     points=self.trails[a].points(-cx, -cy),
-                                     color=_color(rgb, 0.6))],
+                       _line(LinePrimitiveLineType.LineStrip, self.trails[a].points(-cx, -cy),
+                             TRAIL_PX, _color(rgb, 0.6), Z_TRAIL)],
                 spheres=spheres,
-                texts=[TextPrimitive(pose=_pose(x + off, y + off, Z_LABEL), billboard=True,
-                                     font_size=0.3, scale_invariant=False,
+                texts=[TextPrimitive(pose=_pose(lx, ly, Z_LABEL), billboard=True,
+                                     font_size=self.label_px, scale_invariant=True,
                                      color=_color(*LABEL_TEXT), text=str(a))]))
         entities.append(self._segments(
-            ts, "graph", [(e.src, e.dst) for e in self.sc.edges], z, Z_GRAPH, 0.03,
+            ts, "graph", [(e.src, e.dst) for e in self.sc.edges], z, Z_GRAPH, GRAPH_PX,
             _color(*GRAPH_EDGE)))
         entities.append(self._segments(ts, "active_repulsion", active_pairs, z, Z_REPULSION,
-                                       0.07, _color(*REPULSION)))
+                                       REPULSION_PX, _color(*REPULSION)))
         return SceneUpdate(entities=entities)
 
     def _segments(self, ts: Timestamp, entity: str, pairs, z, height: float,
-                  thickness: float, color: Color) -> SceneEntity:
+                  px: float, color: Color) -> SceneEntity:
         """One entity drawing a segment between the agents of each pair (none if empty)."""
         pts = []
         for a, b in pairs:
             (xa, ya), (xb, yb) = z[self.index[a]], z[self.index[b]]
-            pts += [Point3(x=xa, y=ya, z=height), Point3(x=xb, y=yb, z=height)]
-        lines = [LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_pose(0.0, 0.0),
-                               thickness=thickness, scale_invariant=False, points=pts,
-                               color=color)] if pts else []
+            pts += [(xa, ya), (xb, yb)]
+        lines = [_line(LinePrimitiveLineType.LineList, pts, px, color, height)] if pts else []
         return SceneEntity(timestamp=ts, frame_id=FOLLOW_FRAME, id=entity, lines=lines)
 
     def _target(self, a: int, z) -> tuple[float, float] | None:
