@@ -37,7 +37,7 @@ def series(path: Path) -> dict[str, list[tuple[float, float, float]]]:
 
 def main(folder: str, out: str) -> int:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
-    for ax, channel in zip(axes, ("peer", "sense")):
+    for ax, channel in zip(axes, ("peer", "sense"), strict=True):
         for mode in ("sensor", "beacons"):
             got = series(Path(folder) / f"modes-ten-{channel}-{mode}" / "results.csv")
             for method, pts in sorted(got.items()):

@@ -98,7 +98,7 @@ def figure(records: list[dict], path: Path) -> None:
 
     names = sorted({r["scenario"] for r in records}, key=list(SCENARIOS).index)
     fig, axes = plt.subplots(1, len(names), figsize=(6 * len(names), 4.6), squeeze=False)
-    for ax, name in zip(axes[0], names):
+    for ax, name in zip(axes[0], names, strict=True):
         for k, method in enumerate(METHODS):
             rs = [r for r in records if r["scenario"] == name and r["method"] == method]
             x = [r["load"] + (k - 0.5) * 0.12 for r in rs]
