@@ -609,7 +609,9 @@ def _leaf_keys(data, path=()):
             yield from _leaf_keys(e, path + (i,))
 
 
-@pytest.mark.parametrize("config", sorted(p.name for p in TWO.parent.glob("*.toml")))
+# swarm_50 and swarm_100 have swarm_25's keys (tools/swarm.py writes all three), 9 s more
+@pytest.mark.parametrize("config", sorted(p.name for p in TWO.parent.glob("*.toml")
+                                          if p.stem not in ("swarm_50", "swarm_100")))
 def test_every_key_of_the_shipped_scenarios_with_every_wrong_value(config):
     """Each key of configs/*.toml given each of WRONG's values: valid, or one ScenarioError
     line that names the file; never anything else."""
