@@ -13,10 +13,12 @@ kept short: a valid scenario longer than MAX_STEPS agent-steps gets a shorter du
 hang fails by pytest-timeout's marker.
 
 EXAMPLES (400; FUZZ_EXAMPLES=N for a longer hunt) is chosen to run in about 25 s on the
-2 shared cores of these machines under a load of about 10 (measured: 25.4 s; 8 s for 150,
-77 s for 1500), so that it stays within CI's minute; half of the examples run a simulation,
-the other half are refused by the loader. No example has a deadline (a loaded machine is no
-bug): a hang is what the timeout marker catches.
+2 shared cores of these machines under a load of about 10 (measured: 22-25 s; a hunt of 5000
+took 9 min at a load of 15, and found nothing), so that it stays within CI's minute; about
+a third to half of the examples run a simulation, the rest are refused by the loader. On
+the code before issue 11's point 5 it found a --set value that made a two-line error (a
+'\x1e', at which str.splitlines breaks) and a scenario that ran without end. No example has
+a deadline (a loaded machine is no bug): a hang is what the timeout marker catches.
 """
 
 from __future__ import annotations
