@@ -72,6 +72,10 @@ def test_the_smooth_switch_rpa_and_both_sensing_modes_in_one_batch():
              "latency.sense.jitter=0.03", "latency.sense.loss=0.1", "latency.seed=5"], "rvf"),
         "rpa with actuation delay": (["latency.actuate.delay=0.03", "latency.actuate.jitter=0.02",
                                       "latency.actuate.loss=0.1"], "rpa"),
+        "no avoidance": (["controller.eta=1.5"], "none"),
+        "a_max off, alpha, its own start": (["controller.a_max_enabled=false",
+                                             "controller.alpha=0.1",
+                                             "agents.1.position=[2.5, 0.3]"], "rvf"),
     }
     scs = [scenario.load(TWO, ["scenario.duration=15", *ov], method=m)
            for ov, m in cases.values()]
