@@ -7,7 +7,14 @@ import json
 import sys
 from pathlib import Path
 
-from agent.options import EXIT_FAILED, UsageError, add_json_flag, non_negative_float
+from agent.options import (
+    EXIT_FAILED,
+    UsageError,
+    add_json_flag,
+    check_output,
+    endpoint,
+    non_negative_float,
+)
 from world.options import add_scenario_args, load_scenario, warn
 
 HELP = "run a scenario as a world process and one process per agent over Zenoh"
@@ -16,7 +23,7 @@ HELP = "run a scenario as a world process and one process per agent over Zenoh"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_scenario_args(p)
     add_json_flag(p)
-    p.add_argument("--listen", metavar="ENDPOINT",
+    p.add_argument("--listen", metavar="ENDPOINT", type=endpoint,
                    help="where the world listens, e.g. tcp/127.0.0.1:7447 for formation view "
                    "to connect to (default: a free port on 127.0.0.1)")
     rec = p.add_mutually_exclusive_group()
@@ -44,16 +51,19 @@ def run(args: argparse.Namespace) -> int:
     from tools.security import SecurityError
     from world.summary import format_summary
 
-    sc = load_scenario(args)  # a bad scenario is reported before any process starts
+    def fits(sc) -> None:
+        cap, why = max_agents()
+        if sc.n > cap:
+            raise UsageError(f"{args.config}: {sc.n} agents are more than this machine holds "
+                             f"in one launch: at most {cap} ({why})")
+
+    # a bad scenario, or one too big for this machine, is reported before any process starts
+    sc = load_scenario(args, check=fits)
     warn(sc)
     from tools.load import check
 
     if (why_not := check(args.load)) is not None:
         raise UsageError(f"--load {args.load:g}: {why_not}")
-    cap, why = max_agents()
-    if sc.n > cap:
-        raise UsageError(f"{args.config}: {sc.n} agents are more than this machine holds in "
-                         f"one launch: at most {cap} ({why})")
     record = None
     if not args.no_record:
         record = Path(args.record) if args.record else default_log_path(sc.name)
@@ -62,6 +72,9 @@ def run(args: argparse.Namespace) -> int:
                              "or add --overwrite")
     # whatever ends the run, what the world holds of its trajectory goes beside the log
     save = args.save or (str(record.with_suffix(".npz")) if record else None)
+    for option, path in (("--record", record), ("--save", save)):
+        if path is not None:
+            check_output(option, path)
     try:
         summary = launch(args.config, sc=sc, overrides=args.overrides, method=args.method,
                          mode=args.mode, save=save, start_timeout=args.start_timeout,
