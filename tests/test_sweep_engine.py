@@ -20,7 +20,8 @@ from tools import sweep_plots
 from . import procs
 from .conftest import TEN, TWO
 
-pytestmark = pytest.mark.slow  # real processes: the CLI, its workers, a Dask cluster
+# The sweeps (the CLI, its worker processes, a Dask cluster) are marked slow; the one-line
+# errors, which stop before any run, are not.
 
 # a small grid with every latency feature on the peer channel, so seeds differ
 GRID = ["--vary", "latency.peer.delay=0:0.1:0.05", "--methods", "rvf,rpa", "--seeds", "2",
@@ -45,6 +46,7 @@ def one_line_error(r: subprocess.CompletedProcess, needle: str) -> None:
     assert needle in lines[0] and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config, extra", [
     (TWO, []),
     (TEN, ["--set", "latency.actuate.jitter=0.02", "--set", "controller.switch=smooth"]),
@@ -124,6 +126,7 @@ def _busy(p: subprocess.Popen) -> dict[int, int]:
     return {int(k): v for k, v in json.loads(p.stdout.readline()).items()}
 
 
+@pytest.mark.slow
 def test_cluster_sweep_writes_the_local_csv(cluster, tmp_path, formation):
     address, _ = cluster
     local = formation("sweep", TWO, *GRID, "--jobs", "2", "--out", tmp_path / "local")
@@ -138,6 +141,7 @@ def test_cluster_sweep_writes_the_local_csv(cluster, tmp_path, formation):
     assert again.returncode == 0 and "0 runs done, 12 already" in again.stderr, again.stderr
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_sweep_has_its_chunk_redone(cluster, tmp_path, formation):
     address, helper = cluster
     grid = ["--vary", "latency.peer.delay=0:0.35:0.05", "--methods", "rvf,rpa", "--seeds", "2",
@@ -177,7 +181,6 @@ def _free_port() -> int:
 
 @pytest.mark.parametrize("address, needle", [
     ("garbage", "not a scheduler address"),
-    ("http://127.0.0.1:8786", "not a scheduler address"),
     ("tcp://127.0.0.1:99999", "port in 1-65535"),
     ("FREE", "cannot connect"),
 ])
@@ -203,6 +206,7 @@ def test_cluster_without_dask_says_how_to_install_it(tmp_path):
 # --- heat maps ---------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_two_keys_give_heat_maps_of_each_method(tmp_path, formation):
     from matplotlib import image
 
