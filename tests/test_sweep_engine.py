@@ -69,6 +69,27 @@ def test_batch_engine_writes_the_reference_rows(config, extra, tmp_path, formati
     assert rows_of(tmp_path / "auto" / "results.csv")[1] == a
 
 
+@pytest.mark.slow
+def test_runs_that_fly_apart_fail_alone_on_both_engines(tmp_path, formation):
+    # 1e-101 m apart with no a_max bound: the RPA's 1 / d^3 overflows and its state stops
+    # being finite; the RVF runs of the same chunks do not
+    wild = ["--vary", "latency.peer.delay=0:0.1:0.05", "--methods", "rvf,rpa", "--seeds", "2",
+            "--set", "scenario.duration=1", "--set", "controller.a_max_enabled=false",
+            "--set", "agents.1.position=[1e-101, 0.0]",
+            "--set", "agents.2.position=[-1e-101, 0.0]", "--jobs", "2"]
+    got = {}
+    for engine in ("reference", "batch"):
+        r = formation("sweep", TWO, *wild, "--engine", engine, "--out", tmp_path / engine)
+        assert r.returncode == 1, r.stderr  # some runs failed, and the summary says so
+        assert "6 runs done, 0 already" in r.stderr and "6 failed" in r.stderr, r.stderr
+        failed = {ln for ln in r.stderr.splitlines() if ln.startswith("sweep: failed: ")}
+        assert len(failed) == 6 and all(", rpa: " in ln for ln in failed), failed
+        assert "Traceback" not in r.stderr
+        got[engine] = failed, rows_of(tmp_path / engine / "results.csv")
+    assert got["batch"] == got["reference"]  # the same rows, the same failures
+    assert {r[1] for r in got["batch"][1][1]} == {"rvf"}
+
+
 def test_engine_batch_where_it_cannot_run_is_one_line(tmp_path, formation):
     r = formation("sweep", TWO, "--vary", "latency.peer.delay=0:0.1:0.1", "--engine", "batch",
                   "--distributed", "--out", tmp_path / "x")

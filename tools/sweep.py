@@ -340,8 +340,11 @@ def _run_simulated(pl: Plan, rows: Rows, engine: str, jobs: int, cluster: Any,
                 f"{len(chunk.keys)} runs of one chunk ({first} and others)"
             rows.fail(f"{what}: {result}", len(chunk.keys))
         else:
-            for cells in result:
-                rows.write(cells)
+            for key, cells in zip(chunk.keys, result, strict=True):
+                if isinstance(cells, str):  # this run failed, the chunk's others did not
+                    rows.fail(f"{_describe(pl, by_key[key])}: {cells}", 1)
+                else:
+                    rows.write(cells)
         rows.chunk_done()
 
     if cluster is not None:

@@ -88,14 +88,43 @@ def make_chunks(keys: Sequence[tuple[str, ...]], scenarios: Sequence[Scenario], 
 # --- in the worker ------------------------------------------------------------------------
 
 
-def run_chunk(chunk: Chunk, max_batch: int = MAX_BATCH) -> list[list[str]]:
-    """The CSV rows of the chunk's runs, in the chunk's order. Any failure fails the chunk
-    (its runs are reported failed, none is written). A chunk is at most one batch, so its
-    runs finish together and the sweep counts them as the chunk comes back."""
+def run_chunk(chunk: Chunk, max_batch: int = MAX_BATCH) -> list[list[str] | str]:
+    """For each run of the chunk, in the chunk's order, its CSV row, or the one line saying
+    why it failed. A chunk is at most one batch, so its runs finish together and the sweep
+    counts them as the chunk comes back."""
     from tools.sweep import metric_cells
 
-    summaries = summarize(chunk.scenarios, chunk.engine, max_batch=max_batch)
-    return [[*key, *metric_cells(s)] for key, s in zip(chunk.keys, summaries, strict=True)]
+    out = []
+    for key, s in zip(chunk.keys, _summaries(list(chunk.scenarios), chunk.engine, max_batch),
+                      strict=True):
+        out.append(s if isinstance(s, str) else [*key, *metric_cells(s)])
+    return out
+
+
+def _summaries(scenarios: list[Scenario], engine: str, max_batch: int) -> list[dict | str]:
+    """The summaries, or a run's error line where it failed. A run whose state stops being
+    finite fails a whole batch (world.batch raises the reference's StateNotFinite once it has
+    run); the batch is then halved until the runs that fly apart stand alone, so they fail
+    as they would on the reference and the others keep their rows (about twice the chunk's
+    work when one run flies apart)."""
+    from world.step import StateNotFinite
+
+    if engine == "reference":
+        out: list[dict | str] = []
+        for sc in scenarios:
+            try:
+                out += summarize([sc], engine)
+            except StateNotFinite as exc:
+                out.append(str(exc))
+        return out
+    try:
+        return list(summarize(scenarios, engine, max_batch=max_batch))
+    except StateNotFinite as exc:
+        if len(scenarios) == 1:
+            return [str(exc)]
+    half = len(scenarios) // 2
+    return (_summaries(scenarios[:half], engine, max_batch)
+            + _summaries(scenarios[half:], engine, max_batch))
 
 
 def summarize(scenarios: Sequence[Scenario], engine: str, *, max_batch: int = MAX_BATCH,
