@@ -13,6 +13,7 @@ run, followed by its centroid, at every logged step.
 from __future__ import annotations
 
 import json
+import math
 import re
 
 import numpy as np
@@ -20,8 +21,10 @@ import pytest
 from mcap.reader import make_reader
 
 from tools import layout as layout_mod
-from tools import logread
+from tools import logread, scene
 from tools.scene import FOLLOW_FRAME, agent_hex
+from world import scenario as scenario_mod
+from world import simulator
 
 from .conftest import CONFIGS, TEN, TWO, run_formation
 
@@ -118,23 +121,27 @@ def world_positions(log) -> np.ndarray:
     return np.array(rows)
 
 
-def check_camera(layout, log) -> None:
-    """Every agent, with its D circle, inside the view centred on the centroid, at every step,
-    for any 3D panel at least ASPECT_MIN as wide as it is high."""
+def check_camera(layout, log=None, *, z=None, D=None) -> None:
+    """Every agent, with its D circle, inside the view centred on the centroid, at every step
+    (of a log, or of positions z[k, i]), for any 3D panel at least as wide, relative to its
+    height, as the layout's is framed for (scene.ASPECT_MIN, ASPECT_MIN_SWARM for a swarm)."""
     three_d = layout["configById"]["3D!formation"]
     cam = three_d["cameraState"]
     assert cam["perspective"] is False and three_d["followMode"] == "follow-position"
     assert cam["target"] == [0, 0, 0] and cam["targetOffset"] == [0, 0, 0]
+    if log is not None:
+        z, D = world_positions(log), logread.open_log(log).scenario.control.D
+    n = z.shape[1]
     half_h = cam["distance"] / 2
-    half_w = half_h * layout_mod.ASPECT_MIN
-    z = world_positions(log)
+    half_w = half_h * (scene.ASPECT_MIN if n <= scene.SWARM else scene.ASPECT_MIN_SWARM)
     off = np.abs(z - z.mean(axis=1, keepdims=True))
-    D = logread.open_log(log).scenario.control.D
     assert np.all(off[..., 0] + D <= half_w) and np.all(off[..., 1] + D <= half_h)
     grid = three_d["layers"]["grid"]
     cx, cy, _ = grid["position"]
     s = grid["size"] / 2
-    assert np.all(np.abs(z[..., 0] - cx) < s) and np.all(np.abs(z[..., 1] - cy) < s)
+    # the grid covers everywhere the agents went, and the view around them
+    assert np.all(np.abs(z[..., 0] - cx) + half_h < s)
+    assert np.all(np.abs(z[..., 1] - cy) + half_h < s)
 
 
 def test_shipped_layout_is_the_generators_for_the_two_agent_scenario():
@@ -213,9 +220,10 @@ def test_layout_scales_with_the_number_of_agents():
     plots = [p for p in d["configById"] if p.startswith("Plot!")]
     assert plots == ["Plot!distance", "Plot!formation", "Plot!umax"]
     cam = d["configById"]["3D!formation"]["cameraState"]
-    assert cam["distance"] * layout_mod.ASPECT_MIN / 2 >= 12.0 + 1.0
+    assert cam["distance"] * scene.ASPECT_MIN_SWARM / 2 >= 12.0 + 1.0
+    assert d["layout"]["splitPercentage"] == layout_mod.THREE_D_SHARE_SWARM  # the ring's room
     grid = d["configById"]["3D!formation"]["layers"]["grid"]
-    assert grid["size"] >= 50 and grid["position"][:2] == [5.0, 0.0]
+    assert grid["size"] >= 50 + 2 * cam["distance"] and grid["position"][:2] == [5.0, 0.0]
     small = layout_mod.layout(layout_mod.RunFacts(ids=(1, 2, 3), D=1.0, spread=1.0,
                                                   bounds=(0.0, 0.0, 1.0, 1.0)))
     assert [p for p in small["configById"] if p.startswith("Plot!u")] == ["Plot!ux", "Plot!uy"]
@@ -236,3 +244,31 @@ def test_layout_mistakes_are_one_line(args, message, tmp_path):
     assert r.returncode == 2, r.stderr
     assert message in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+SHIPPED_SCENARIOS = sorted(CONFIGS.glob("*.toml"))
+SWARMS = {p.name for p in SHIPPED_SCENARIOS if p.name.startswith("swarm_")}
+
+
+@pytest.mark.parametrize("config", [
+    pytest.param(p, id=p.stem, marks=[pytest.mark.slow] if p.name in SWARMS else [])
+    for p in SHIPPED_SCENARIOS])
+def test_every_shipped_scenario_is_framed_whole(config):
+    """Every shipped scenario's layout holds every agent with its D circle at every step of
+    its run on the reference simulator (what `formation layout CONFIG` frames), and at that
+    zoom the scene draws each disc at least DISC_PX across (a swarm's too: the Studio check
+    counts each disc's pixels) and its label clear of the disc."""
+    sc = scenario_mod.load(config, [])
+    z = simulator.simulate(sc).z
+    facts = layout_mod.facts(sc, z)
+    layout = layout_mod.layout(facts)
+    check_camera(layout, z=np.asarray(z).reshape(-1, sc.n, 2), D=sc.control.D)
+    mpp = layout["configById"]["3D!formation"]["cameraState"]["distance"] / scene.PANEL_PX
+    builder = scene.SceneBuilder(sc)
+    assert 2 * builder.radius / mpp >= 0.95 * scene.DISC_PX  # the start's zoom is the run's
+    digits = len(str(max(sc.ids)))
+    half_box = math.hypot(0.3 * digits, 0.5) * builder.label_px * mpp
+    assert builder.label_distance - half_box > builder.radius
+    if sc.n > layout_mod.PER_AGENT_MAX:  # a swarm: aggregates, and the 3D panel wider
+        assert [p for p in layout["configById"] if p.startswith("Plot!")] == [
+            "Plot!distance", "Plot!formation", "Plot!umax"]
