@@ -162,8 +162,10 @@ def test_viewer_follows_restarts_and_switches_runs(sim_log, monkeypatch):
 
     def fake_fetch(bus, keys, wait):
         asked.append(keys.run)
+        # the second answer: the run started over with a clock of its own (a new launch)
+        start = origin if len(asked) == 1 else origin + 600 * 10**9
         return Params(log.scenario.run_spec(), scenario,
-                      {"mode": "simulate", "replay": True, "time_origin_ns": origin})
+                      {"mode": "simulate", "replay": True, "time_origin_ns": start})
 
     monkeypatch.setattr(view, "fetch_params", fake_fetch)
     server = FakeServer()
@@ -179,9 +181,13 @@ def test_viewer_follows_restarts_and_switches_runs(sim_log, monkeypatch):
     assert server.times == sorted(server.times)
     assert origin <= server.times[0] and server.times[-1] <= origin + round(3.0 * 1e9)
 
+    before = len(server.times)
     for k, p in wire[:50]:  # --loop: the log again from the start
         v.handle(k, p, 0)
     assert f"run '{RUN}' started over" in lines and server.sessions == 2
+    assert asked == [RUN, RUN]  # and its clock asked again
+    assert server.times[before:] and all(t >= origin + 600 * 10**9
+                                         for t in server.times[before:])
 
     other = [(k.replace(RUN, "other"), p) for k, p in wire[:50]]
     v.handle(*other[0], 0)  # RUN is neither done nor silent: ignored
@@ -189,7 +195,7 @@ def test_viewer_follows_restarts_and_switches_runs(sim_log, monkeypatch):
     v.handle(f"formation/{RUN}/status", Status("done", 300, {}).encode(), 0)
     for k, p in other:
         v.handle(k, p, 0)
-    assert v.run == "other" and asked == [RUN, "other"] and server.sessions == 3
+    assert v.run == "other" and asked == [RUN, RUN, "other"] and server.sessions == 3
     assert "formation/other/cmd/1" in v.sink.channels
     assert not any(t.startswith(f"formation/{RUN}/") for t in v.sink.channels)
     v.close()

@@ -11,8 +11,9 @@ replayed or live. It depends on the number of agents (one series per agent) and 
 (the camera's zoom):
 
 - a 3D panel that follows the frame "formation" (at the agents' centroid, tools/scene.py),
-  top-down and orthographic, zoomed out to hold every agent with its D circle at every moment,
-  on a 1 m grid that covers everywhere the agents went and the view around them;
+  top-down and orthographic, zoomed out to hold every agent with its D circle and every
+  formation target at every moment (tools/scene.view_height), on a 1 m grid that covers
+  everywhere the agents went and the view around them; for a swarm, 70 % of the width;
 - the smallest pairwise distance, with the run's d and D (from /diagnostics) beside it;
 - the formation error max |ztilde_i|;
 - each agent's applied input, u_x and u_y in separate plots of at most ``PER_PLOT`` agents,
@@ -184,8 +185,9 @@ def layout(f: RunFacts) -> dict[str, Any]:
                     [_path(f"{_agent(a)}.u.{axis}", f"agent {a} u_{axis}", agent_hex(k))
                      for k, a in group])
     else:
-        plots["Plot!umax"] = _plot(f"Largest input component over the {n} agents [m/s^2]", [
-            _path(f"{DIAGNOSTICS_TOPIC}.max_abs_u", "max over agents of |u_x|, |u_y|",
+        # short: a swarm's plots are narrow (its 3D panel takes 70 % of the width)
+        plots["Plot!umax"] = _plot(f"Largest |u_x|, |u_y| of {n} agents [m/s^2]", [
+            _path(f"{DIAGNOSTICS_TOPIC}.max_abs_u", "max |u_x|, |u_y|",
                   "#9467bd")], min_y=0)
     config = {"3D!formation": _three_d(f), **plots}
     return {

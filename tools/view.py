@@ -172,7 +172,7 @@ class Viewer:
             self.tr.finish()
         self.tr = Transcriber(self.sc, self.sink, time_origin_ns=self.origin)
         self.ended = False
-        self.last_time_sent = -1
+        self.last_time_sent, self.last_time_wall = -1, 0.0  # the new clock at the first message
         self.server.clear_session()
 
     def _status(self, text: str) -> None:
@@ -206,7 +206,10 @@ class Viewer:
             t = sim_time(msg, self.sc.dt)
             if t is not None and t < self.tr.now - BACKWARDS:
                 self.log(f"run '{run}' started over")
-                self._fresh()
+                # a new launch under the same run id has a clock of its own: ask again (a
+                # replay that loops answers with the same one)
+                if not self._follow(run):
+                    self._fresh()
             if isinstance(msg, Status) and msg.state in ("done", "error"):
                 self.ended = True
         self.tr.wire(key, payload, recv_ns)
