@@ -167,10 +167,12 @@ def layout(f: RunFacts) -> dict[str, Any]:
     per_agent = n <= PER_AGENT_MAX
     plots: dict[str, dict] = {}
     # d and D come from the log, not from the layout: one layout fits any values
+    # the constant lines first: Foxglove draws the first series on top, and a swarm's min
+    # distance runs along D for most of the run (it hid the D line)
     plots["Plot!distance"] = _plot("Smallest distance between two agents [m]", [
-        _path(f"{DIAGNOSTICS_TOPIC}.min_distance", "min distance", "#1f77b4"),
         _path(f"{DIAGNOSTICS_TOPIC}.safety_distance", "d (safety)", "#d62728"),
-        _path(f"{DIAGNOSTICS_TOPIC}.sensing_distance", "D (sensing)", "#ff7f0e")], min_y=0)
+        _path(f"{DIAGNOSTICS_TOPIC}.sensing_distance", "D (sensing)", "#ff7f0e"),
+        _path(f"{DIAGNOSTICS_TOPIC}.min_distance", "min distance", "#1f77b4")], min_y=0)
     plots["Plot!formation"] = _plot("Formation error max |ztilde_i| [m]", [
         _path(f"{DIAGNOSTICS_TOPIC}.formation_error", "max |ztilde_i| [m]", "#2ca02c")],
         min_y=0)
