@@ -11,8 +11,9 @@ replayed or live. It depends on the number of agents (one series per agent) and 
 (the camera's zoom):
 
 - a 3D panel that follows the frame "formation" (at the agents' centroid, tools/scene.py),
-  top-down and orthographic, zoomed out to hold every agent with its D circle at every moment,
-  on a 1 m grid that covers everywhere the agents went and the view around them;
+  top-down and orthographic, zoomed out to hold every agent with its D circle and every
+  formation target at every moment (tools/scene.view_height), on a 1 m grid that covers
+  everywhere the agents went and the view around them; for a swarm, 70 % of the width;
 - the smallest pairwise distance, with the run's d and D (from /diagnostics) beside it;
 - the formation error max |ztilde_i|;
 - each agent's applied input, u_x and u_y in separate plots of at most ``PER_PLOT`` agents,
@@ -166,10 +167,12 @@ def layout(f: RunFacts) -> dict[str, Any]:
     per_agent = n <= PER_AGENT_MAX
     plots: dict[str, dict] = {}
     # d and D come from the log, not from the layout: one layout fits any values
+    # the constant lines first: Foxglove draws the first series on top, and a swarm's min
+    # distance runs along D for most of the run (it hid the D line)
     plots["Plot!distance"] = _plot("Smallest distance between two agents [m]", [
-        _path(f"{DIAGNOSTICS_TOPIC}.min_distance", "min distance", "#1f77b4"),
         _path(f"{DIAGNOSTICS_TOPIC}.safety_distance", "d (safety)", "#d62728"),
-        _path(f"{DIAGNOSTICS_TOPIC}.sensing_distance", "D (sensing)", "#ff7f0e")], min_y=0)
+        _path(f"{DIAGNOSTICS_TOPIC}.sensing_distance", "D (sensing)", "#ff7f0e"),
+        _path(f"{DIAGNOSTICS_TOPIC}.min_distance", "min distance", "#1f77b4")], min_y=0)
     plots["Plot!formation"] = _plot("Formation error max |ztilde_i| [m]", [
         _path(f"{DIAGNOSTICS_TOPIC}.formation_error", "max |ztilde_i| [m]", "#2ca02c")],
         min_y=0)
@@ -184,8 +187,9 @@ def layout(f: RunFacts) -> dict[str, Any]:
                     [_path(f"{_agent(a)}.u.{axis}", f"agent {a} u_{axis}", agent_hex(k))
                      for k, a in group])
     else:
-        plots["Plot!umax"] = _plot(f"Largest input component over the {n} agents [m/s^2]", [
-            _path(f"{DIAGNOSTICS_TOPIC}.max_abs_u", "max over agents of |u_x|, |u_y|",
+        # short: a swarm's plots are narrow (its 3D panel takes 70 % of the width)
+        plots["Plot!umax"] = _plot(f"Largest |u_x|, |u_y| of {n} agents [m/s^2]", [
+            _path(f"{DIAGNOSTICS_TOPIC}.max_abs_u", "max |u_x|, |u_y|",
                   "#9467bd")], min_y=0)
     config = {"3D!formation": _three_d(f), **plots}
     return {
