@@ -37,8 +37,9 @@ def test_two_agents_rvf_swap_without_collision(two_rvf):
     assert s["converged"] and s["convergence_time"] is not None
     k = int(round(s["convergence_time"] / sc.dt))
     assert np.all(err[k:] < 1e-2) and err[k - 1] >= 1e-2
-    # Every |u_i| within a_max (Section 4's norm bound), exactly.
-    assert np.hypot(traj.u[..., 0], traj.u[..., 1]).max() <= sc.control.a_max
+    # Every |u_i| within a_max (Section 4's norm bound), exactly, in the law's own norm
+    # sqrt(x x + y y) (np.hypot may round a last bit higher: 2.0000000000000004).
+    assert metrics.norms(traj.u).max() <= sc.control.a_max
     assert s["amax_active_time"] > 0  # the bound did act during the encounter
 
 
