@@ -136,6 +136,7 @@ class FakeServer:
     def __init__(self) -> None:
         self.sessions = 0
         self.times: list[int] = []
+        self.statuses: list[tuple] = []
 
     def clear_session(self) -> None:
         self.sessions += 1
@@ -144,7 +145,7 @@ class FakeServer:
         self.times.append(ns)
 
     def publish_status(self, *args, **kw) -> None:
-        pass
+        self.statuses.append(args)
 
 
 def test_viewer_follows_restarts_and_switches_runs(sim_log, monkeypatch):
@@ -197,5 +198,7 @@ def test_viewer_follows_restarts_and_switches_runs(sim_log, monkeypatch):
         v.handle(k, p, 0)
     assert v.run == "other" and asked == [RUN, RUN, "other"] and server.sessions == 3
     assert "formation/other/cmd/1" in v.sink.channels
+    # no status messages: Studio 1.48 shows any, even an info, as a problem of the connection
+    assert server.statuses == []
     assert not any(t.startswith(f"formation/{RUN}/") for t in v.sink.channels)
     v.close()

@@ -162,8 +162,9 @@ class Viewer:
         self.sink = FoxgloveSink(self.ctx)
         self._fresh()
         source = "a replay" if info.get("replay") else f"mode {self.mode}"
+        # (on stderr only: Studio 1.48 lists a server's status message, even of level info,
+        # as a "Player problem", and the Problems tab of a healthy run read "1")
         self.log(f"following run '{run}' ({sc.n} agents, {source})")
-        self._status(f"formation-lab: run {run} ({sc.n} agents, {source})")
         return True
 
     def _fresh(self) -> None:
@@ -174,12 +175,6 @@ class Viewer:
         self.ended = False
         self.last_time_sent, self.last_time_wall = -1, 0.0  # the new clock at the first message
         self.server.clear_session()
-
-    def _status(self, text: str) -> None:
-        try:
-            self.server.publish_status(text, foxglove.StatusLevel.Info, id="formation-run")
-        except Exception:  # informational only
-            pass
 
     def handle(self, key: str, payload: bytes, recv_ns: int) -> None:
         run = run_of(key)
