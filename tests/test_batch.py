@@ -51,6 +51,7 @@ def check(scenarios, names, batch=None):
     return sums
 
 
+@pytest.mark.slow  # the paper scenarios at full length, twice (engine and reference)
 def test_both_paper_scenarios_rvf_and_rpa():
     two = check([scenario.load(TWO, method=m) for m in ("rvf", "rpa")],
                 ["two agents rvf (Section 4.1)", "two agents rpa"])
