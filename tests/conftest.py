@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -14,6 +15,13 @@ CONFIGS = ROOT / "configs"
 TWO = CONFIGS / "paper_two_agents.toml"
 TEN = CONFIGS / "paper_ten_agents.toml"
 
+
+# A shell that starts a job in the background (`cmd &`, nohup) ignores SIGINT in it, and an
+# ignored signal stays ignored across exec: every process a test starts would then ignore the
+# Ctrl-C that the tests of Ctrl-C send it, and Python would install no KeyboardInterrupt.
+# Children of a pytest that handles SIGINT get the default disposition instead.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 FAST_TIMEOUT = 30  # [s] for a test of the quick lane (pytest -m "not slow")
 
