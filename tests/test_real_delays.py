@@ -167,3 +167,12 @@ def test_the_load_runs_with_the_run_and_leaves_nothing(tmp_path):
             continue
         os.kill(p, signal.SIGKILL)  # ours: never leave it behind, even when failing
         pytest.fail(f"busy process {p} outlived the run")
+
+
+def test_latency_from_a_log_that_is_not_realtime_is_one_line(sim_log, formation):
+    """A simulated (or lockstep) log names no beacon fates: replaying it would silently be
+    another run (every beacon lost: 0.56 m where the run kept 0.856 m), so it is refused."""
+    r = formation("simulate", TWO, "--latency-from", sim_log)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "a simulate run" in lines[0] and "realtime" in lines[0], r.stderr

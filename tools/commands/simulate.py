@@ -85,6 +85,14 @@ def with_measured_latency(sc, args: argparse.Namespace):
     except logread.LogError as exc:
         raise UsageError(f"--latency-from {exc}") from exc
     ls = log.scenario
+    mode = log.meta.get("mode", "?")
+    if mode != "realtime":
+        # Only a realtime run's commands name the beacons they used (``heard``): read from any
+        # other log, every beacon would count as lost and the "replay" be another run.
+        raise UsageError(f"--latency-from {args.latency_from}: a {mode} run, whose messages do "
+                         "not say which beacons each command used (a realtime run's do); its "
+                         "delays are its scenario's latency model: rerun that scenario and seed "
+                         "with formation simulate")
     if (ls.ids, ls.steps, ls.dt) != (sc.ids, sc.steps, sc.dt):
         raise UsageError(f"--latency-from {args.latency_from}: its run has agents "
                          f"{list(ls.ids)}, {ls.steps} steps of {ls.dt:g} s; the scenario has "
