@@ -362,16 +362,12 @@ def _run_chunks_locally(chunks, jobs: int, max_batch: int, done) -> None:
     pool = cf.ProcessPoolExecutor(max_workers=jobs,
                                   mp_context=multiprocessing.get_context("spawn"))
     futures = {pool.submit(run_chunk, c, max_batch): c for c in chunks}
-    try:
-        for fut in cf.as_completed(futures):
-            exc = fut.exception()
-            done(futures[fut], exc if exc is not None else fut.result())
-    except KeyboardInterrupt:
-        for fut in futures:
-            fut.cancel()
-        _stop_pool(pool)
-        raise
-    pool.shutdown(wait=True)
+
+    def handle(fut: cf.Future) -> None:
+        exc = fut.exception()
+        done(futures[fut], exc if exc is not None else fut.result())
+
+    _drain(pool, futures, handle)
 
 
 def _run_launches(pl: Plan, rows: Rows, jobs: int, mode: str) -> None:
@@ -382,16 +378,25 @@ def _run_launches(pl: Plan, rows: Rows, jobs: int, mode: str) -> None:
         overrides = [*pl.base_overrides, *p.overrides(pl.varies)]
         futures[pool.submit(run_distributed, pl.config, overrides, p.method,
                             ["--mode", mode, *p.launch_options(pl.varies)])] = p
+
+    def handle(fut: cf.Future) -> None:
+        p = futures[fut]
+        try:
+            summary = fut.result()
+        except Exception as exc:  # one failed point does not stop the sweep
+            rows.fail(f"{_describe(pl, p)}: {exc}", 1)
+        else:
+            rows.write(row(p, summary, pl.realtime))
+        rows.chunk_done()
+
+    _drain(pool, futures, handle)
+
+
+def _drain(pool: cf.Executor, futures, handle) -> None:
+    """Hand each future to ``handle`` as it finishes; Ctrl-C stops the pool at once."""
     try:
         for fut in cf.as_completed(futures):
-            p = futures[fut]
-            try:
-                summary = fut.result()
-            except Exception as exc:  # one failed point does not stop the sweep
-                rows.fail(f"{_describe(pl, p)}: {exc}", 1)
-            else:
-                rows.write(row(p, summary, pl.realtime))
-            rows.chunk_done()
+            handle(fut)
     except KeyboardInterrupt:
         for fut in futures:
             fut.cancel()
