@@ -105,8 +105,8 @@ def _summaries(scenarios: list[Scenario], engine: str, max_batch: int) -> list[d
     """The summaries, or a run's error line where it failed. A run whose state stops being
     finite fails a whole batch (world.batch raises the reference's StateNotFinite once it has
     run); the batch is then halved until the runs that fly apart stand alone, so they fail
-    as they would on the reference and the others keep their rows (about twice the chunk's
-    work when one run flies apart)."""
+    as they would on the reference and the others keep their rows (about three times the
+    chunk's work when one run flies apart: B + B + B/2 + ...)."""
     from world.step import StateNotFinite
 
     if engine == "reference":
