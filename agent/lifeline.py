@@ -26,11 +26,14 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import NoReturn
 
 ENV = "FORMATION_PARENT"
 DIR_ENV = "FORMATION_LAUNCH_DIR"
 DIR_PREFIX = "formation-launch-"  # tools/launch.py's temporary directories: nothing else
+FULL_EXIT_ENV = "FORMATION_FULL_EXIT"  # "1": exit through the interpreter's teardown
 ORPHAN_GRACE = 1.5  # [s] from the launcher's death to this process's end, at the latest
 _PR_SET_PDEATHSIG = 1
 _removing = threading.Lock()
@@ -144,13 +147,49 @@ def bind_to_parent() -> None:
         sys.exit(143)
 
 
-def enter(module: str) -> None:
+def enter(module: str) -> NoReturn:
     """The body of an entry point (``python -m agent|world|tools``): import ``module`` and exit
-    with what its ``main()`` returns. A SIGTERM, or the launcher's end, that lands before main
-    handles it (while importing, or while the command line is parsed) ends the process quietly
-    with 130, as Ctrl-C would: no traceback."""
+    with what its ``main()`` returns."""
+    run_and_leave(lambda: importlib.import_module(module).main())
+
+
+def run_and_leave(main: Callable[[], int | None]) -> NoReturn:
+    """Run ``main`` and end the process with its status (``leave``). A SIGTERM, or the
+    launcher's end, that lands before main handles it (while importing, or while the command
+    line is parsed) ends the process quietly with 130, as Ctrl-C would: no traceback."""
     try:
-        code = importlib.import_module(module).main()
+        code = main()
     except KeyboardInterrupt:
         code = 130
-    sys.exit(code)
+    except SystemExit as exc:  # argparse's errors and --help: their message is out already
+        if exc.code is not None and not isinstance(exc.code, int):
+            raise
+        code = exc.code
+    leave(code or 0)
+
+
+def leave(code: int) -> NoReturn:
+    """End the process now with ``code``, once what an exit must do is done: atexit's
+    functions (the launch directory's removal among them) and stdout and stderr flushed.
+
+    What is skipped is the interpreter's teardown, which frees every object one by one:
+    50-125 ms of CPU in the world and 60 ms in the launcher, against 5 ms for what the world
+    does when it is interrupted (measured). At the end of a run the launcher stops the world
+    and the agents, then the recorder, then itself, each waiting for the one before: on a
+    loaded machine each teardown takes ten times as long, and together they took a run's
+    end past 2 s. Every file the processes write is closed by the code that writes it.
+
+    The normal exit is taken with a non-daemon thread still running (a pool a command left
+    open: the teardown joins it), and with ``FORMATION_FULL_EXIT=1`` in the environment (the
+    baseline of bench/bench_teardown.py)."""
+    main = threading.main_thread()
+    if os.environ.get(FULL_EXIT_ENV) == "1" or any(
+            t.is_alive() and not t.daemon for t in threading.enumerate() if t is not main):
+        sys.exit(code)
+    atexit._run_exitfuncs()  # noqa: SLF001 (what sys.exit would run; CPython keeps it)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # the reader is gone (a dead launcher), or closed
+            pass
+    os._exit(code)

@@ -14,6 +14,12 @@ arrives while the loop is blocked on a channel wakes it with a session-local sam
 payload only this process knows. zenoh-python's ``recv`` has no timeout, so a waker thread
 sends the same wake-up when a ``recv`` deadline passes; it sleeps until the nearest deadline
 and is only disturbed when a deadline comes sooner than the one it sleeps towards.
+
+A signal wakes a blocked ``recv`` too. Python runs its signal handlers (SIGTERM and Ctrl-C
+unwind every process: agent/lifeline.py) only between bytecodes, and zenoh-python's ``recv``
+looks for them only every 100 ms or so: the world, waiting for its agents, took that long to
+start ending (measured 88 ms). The bus takes the interpreter's wake-up fd, which the C-level
+handler writes to, and a thread that reads it wakes the loop at once.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ import collections
 import json
 import os
 import re
+import signal
 import socket
 import threading
 import time
@@ -123,6 +130,48 @@ class _Channel:
         self.sub = sub
 
 
+class _SignalWaker:
+    """Calls ``wake`` whenever a signal with a Python handler arrives (the module's docstring
+    says why), through the interpreter's wake-up fd. Only in the main thread, and only if
+    nothing else (another bus, an asyncio loop) holds the fd."""
+
+    def __init__(self, wake, read_fd: int, write_fd: int) -> None:
+        self.wake, self.read_fd, self.write_fd = wake, read_fd, write_fd
+        threading.Thread(target=self._loop, name="bus-signals", daemon=True).start()
+
+    @classmethod
+    def install(cls, wake) -> _SignalWaker | None:
+        if threading.current_thread() is not threading.main_thread():
+            return None
+        r, w = os.pipe()
+        os.set_blocking(w, False)  # the C handler must never block
+        held = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        if held != -1:  # another bus's, or an asyncio loop's: it stays theirs
+            signal.set_wakeup_fd(held)
+            os.close(r)
+            os.close(w)
+            return None
+        return cls(wake, r, w)
+
+    def _loop(self) -> None:
+        try:
+            while os.read(self.read_fd, 64):  # b"": the bus closed the write end
+                self.wake()
+        except OSError:
+            pass
+        finally:
+            os.close(self.read_fd)
+
+    def remove(self) -> None:
+        try:
+            held = signal.set_wakeup_fd(-1)
+        except ValueError:  # closed from another thread: the fd stays until exit, harmless
+            return
+        if held != self.write_fd:  # taken over meanwhile (asyncio does not ask): give it back
+            signal.set_wakeup_fd(held)
+        os.close(self.write_fd)
+
+
 class ZenohBus:
     """A ``Bus`` over one Zenoh session, which it owns and closes."""
 
@@ -137,6 +186,7 @@ class ZenohBus:
         self._waker_until: float | None = None  # what the waker sleeps towards
         self._waker: threading.Thread | None = None
         self._closed = False
+        self._signals = _SignalWaker.install(self._wake_blocked)
 
     @classmethod
     def open(cls, conf: zenoh.Config, wait: float = 0.0) -> ZenohBus:
@@ -266,6 +316,8 @@ class ZenohBus:
         with self._cond:
             self._closed = True
             self._cond.notify()
+        if self._signals is not None:
+            self._signals.remove()
         undeclare_all(self._declared)
         try:
             self.session.close()

@@ -84,3 +84,42 @@ def test_tokens_are_watched_with_their_history_and_queries_answered(buses):
         events = client.events()
     assert [(e.key, e.data) for e in events] == [("t/alive/world", True)]
     assert client.query("t/params", timeout=2.0) == [b"spec"]
+
+
+class _Signalled(Exception):
+    pass
+
+
+def test_a_signal_ends_a_wait_on_a_channel():
+    """A loop blocked in a channel with a long deadline hears a signal: its Python handler
+    runs (here it raises; SIGTERM's unwinds the process) and the wait ends. zenoh-python's
+    recv looks for signals only every 100 ms or so; the bus holds the interpreter's wake-up fd
+    to hear them at once (how fast: bench/bench_teardown.py)."""
+    import os
+    import signal
+
+    def handler(signum, frame):
+        raise _Signalled
+
+    old = signal.signal(signal.SIGUSR2, handler)
+    bus = ZenohBus.open(make_config("peer", listen=[loopback(free_port())]))
+    try:
+        held = signal.set_wakeup_fd(-1)
+        signal.set_wakeup_fd(held)
+        assert held != -1, "the bus did not take the wake-up fd: a signal waits for Zenoh"
+        ch = bus.channel("t/sense/1")
+
+        def signal_when_blocked():
+            while bus._blocked is None:  # noqa: SLF001 (the loop is inside Zenoh's recv)
+                time.sleep(0.005)
+            time.sleep(0.05)  # well inside recv, not just before it
+            os.kill(os.getpid(), signal.SIGUSR2)
+
+        threading.Thread(target=signal_when_blocked, daemon=True).start()
+        with pytest.raises(_Signalled):  # without the wake: None after 30 s
+            bus.recv(ch, timeout=30.0)
+        assert bus.recv(ch, timeout=0.05) is None  # and the bus still works after it
+    finally:
+        bus.close()
+        signal.signal(signal.SIGUSR2, old)
+    assert signal.set_wakeup_fd(-1) == -1  # closed, the bus gave the wake-up fd back

@@ -7,7 +7,6 @@ Every user mistake (a bad scenario, a bad option value) ends in one line on stde
 from __future__ import annotations
 
 import argparse
-import sys
 from collections.abc import Sequence
 
 from agent.options import Parser, run_command
@@ -31,5 +30,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_command(lambda: args.action(args), "formation")
 
 
+def entry() -> None:
+    """The ``formation`` console script: ``main``, ended as every entry point ends
+    (agent/lifeline.py: the interpreter's teardown skipped)."""
+    from agent.lifeline import run_and_leave
+
+    run_and_leave(main)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

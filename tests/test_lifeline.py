@@ -1,0 +1,102 @@
+"""How every entry point ends (agent/lifeline.py ``run_and_leave``): with main's status, after
+atexit's functions and with stdout and stderr flushed, without the interpreter's teardown,
+unless a non-daemon thread still runs. Each case is a real child interpreter."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+from .conftest import ROOT
+
+PRELUDE = """
+import atexit, sys, threading, time
+from agent.lifeline import run_and_leave
+
+class Teardown:  # a module global: the interpreter's teardown deletes it, and it says so
+    def __del__(self):
+        sys.stdout.write("teardown ran\\n")
+        sys.stdout.flush()
+
+kept = Teardown()
+atexit.register(lambda: sys.stdout.write("atexit ran\\n"))
+"""
+
+
+def child(body: str, stdout=subprocess.PIPE) -> subprocess.CompletedProcess:
+    code = PRELUDE + textwrap.dedent(body)
+    return subprocess.run([sys.executable, "-c", code], stdout=stdout,
+                          stderr=subprocess.PIPE, text=True, cwd=ROOT, timeout=60)
+
+
+def test_the_teardown_itself_runs_without_leave():
+    """The control case: a plain exit deletes the module global (else the next test could
+    not tell a skipped teardown from one that prints nothing)."""
+    r = child("sys.stdout.write('unflushed'); sys.exit(3)")
+    assert r.returncode == 3
+    assert "teardown ran" in r.stdout
+
+
+def test_leave_keeps_the_status_the_output_and_atexit_and_skips_the_teardown():
+    r = child("sys.stdout.write('unflushed, '); run_and_leave(lambda: 7)")
+    assert r.returncode == 7, r.stderr
+    assert r.stdout == "unflushed, atexit ran\n"  # flushed, atexit run, no teardown
+    assert r.stderr == ""
+
+
+def test_an_interrupt_or_an_argparse_exit_becomes_the_status():
+    r = child("""
+        def main():
+            raise KeyboardInterrupt
+        run_and_leave(main)
+    """)
+    assert (r.returncode, r.stderr) == (130, "")
+    r = child("""
+        import argparse
+        p = argparse.ArgumentParser(prog="x")
+        p.add_argument("--n", type=int)
+        run_and_leave(lambda: p.parse_args(["--n", "two"]) and 0)
+    """)
+    assert r.returncode == 2
+    assert "invalid int value" in r.stderr and "Traceback" not in r.stderr
+    assert r.stdout == "atexit ran\n"
+
+
+def test_a_running_non_daemon_thread_gets_the_normal_exit_which_joins_it():
+    r = child("""
+        def work():
+            time.sleep(0.3)
+            sys.stdout.write("thread done\\n")
+        threading.Thread(target=work).start()
+        run_and_leave(lambda: 4)
+    """)
+    assert r.returncode == 4, r.stderr
+    assert "thread done" in r.stdout and "atexit ran" in r.stdout
+
+
+def test_a_reader_that_went_away_costs_no_message_and_no_status():
+    """stdout a pipe nobody reads any more (the launcher died), with output still in its
+    buffer: leave keeps main's status and says nothing about it. (A plain exit prints
+    'Exception ignored ... BrokenPipeError' and exits 120: the control case.)"""
+    import os
+
+    code = textwrap.dedent("""
+        import sys
+        from agent.lifeline import run_and_leave
+        print("x" * 10)  # buffered: the flush at the end finds no reader
+        END
+    """)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    out = {}
+    for end in ("run_and_leave(lambda: 5)", "sys.exit(5)"):
+        r_fd, w_fd = os.pipe()
+        os.close(r_fd)
+        with os.fdopen(w_fd, "w") as w:
+            out[end] = subprocess.run([sys.executable, "-c", code.replace("END", end)],
+                                      stdout=w, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                                      env=env, timeout=60)
+    plain = out["sys.exit(5)"]
+    assert (plain.returncode, "BrokenPipeError" in plain.stderr) == (120, True)
+    left = out["run_and_leave(lambda: 5)"]
+    assert (left.returncode, left.stderr) == (5, "")
