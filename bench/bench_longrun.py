@@ -24,6 +24,7 @@ import argparse
 import csv
 import os
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -119,27 +120,40 @@ def at(rows: list[dict], t: float, key: str) -> float:
     return best[key] / 1024 if key.endswith("_kb") else best[key]
 
 
-def table(s: Sampler, steps_per_s: float, n: int) -> list[str]:
+def trend(rows: list[dict], t0: float, t1: float, key: str) -> float:
+    """Growth over [t0, t1] of the least-squares line through the samples [MB]. Two samples
+    read the swings: the recorder's memory goes up and down by 10-20 MB with its backlog
+    (measured on a quiet machine: 89-111 MB over 5 min with no trend)."""
+    pts = [(r["t"], r[key] / 1024) for r in rows if t0 <= r["t"] <= t1]
+    if len(pts) < 2:
+        return 0.0
+    fit = statistics.linear_regression([t for t, _ in pts], [m for _, m in pts])
+    return fit.slope * (t1 - t0)
+
+
+def table(rows: list[dict], steps_per_s: float, n: int) -> list[str]:
     by: dict[str, list[dict]] = {}
-    for r in s.rows:
+    for r in rows:
         by.setdefault(r["process"], []).append(r)
-    t_end = max(r["t"] for r in s.rows)
+    t_end = max(r["t"] for r in rows)
     agents = sorted(k for k in by if k.startswith("agent"))
-    lines = [f"{'process':<10} {'RSS 1 min':>9} {'half':>7} {'end':>7} {'growth 1st half':>16} "
-             f"{'2nd half':>9} {'anon 2nd':>9} {'fds':>7}  plateau"]
+    lines = [f"{'process':<10} {'RSS 1 min':>9} {'half':>7} {'end':>7} {'trend 1st half':>15} "
+             f"{'2nd half':>9} {'anon 2nd':>9} {'swing 2nd':>10} {'fds':>7}  plateau"]
 
     def line(label: str, groups: list[list[dict]], expect_mb: float = 0.0) -> str:
         first = [r for g in groups for r in g]
         t_start = min(r["t"] for r in first)
         mid = (t_start + t_end) / 2
         vals = {q: max(at(g, q, "rss_kb") for g in groups) for q in (t_start + 60, mid, t_end)}
-        g1 = max(at(g, mid, "rss_kb") - at(g, t_start + 60, "rss_kb") for g in groups)
-        g2 = max(at(g, t_end, "rss_kb") - at(g, mid, "rss_kb") for g in groups)
-        a2 = max(at(g, t_end, "anon_kb") - at(g, mid, "anon_kb") for g in groups)
+        g1 = max(trend(g, t_start + 60, mid, "rss_kb") for g in groups)
+        g2 = max(trend(g, mid, t_end, "rss_kb") for g in groups)
+        a2 = max(trend(g, mid, t_end, "anon_kb") for g in groups)
+        swing = max(max(r["rss_kb"] for r in g if r["t"] >= mid)
+                    - min(r["rss_kb"] for r in g if r["t"] >= mid) for g in groups) / 1024
         f = [r["fds"] for r in first]
         ok = g2 - expect_mb <= PLATEAU_MB
         return (f"{label:<10} {vals[t_start + 60]:>8.1f}M {vals[mid]:>6.1f}M {vals[t_end]:>6.1f}M "
-                f"{g1:>15.2f}M {g2:>8.2f}M {a2:>8.2f}M {min(f):>3}-{max(f):<3}  "
+                f"{g1:>14.2f}M {g2:>8.2f}M {a2:>8.2f}M {swing:>9.2f}M {min(f):>3}-{max(f):<3}  "
                 f"{'yes' if ok else 'NO'}" + (f" (record {expect_mb:.2f} MB expected)"
                                                 if expect_mb else ""))
 
@@ -152,14 +166,14 @@ def table(s: Sampler, steps_per_s: float, n: int) -> list[str]:
     return lines
 
 
-def plot(s: Sampler, out: Path) -> None:
+def plot(samples: list[dict], out: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True, constrained_layout=True)
-    for k in sorted({r["process"] for r in s.rows}):
-        rows = [r for r in s.rows if r["process"] == k]
+    for k in sorted({r["process"] for r in samples}):
+        rows = [r for r in samples if r["process"] == k]
         style = dict(color="#bbbbbb", lw=0.8) if k.startswith("agent") else dict(lw=1.6)
         lab = None if k.startswith("agent") and k != "agent 1" else (
             "agents" if k.startswith("agent") else k)
@@ -180,7 +194,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--every", type=float, default=5.0, help="seconds between samples")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "longrun")
+    ap.add_argument("--from", dest="csv", type=Path, default=None,
+                    help="judge and plot a run measured before (its longrun.csv) instead")
     a = ap.parse_args(argv)
+    if a.csv is not None:
+        with open(a.csv, newline="") as f:
+            rows = [{**r, "t": float(r["t"]), "pid": int(r["pid"]), "rss_kb": int(r["rss_kb"]),
+                     "anon_kb": int(r["anon_kb"]), "fds": int(r["fds"])}
+                    for r in csv.DictReader(f)]
+        print("\n".join(table(rows, 100.0, 10)))
+        plot(rows, a.csv.with_suffix(".png"))
+        return 0
     if a.minutes < 2:
         ap.error("--minutes: at least 2 (the first minute is warm-up)")
     a.out.mkdir(parents=True, exist_ok=True)
@@ -193,8 +217,8 @@ def main(argv: list[str] | None = None) -> int:
         w = csv.DictWriter(f, fieldnames=["t", "process", "pid", "rss_kb", "anon_kb", "fds"])
         w.writeheader()
         w.writerows(s.rows)
-    plot(s, a.out / "longrun.png")
-    print("\n".join(table(s, 100.0, 10)))
+    plot(s.rows, a.out / "longrun.png")
+    print("\n".join(table(s.rows, 100.0, 10)))
     print(f"# samples: {len(s.rows)} in {a.out / 'longrun.csv'}; curves: {a.out / 'longrun.png'}; "
           f"load {os.getloadavg()[0]:.1f} at the end")
     return 0
