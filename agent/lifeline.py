@@ -17,6 +17,7 @@ a child still there ``ORPHAN_GRACE`` seconds later ends itself.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import ctypes
 import importlib
 import os
@@ -26,7 +27,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NoReturn
 
@@ -78,8 +79,9 @@ def _remove_launch_dir(parent: int, directory: str | None) -> None:
 def _when_orphaned(parent: int, directory: str | None) -> None:
     """A daemon thread: wait until the launcher is gone, then remove its temporary directory
     (nobody else will) and make sure this process ends within ``ORPHAN_GRACE``: the
-    parent-death signal unwinds it, but a Zenoh session's callback threads may keep the
-    interpreter from exiting (seen in about 1 run in 20)."""
+    parent-death signal unwinds it, and ``leave`` no longer waits for Zenoh's callback
+    threads (which kept about 1 run in 20 from ending), but whatever else may hang in an
+    unwinding does not outlive the launcher by more than this."""
     try:
         fd = os.pidfd_open(parent)
     except OSError:  # already gone, or no pidfd here: poll
@@ -147,6 +149,39 @@ def bind_to_parent() -> None:
         sys.exit(143)
 
 
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Within the block, SIGINT, SIGTERM and the parent-death signal wait: their handlers run
+    once it is over. For what must not be cut half-way. A Zenoh session whose close a
+    KeyboardInterrupt cut kept its callback subscribers, and their threads (zenoh-python's,
+    which are not daemons) waited for samples for ever: the interpreter, which joins such
+    threads at exit, never ended (an agent told by SIGTERM to end while it closed its session
+    because the world had left).
+
+    In the main thread only, where Python runs its handlers: elsewhere nothing can cut the
+    block. Signals left to the system (SIG_DFL, SIG_IGN) are left alone."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    came: list[tuple[int, object]] = []
+
+    def hold(signum, frame) -> None:
+        came.append((signum, frame))
+
+    held = {}
+    for sig in (signal.SIGINT, signal.SIGTERM, _PDEATHSIG):
+        handler = signal.getsignal(sig)
+        if callable(handler):
+            held[sig] = signal.signal(sig, hold)
+    try:
+        yield
+    finally:
+        for sig, handler in held.items():
+            signal.signal(sig, handler)
+        for signum, frame in came:
+            held[signum](signum, frame)  # as they would have run: KeyboardInterrupt, mostly
+
+
 def enter(module: str) -> NoReturn:
     """The body of an entry point (``python -m agent|world|tools``): import ``module`` and exit
     with what its ``main()`` returns."""
@@ -168,6 +203,21 @@ def run_and_leave(main: Callable[[], int | None]) -> NoReturn:
     leave(code or 0)
 
 
+ZENOH_CALLBACK_THREAD = "(pyo3-closure)"  # how Python names zenoh-python's callback threads
+
+
+def _joined_at_exit() -> list[threading.Thread]:
+    """The threads the interpreter's exit would wait for: the non-daemon ones, but not
+    zenoh-python's callback threads. Those wait for the samples of a subscriber until its
+    session is closed, and Python can raise KeyboardInterrupt between any two bytecodes, so
+    a signal can land after a run ended and before its session's close begins: the exit then
+    waited for them for ever (an agent, SIGTERMed as it found the world gone: 2 times in 80
+    such races, measured). They hold nothing that needs to be written."""
+    main = threading.main_thread()
+    return [t for t in threading.enumerate() if t is not main and t.is_alive()
+            and not t.daemon and not t.name.endswith(ZENOH_CALLBACK_THREAD)]
+
+
 def leave(code: int) -> NoReturn:
     """End the process now with ``code``, once what an exit must do is done: atexit's
     functions (the launch directory's removal among them) and stdout and stderr flushed.
@@ -180,11 +230,9 @@ def leave(code: int) -> NoReturn:
     end past 2 s. Every file the processes write is closed by the code that writes it.
 
     The normal exit is taken with a non-daemon thread still running (a pool a command left
-    open: the teardown joins it), and with ``FORMATION_FULL_EXIT=1`` in the environment (the
-    baseline of bench/bench_teardown.py)."""
-    main = threading.main_thread()
-    if os.environ.get(FULL_EXIT_ENV) == "1" or any(
-            t.is_alive() and not t.daemon for t in threading.enumerate() if t is not main):
+    open: the teardown joins it; ``_joined_at_exit``), and with ``FORMATION_FULL_EXIT=1`` in
+    the environment (the baseline of bench/bench_teardown.py)."""
+    if os.environ.get(FULL_EXIT_ENV) == "1" or _joined_at_exit():
         sys.exit(code)
     atexit._run_exitfuncs()  # noqa: SLF001 (what sys.exit would run; CPython keeps it)
     for stream in (sys.stdout, sys.stderr):

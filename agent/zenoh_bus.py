@@ -40,6 +40,7 @@ from zenoh import CongestionControl, Locality
 from zenoh.handlers import FifoChannel
 
 from agent.bus import BusError, Event
+from agent.lifeline import signals_deferred
 
 # Room in each data channel. When one is full, Zenoh's receiving thread waits, and what comes
 # behind on the link with it. Loops empty their channels every step; the rest is room for
@@ -313,13 +314,17 @@ class ZenohBus:
     # --- the end --------------------------------------------------------------------------
 
     def close(self) -> None:
-        with self._cond:
-            self._closed = True
-            self._cond.notify()
-        if self._signals is not None:
-            self._signals.remove()
-        undeclare_all(self._declared)
-        try:
-            self.session.close()
-        except Exception:  # closed already
-            pass
+        """Close the session, whole: a signal that comes meanwhile is handled after it (a
+        close cut half-way left threads behind that kept the process from ending:
+        agent/lifeline.py ``signals_deferred``)."""
+        with signals_deferred():
+            with self._cond:
+                self._closed = True
+                self._cond.notify()
+            if self._signals is not None:
+                self._signals.remove()
+            undeclare_all(self._declared)
+            try:
+                self.session.close()
+            except Exception:  # closed already
+                pass

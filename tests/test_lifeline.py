@@ -7,6 +7,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+import time
 
 from .conftest import ROOT
 
@@ -100,3 +101,72 @@ def test_a_reader_that_went_away_costs_no_message_and_no_status():
     assert (plain.returncode, "BrokenPipeError" in plain.stderr) == (120, True)
     left = out["run_and_leave(lambda: 5)"]
     assert (left.returncode, left.stderr) == (5, "")
+
+
+def test_a_session_left_open_by_an_interrupt_does_not_keep_the_process():
+    """A KeyboardInterrupt (a SIGTERM) that lands after a run and before its bus is closed
+    leaves zenoh-python's callback threads, which are not daemons, waiting for samples: the
+    interpreter's exit joined them for ever. The process ends all the same, with 130.
+    (The timeout is a hang detector, not a speed limit.)"""
+    r = child("""
+        from agent.zenoh_bus import ZenohBus, free_port, loopback, make_config
+
+        def main():
+            bus = ZenohBus.open(make_config("peer", listen=[loopback(free_port())]))
+            bus.listen("t/status", "status")  # a callback subscriber: a zenoh-python thread
+            bus.watch("t/alive/*", "alive")
+            raise KeyboardInterrupt  # before bus.close(): as a signal can land
+        run_and_leave(main)
+    """)
+    assert (r.returncode, r.stderr) == (130, ""), r.stderr
+    assert r.stdout == "atexit ran\n"
+
+
+def test_only_zenoh_s_own_callback_threads_are_not_waited_for():
+    """The exit waits for a non-daemon thread of ours, not for zenoh-python's callback
+    threads: told apart by the name Python gives them (checked here against the zenoh-python
+    installed, whose naming the test would catch changing)."""
+    import threading
+
+    from agent.lifeline import _joined_at_exit
+    from agent.zenoh_bus import ZenohBus, free_port, loopback, make_config
+
+    stop = threading.Event()
+    ours = threading.Thread(target=stop.wait, name="ours")
+    ours.start()
+    bus = ZenohBus.open(make_config("peer", listen=[loopback(free_port())]))
+    try:
+        before = set(threading.enumerate())
+        bus.listen("t/status", "status")
+        zenoh_threads = [t for t in threading.enumerate() if t not in before]
+        assert zenoh_threads and not any(t.daemon for t in zenoh_threads)
+        joined = _joined_at_exit()
+        assert ours in joined
+        assert not set(zenoh_threads) & set(joined)
+    finally:
+        bus.close()
+        stop.set()
+        ours.join()
+
+
+def test_signals_wait_for_the_end_of_a_deferred_block():
+    """SIGINT inside ``signals_deferred``: the block runs to its end, then the handler runs
+    (KeyboardInterrupt); outside, the handler is the one before."""
+    import os
+    import signal
+
+    from agent.lifeline import signals_deferred
+
+    before = signal.getsignal(signal.SIGINT)
+    finished = []
+    try:
+        with signals_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(100):  # bytecodes and sleeps: where the handler would run
+                time.sleep(0.001)
+            finished.append(True)
+        raise AssertionError("no KeyboardInterrupt after the block")
+    except KeyboardInterrupt:
+        pass
+    assert finished == [True]
+    assert signal.getsignal(signal.SIGINT) is before
