@@ -112,6 +112,14 @@ def _unwind(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
+def unwind_on_signals() -> None:
+    """SIGINT and SIGTERM unwind this process as Ctrl-C does (KeyboardInterrupt): the
+    default for SIGTERM would end it on the spot, cleaning nothing. (SIGINT too: a shell
+    that started the process in the background, or nohup, may have left it ignored.)"""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _unwind)
+
+
 def _parent_died(signum, frame) -> None:
     signal.signal(signum, signal.SIG_IGN)  # the same news again, from another thread of ours
     # The kernel says so when the launcher's thread that started us ends: its other threads

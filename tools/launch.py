@@ -17,7 +17,6 @@ its stdout.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import queue
@@ -28,13 +27,14 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from agent.errors import FormationError
 from agent.lifeline import DIR_ENV as LAUNCH_DIR_ENV
 from agent.lifeline import ENV as PARENT_ENV
+from agent.lifeline import signals_deferred, unwind_on_signals
 from agent.protocol import run_id_for
 from agent.zenoh_bus import free_port, loopback
 
@@ -78,36 +78,6 @@ def _indent(text: str) -> str:
     return "\n".join("    " + line for line in text.splitlines())
 
 
-class Signals:
-    """SIGINT and SIGTERM unwind the launcher (KeyboardInterrupt), except inside
-    ``critical()``, where they wait until the block is over."""
-
-    def __init__(self) -> None:
-        self.depth = 0
-        self.pending = False
-
-    def install(self) -> None:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._handler)
-
-    def _handler(self, signum, frame) -> None:
-        if self.depth:
-            self.pending = True
-        else:
-            raise KeyboardInterrupt
-
-    @contextlib.contextmanager
-    def critical(self) -> Iterator[None]:
-        self.depth += 1
-        try:
-            yield
-        finally:
-            self.depth -= 1
-            if not self.depth and self.pending:
-                self.pending = False
-                raise KeyboardInterrupt
-
-
 @dataclass
 class Launch:
     config: str
@@ -126,7 +96,6 @@ class Launch:
     run: str = ""
     children: list[Child] = field(default_factory=list)
     tmpdir: Path | None = None
-    signals: Signals = field(default_factory=Signals)
     secret: str | None = None  # the directory of the run's credentials
 
     def _spawn(self, name: str, args: list[str], stdout=None, agent: int | None = None) -> Child:
@@ -134,7 +103,7 @@ class Launch:
         err_path = self.tmpdir / f"{name.replace(' ', '-')}.stderr"
         env = {**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid()),
                LAUNCH_DIR_ENV: str(self.tmpdir)}
-        with self.signals.critical():  # a Ctrl-C now waits until the child is registered
+        with signals_deferred():  # a Ctrl-C now waits until the child is registered
             with open(err_path, "wb") as err:
                 proc = subprocess.Popen([sys.executable, *args], stdout=stdout, stderr=err,
                                         stdin=subprocess.DEVNULL, start_new_session=True,
@@ -230,7 +199,7 @@ class Launch:
                 c.proc.stdout.close()
 
     def close(self) -> None:
-        with self.signals.critical():  # a second Ctrl-C does not leave children behind
+        with signals_deferred():  # a second Ctrl-C does not leave children behind
             self.stop_all()
             if self.tmpdir is not None:
                 shutil.rmtree(self.tmpdir, ignore_errors=True)
@@ -259,7 +228,7 @@ def launch(config: str, *, sc, overrides: Sequence[str] = (), method: str | None
     gets what the world holds of the trajectory."""
     job = Launch(config, overrides, method, mode, save, show_progress, start_timeout,
                  record, overwrite, listen, insecure, credentials, load)
-    job.signals.install()
+    unwind_on_signals()  # SIGTERM as Ctrl-C
     sup = _Supervisor(job, sc.ids, _Progress(enabled=show_progress))
     try:
         return sup.run(sc)
