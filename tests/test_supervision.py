@@ -201,9 +201,14 @@ def test_a_signalled_launcher_leaves_nothing_behind(tmp_path, sig):
             results.append(trial.signal(sig))
         finally:
             trial.abort()
-        if sig == signal.SIGTERM:  # as Ctrl-C: status 130, one line, the partial trajectory
-            assert results[-1]["rc"] == 130, results[-1]["stderr"]
-            assert "Traceback" not in results[-1]["stderr"]
+        if sig == signal.SIGTERM:  # as Ctrl-C: status 130, no traceback, and where the
+            # partial trajectory and the log are (the world saves it once it has a run)
+            err, save, log = results[-1]["stderr"], tmp_path / f"s{k}.npz", record[1:]
+            assert results[-1]["rc"] == 130, err
+            assert "Traceback" not in err and "formation: interrupted" in err
+            assert save.exists() or _moments(k) != "running"
+            for path in (save, *log):
+                assert (f"is in {path}" in err) == path.exists(), err
     judge(results, signal.Signals(sig).name)
 
 

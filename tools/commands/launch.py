@@ -85,10 +85,12 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--credentials {args.credentials}: {exc}") from exc
     except LaunchFailed as exc:
         print(f"formation: error: the run failed: {exc}", file=sys.stderr)
-        if save and Path(save).exists():
-            print(f"formation: what the world holds of the trajectory is in {save}",
-                  file=sys.stderr)
+        _kept(record, save)
         return EXIT_FAILED
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM; every process of the run has ended
+        print("formation: interrupted", file=sys.stderr)
+        _kept(record, save)
+        return 130
     if save:
         summary["trajectory"] = save
     if record is not None and summary.get("log") and "error" not in summary["log"]:
@@ -97,3 +99,13 @@ def run(args: argparse.Namespace) -> int:
         summary["log"].update(beside(record))
     print(json.dumps(summary) if args.json else format_summary(summary))
     return EXIT_LOG_FAILED if "error" in summary.get("log", {}) else 0
+
+
+def _kept(record: Path | None, save: str | None) -> None:
+    """Say where what a run that did not finish left is: its log (complete up to where it
+    stopped: formation report reads it) and what the world held of the trajectory."""
+    if record is not None and record.exists():
+        print(f"formation: the log of the run so far is in {record}", file=sys.stderr)
+    if save and Path(save).exists():
+        print(f"formation: what the world holds of the trajectory is in {save}",
+              file=sys.stderr)
