@@ -108,7 +108,18 @@ def _when_orphaned(parent: int, directory: str | None) -> None:
 _PDEATHSIG = signal.SIGUSR1
 
 
+_deferring = 0  # > 0: inside signals_deferred (or leaving): _unwind notes, does not raise
+_deferred: list[int] = []  # the signals that came meanwhile
+
+
 def _unwind(signum, frame) -> None:
+    """The handler of SIGINT in every entry point, of SIGTERM in the launcher and its
+    children, and (through _parent_died) of the parent-death signal: Ctrl-C's
+    KeyboardInterrupt, unless signals are deferred."""
+    if _deferring:
+        _deferred.append(signum)
+        return
+    _deferred.clear()
     raise KeyboardInterrupt
 
 
@@ -116,7 +127,7 @@ def unwind_on_signals() -> None:
     """SIGINT and SIGTERM unwind this process as Ctrl-C does (KeyboardInterrupt): the
     default for SIGTERM would end it on the spot, cleaning nothing. (SIGINT too: a shell
     that started the process in the background, or nohup, may have left it ignored.)"""
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGINT, _unwind)
     signal.signal(signal.SIGTERM, _unwind)
 
 
@@ -125,7 +136,7 @@ def _parent_died(signum, frame) -> None:
     # The kernel says so when the launcher's thread that started us ends: its other threads
     # may still be ending, and getppid() still name it, until after we are gone.
     _orphaned.set()
-    raise KeyboardInterrupt
+    _unwind(signum, frame)
 
 
 def bind_to_parent() -> None:
@@ -159,35 +170,29 @@ def bind_to_parent() -> None:
 
 @contextlib.contextmanager
 def signals_deferred() -> Iterator[None]:
-    """Within the block, SIGINT, SIGTERM and the parent-death signal wait: their handlers run
-    once it is over. For what must not be cut half-way. A Zenoh session whose close a
-    KeyboardInterrupt cut kept its callback subscribers, and their threads (zenoh-python's,
-    which are not daemons) waited for samples for ever: the interpreter, which joins such
-    threads at exit, never ended (an agent told by SIGTERM to end while it closed its session
-    because the world had left).
+    """Within the block, SIGINT, SIGTERM and the parent-death signal wait: the
+    KeyboardInterrupt they stand for comes once the block is over. For what must not be cut
+    half-way: a child being registered by the launcher, the launcher stopping its children, a
+    log or a trajectory being finished, a Zenoh session being closed (one cut half-way kept
+    zenoh-python's callback threads waiting: ``_joined_at_exit``).
 
-    In the main thread only, where Python runs its handlers: elsewhere nothing can cut the
-    block. Signals left to the system (SIG_DFL, SIG_IGN) are left alone."""
+    Only this module's handler defers (``_unwind``: SIGINT in every entry point, SIGTERM in
+    the launcher and its children); signals left to the system (SIG_DFL, SIG_IGN) or handled
+    by others act as they would. In the main thread only, where Python runs its handlers:
+    elsewhere nothing can cut the block. The handlers are not swapped: a counter says that
+    signals wait, so a signal that lands as the block begins or ends is never lost."""
+    global _deferring
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    came: list[tuple[int, object]] = []
-
-    def hold(signum, frame) -> None:
-        came.append((signum, frame))
-
-    held = {}
-    for sig in (signal.SIGINT, signal.SIGTERM, _PDEATHSIG):
-        handler = signal.getsignal(sig)
-        if callable(handler):
-            held[sig] = signal.signal(sig, hold)
+    _deferring += 1  # a signal before this is raised here, before the block
     try:
         yield
     finally:
-        for sig, handler in held.items():
-            signal.signal(sig, handler)
-        for signum, frame in came:
-            held[signum](signum, frame)  # as they would have run: KeyboardInterrupt, mostly
+        _deferring -= 1  # one after this is raised by the handler itself
+        if not _deferring and _deferred:
+            _deferred.clear()
+            raise KeyboardInterrupt
 
 
 def enter(module: str) -> NoReturn:
@@ -200,6 +205,9 @@ def run_and_leave(main: Callable[[], int | None]) -> NoReturn:
     """Run ``main`` and end the process with its status (``leave``). A SIGTERM, or the
     launcher's end, that lands before main handles it (while importing, or while the command
     line is parsed) ends the process quietly with 130, as Ctrl-C would: no traceback."""
+    if threading.current_thread() is threading.main_thread() \
+            and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _unwind)  # Ctrl-C as before, but one that can wait
     try:
         code = main()
     except KeyboardInterrupt:
@@ -208,7 +216,12 @@ def run_and_leave(main: Callable[[], int | None]) -> NoReturn:
         if exc.code is not None and not isinstance(exc.code, int):
             raise
         code = exc.code
-    leave(code or 0)
+    code = code or 0
+    while True:  # a signal can land before leave defers them: then it is an interruption
+        try:
+            leave(code)
+        except KeyboardInterrupt:
+            code = 130
 
 
 ZENOH_CALLBACK_THREAD = "(pyo3-closure)"  # how Python names zenoh-python's callback threads
@@ -240,7 +253,10 @@ def leave(code: int) -> NoReturn:
     The normal exit is taken with a non-daemon thread still running (a pool a command left
     open: the teardown joins it; ``_joined_at_exit``), and with ``FORMATION_FULL_EXIT=1`` in
     the environment (the baseline of bench/bench_teardown.py)."""
+    global _deferring
+    _deferring += 1  # ending already: a second signal must not cut this short
     if os.environ.get(FULL_EXIT_ENV) == "1" or _joined_at_exit():
+        _deferring -= 1  # a join may hang: Ctrl-C may cut it
         sys.exit(code)
     atexit._run_exitfuncs()  # noqa: SLF001 (what sys.exit would run; CPython keeps it)
     for stream in (sys.stdout, sys.stderr):

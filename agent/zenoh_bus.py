@@ -166,8 +166,8 @@ class _SignalWaker:
     def remove(self) -> None:
         try:
             held = signal.set_wakeup_fd(-1)
-        except ValueError:  # closed from another thread: the fd stays until exit, harmless
-            return
+        except ValueError:  # closed from another thread: the pipe stays open, and the wakes
+            return  # go to a bus that waits for nothing (later buses in this process: none)
         if held != self.write_fd:  # taken over meanwhile (asyncio does not ask): give it back
             signal.set_wakeup_fd(held)
         os.close(self.write_fd)
@@ -319,10 +319,13 @@ class ZenohBus:
         agent/lifeline.py ``signals_deferred``)."""
         with signals_deferred():
             with self._cond:
+                if self._closed:  # closed before: nothing more to do (the fds are not ours)
+                    return
                 self._closed = True
                 self._cond.notify()
             if self._signals is not None:
-                self._signals.remove()
+                self._signals, signals = None, self._signals
+                signals.remove()
             undeclare_all(self._declared)
             try:
                 self.session.close()

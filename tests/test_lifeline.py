@@ -9,6 +9,8 @@ import sys
 import textwrap
 import time
 
+import pytest
+
 from .conftest import ROOT
 
 PRELUDE = """
@@ -134,8 +136,9 @@ def test_only_zenoh_s_own_callback_threads_are_not_waited_for():
     stop = threading.Event()
     ours = threading.Thread(target=stop.wait, name="ours")
     ours.start()
-    bus = ZenohBus.open(make_config("peer", listen=[loopback(free_port())]))
+    bus = None
     try:
+        bus = ZenohBus.open(make_config("peer", listen=[loopback(free_port())]))
         before = set(threading.enumerate())
         bus.listen("t/status", "status")
         zenoh_threads = [t for t in threading.enumerate() if t not in before]
@@ -144,29 +147,75 @@ def test_only_zenoh_s_own_callback_threads_are_not_waited_for():
         assert ours in joined
         assert not set(zenoh_threads) & set(joined)
     finally:
-        bus.close()
+        if bus is not None:
+            bus.close()
         stop.set()
         ours.join()
 
 
 def test_signals_wait_for_the_end_of_a_deferred_block():
-    """SIGINT inside ``signals_deferred``: the block runs to its end, then the handler runs
-    (KeyboardInterrupt); outside, the handler is the one before."""
+    """SIGINT (with the entry points' handler) inside ``signals_deferred``, nested: the blocks
+    run to their end, then comes one KeyboardInterrupt; the handler is never swapped."""
     import os
     import signal
 
-    from agent.lifeline import signals_deferred
+    from agent.lifeline import _unwind, signals_deferred
 
-    before = signal.getsignal(signal.SIGINT)
+    before = signal.signal(signal.SIGINT, _unwind)
     finished = []
     try:
-        with signals_deferred():
-            os.kill(os.getpid(), signal.SIGINT)
-            for _ in range(100):  # bytecodes and sleeps: where the handler would run
-                time.sleep(0.001)
-            finished.append(True)
-        raise AssertionError("no KeyboardInterrupt after the block")
-    except KeyboardInterrupt:
-        pass
-    assert finished == [True]
-    assert signal.getsignal(signal.SIGINT) is before
+        with pytest.raises(KeyboardInterrupt):
+            with signals_deferred():
+                with signals_deferred():
+                    os.kill(os.getpid(), signal.SIGINT)
+                    for _ in range(100):  # bytecodes and sleeps: where the handler runs
+                        time.sleep(0.001)
+                    assert signal.getsignal(signal.SIGINT) is _unwind
+                    finished.append("inner")
+                os.kill(os.getpid(), signal.SIGINT)  # a second one: still one interrupt
+                time.sleep(0.01)
+                finished.append("outer")
+        assert finished == ["inner", "outer"]
+        with signals_deferred():  # nothing left over from the two signals
+            time.sleep(0.01)
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
+def test_a_signal_while_leaving_does_not_cut_the_leaving():
+    """A second signal that lands while the process leaves (here from an atexit function,
+    with a session left open by the first): no traceback, main's status, the process ends."""
+    r = child("""
+        import os, signal
+        from agent.zenoh_bus import ZenohBus, free_port, loopback, make_config
+
+        def main():
+            bus = ZenohBus.open(make_config("peer", listen=[loopback(free_port())]))
+            bus.listen("t/status", "status")
+            atexit.register(os.kill, os.getpid(), signal.SIGINT)  # runs inside leave
+            raise KeyboardInterrupt
+        run_and_leave(main)
+    """)
+    assert (r.returncode, r.stderr) == (130, ""), r.stderr
+
+
+def test_only_files_this_run_wrote_are_named_after_an_interrupt(tmp_path, capsys):
+    """An interrupted launch names the log and the trajectory it wrote, not files that were
+    there before (a log it was to overwrite, an old .npz)."""
+    from tools.commands.launch import _kept, _stamp
+
+    log, save = tmp_path / "run.mcap", tmp_path / "run.npz"
+    log.write_bytes(b"old log")
+    save.write_bytes(b"old npz")
+    before = {p: _stamp(p) for p in (log, str(save))}
+    _kept(log, str(save), before)
+    assert capsys.readouterr().err == ""
+    log.write_bytes(b"this run's log")  # the recorder truncated and wrote it
+    _kept(log, str(save), before)
+    err = capsys.readouterr().err
+    assert f"the log of the run so far is in {log}" in err and str(save) not in err
+    fresh = tmp_path / "fresh.npz"
+    before = {fresh: _stamp(fresh)}
+    fresh.write_bytes(b"npz")
+    _kept(None, fresh, before)
+    assert f"trajectory is in {fresh}" in capsys.readouterr().err

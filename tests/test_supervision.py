@@ -193,7 +193,8 @@ def test_a_signalled_launcher_leaves_nothing_behind(tmp_path, sig):
     20 of 20 leave no process of the run after 2 s, no temporary directory, no traceback."""
     results = []
     for k in range(TRIALS):
-        record = ["--record", tmp_path / f"r{k}.mcap"] if k % 3 == 0 else ["--no-record"]
+        # with a recorder every other trial: at every moment, over the three moments
+        record = ["--record", tmp_path / f"r{k}.mcap"] if k % 2 == 0 else ["--no-record"]
         trial = Trial(tmp_path / f"t{k}", (TWO, *record, "--save", tmp_path / f"s{k}.npz",
                                            "--json")).start()
         try:

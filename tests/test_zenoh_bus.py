@@ -92,9 +92,9 @@ class _Signalled(Exception):
 
 def test_a_signal_ends_a_wait_on_a_channel():
     """A loop blocked in a channel with a long deadline hears a signal: its Python handler
-    runs (here it raises; SIGTERM's unwinds the process) and the wait ends. zenoh-python's
-    recv looks for signals only every 100 ms or so; the bus holds the interpreter's wake-up fd
-    to hear them at once (how fast: bench/bench_teardown.py)."""
+    runs (here it raises; SIGTERM's unwinds the process) and the wait ends, and the bus
+    still works after it. (zenoh-python's recv looks for signals itself every 100 ms or so:
+    that the bus hears them at once is the next test's, how fast bench/bench_teardown.py's.)"""
     import os
     import signal
 
@@ -104,9 +104,6 @@ def test_a_signal_ends_a_wait_on_a_channel():
     old = signal.signal(signal.SIGUSR2, handler)
     bus = ZenohBus.open(make_config("peer", listen=[loopback(free_port())]))
     try:
-        held = signal.set_wakeup_fd(-1)
-        signal.set_wakeup_fd(held)
-        assert held != -1, "the bus did not take the wake-up fd: a signal waits for Zenoh"
         ch = bus.channel("t/sense/1")
 
         def signal_when_blocked():
@@ -116,10 +113,48 @@ def test_a_signal_ends_a_wait_on_a_channel():
             os.kill(os.getpid(), signal.SIGUSR2)
 
         threading.Thread(target=signal_when_blocked, daemon=True).start()
-        with pytest.raises(_Signalled):  # without the wake: None after 30 s
+        with pytest.raises(_Signalled):
             bus.recv(ch, timeout=30.0)
-        assert bus.recv(ch, timeout=0.05) is None  # and the bus still works after it
+        assert bus.recv(ch, timeout=0.05) is None
     finally:
         bus.close()
         signal.signal(signal.SIGUSR2, old)
-    assert signal.set_wakeup_fd(-1) == -1  # closed, the bus gave the wake-up fd back
+
+
+def test_the_bus_hears_signals_through_the_wake_up_fd_and_gives_it_back():
+    """While a bus is open in the main thread it holds the interpreter's wake-up fd, and a
+    signal with a Python handler reaches its waker, which wakes the loop; closed (twice: the
+    second does nothing), the bus gives the fd back and closes nothing of anyone else's."""
+    import os
+    import signal
+
+    from agent.zenoh_bus import _SignalWaker
+
+    woken = threading.Event()
+    real = _SignalWaker.install
+    old = signal.signal(signal.SIGUSR2, lambda signum, frame: None)
+    bus = None
+    try:
+        _SignalWaker.install = classmethod(  # the bus's own, and a note that it was called
+            lambda cls, wake: real(lambda: (woken.set(), wake())))
+        bus = ZenohBus.open(make_config("peer", listen=[loopback(free_port())]))
+        held = signal.set_wakeup_fd(-1)
+        signal.set_wakeup_fd(held)
+        assert held != -1, "the bus did not take the wake-up fd: a signal waits for Zenoh"
+        os.kill(os.getpid(), signal.SIGUSR2)
+        assert woken.wait(10.0), "the signal did not reach the bus's waker"
+        bus.close()
+        assert signal.set_wakeup_fd(-1) == -1  # given back
+        r, w = os.pipe()  # likely the numbers the bus's pipe had
+        try:
+            bus.close()
+            os.write(w, b"x")  # still ours after a second close
+            assert os.read(r, 1) == b"x"
+        finally:
+            os.close(r)
+            os.close(w)
+    finally:
+        _SignalWaker.install = real
+        if bus is not None:
+            bus.close()
+        signal.signal(signal.SIGUSR2, old)

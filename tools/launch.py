@@ -205,6 +205,14 @@ class Launch:
                 shutil.rmtree(self.tmpdir, ignore_errors=True)
 
 
+def _dead_agents(children: Sequence[Child]) -> list[Child]:
+    """The agents that ended with an error, the cause first: one killed by a signal before
+    those that then exited because the world ended the run without it (they can be gone
+    before the launcher looks)."""
+    dead = [c for c in children if c.agent is not None and c.proc.poll() not in (None, 0)]
+    return sorted(dead, key=lambda c: c.proc.returncode >= 0)
+
+
 def _signal(proc: subprocess.Popen, sig: int) -> None:
     try:
         os.kill(proc.pid, sig)
@@ -305,9 +313,7 @@ class _Supervisor:
             print(f"formation: warning: {self.recorder_failed}; the run goes on, its log holds "
                   "what the recorder wrote (formation report and recover read it)",
                   file=sys.stderr)
-        for c in self.job.children:
-            if c.agent is None or c.proc.poll() is None or c.proc.returncode == 0:
-                continue
+        for c in _dead_agents(self.job.children):
             if self.job.mode == "lockstep":
                 self.progress.clear()
                 raise LaunchFailed(c.describe_exit())
@@ -321,9 +327,8 @@ class _Supervisor:
         children = self.job.children
         if world.proc.returncode != 0 or self.summary is None:
             # an agent's death is the usual cause: name it rather than the world
-            for c in children:
-                if c.agent is not None and c.proc.poll() is not None and c.proc.returncode != 0:
-                    raise LaunchFailed(c.describe_exit())
+            for c in _dead_agents(children):
+                raise LaunchFailed(c.describe_exit())
             raise LaunchFailed(world.describe_exit())
         # The agents exit on the world's "done"; give them a moment before stopping them.
         deadline = time.monotonic() + 5.0

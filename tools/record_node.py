@@ -12,6 +12,7 @@ from pathlib import Path
 from agent.bus import Bus
 from agent.discovery import NoWorld, fetch_params
 from agent.errors import FormationError
+from agent.lifeline import signals_deferred
 from agent.protocol import Keys, ProtocolError, Report, Status
 from tools.recorder import LogWriter
 
@@ -42,12 +43,16 @@ def run_recorder(run: str, bus: Bus, out: str | Path, *, scenario_file: str | No
         try:
             rec.run()
         except KeyboardInterrupt:
-            rec.flush()  # keep what has already arrived, then finish the file
+            with signals_deferred():  # a second signal (the launcher's end) waits
+                rec.flush()  # keep what has already arrived, then finish the file
             raise
-        return {**writer.close(), "most_behind": rec.most_behind}
+        with signals_deferred():
+            counts = writer.close()
+        return {**counts, "most_behind": rec.most_behind}
     finally:
         if not writer.closed:
-            writer.close()  # Ctrl-C, SIGTERM, an error: the file is still finished properly
+            with signals_deferred():
+                writer.close()  # Ctrl-C, SIGTERM, an error: the file is still finished
 
 
 SLICE = 256  # messages written between two emptyings of the bus channel

@@ -28,6 +28,7 @@ from agent.bus import Bus, Event
 from agent.delays import DelayBook, by_channel, now_ns
 from agent.delivery import Contiguous
 from agent.errors import FormationError
+from agent.lifeline import signals_deferred
 from agent.protocol import CommandMsg, Keys, ProtocolError, Report, Sense, Status, world_state
 from world import metrics
 from world.delay_summary import channel_stats, summarize_delays
@@ -379,7 +380,8 @@ class WorldNode:
         at, and the inputs before it."""
         k = self.current_step
         try:
-            self.traj.truncated(k).save(path)
+            with signals_deferred():  # a second signal (the launcher's end) waits for it
+                self.traj.truncated(k).save(path)
             print(f"world: the trajectory up to step {k} of {self.sc.steps} is in {path}",
                   file=sys.stderr, flush=True)
         except OSError as exc:

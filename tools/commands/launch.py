@@ -75,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
     for option, path in (("--record", record), ("--save", save)):
         if path is not None:
             check_output(option, path)
+    before = {p: _stamp(p) for p in (record, save)}  # what a path held before this run
     try:
         summary = launch(args.config, sc=sc, overrides=args.overrides, method=args.method,
                          mode=args.mode, save=save, start_timeout=args.start_timeout,
@@ -85,11 +86,11 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--credentials {args.credentials}: {exc}") from exc
     except LaunchFailed as exc:
         print(f"formation: error: the run failed: {exc}", file=sys.stderr)
-        _kept(record, save)
+        _kept(record, save, before)
         return EXIT_FAILED
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM; every process of the run has ended
         print("formation: interrupted", file=sys.stderr)
-        _kept(record, save)
+        _kept(record, save, before)
         return 130
     if save:
         summary["trajectory"] = save
@@ -101,11 +102,22 @@ def run(args: argparse.Namespace) -> int:
     return EXIT_LOG_FAILED if "error" in summary.get("log", {}) else 0
 
 
-def _kept(record: Path | None, save: str | None) -> None:
+def _stamp(path) -> int | None:
+    try:
+        return Path(path).stat().st_mtime_ns if path is not None else None
+    except OSError:
+        return None
+
+
+def _kept(record: Path | None, save: str | None, before: dict) -> None:
     """Say where what a run that did not finish left is: its log (complete up to where it
-    stopped: formation report reads it) and what the world held of the trajectory."""
-    if record is not None and record.exists():
+    stopped: formation report reads it) and what the world held of the trajectory; only
+    files this run wrote (not a log it was to overwrite, nor an old .npz)."""
+    def written(path) -> bool:
+        return path is not None and _stamp(path) not in (None, before.get(path))
+
+    if written(record):
         print(f"formation: the log of the run so far is in {record}", file=sys.stderr)
-    if save and Path(save).exists():
+    if written(save):
         print(f"formation: what the world holds of the trajectory is in {save}",
               file=sys.stderr)
