@@ -109,18 +109,17 @@ _PDEATHSIG = signal.SIGUSR1
 
 
 _deferring = 0  # > 0: inside signals_deferred (or leaving): _unwind notes, does not raise
-_deferred: list[int] = []  # the signals that came meanwhile
+_deferred = False  # a signal came meanwhile
 
 
 def _unwind(signum, frame) -> None:
     """The handler of SIGINT in every entry point, of SIGTERM in the launcher and its
     children, and (through _parent_died) of the parent-death signal: Ctrl-C's
     KeyboardInterrupt, unless signals are deferred."""
-    if _deferring:
-        _deferred.append(signum)
-        return
-    _deferred.clear()
-    raise KeyboardInterrupt
+    global _deferred
+    _deferred = bool(_deferring)
+    if not _deferring:
+        raise KeyboardInterrupt
 
 
 def unwind_on_signals() -> None:
@@ -181,7 +180,7 @@ def signals_deferred() -> Iterator[None]:
     by others act as they would. In the main thread only, where Python runs its handlers:
     elsewhere nothing can cut the block. The handlers are not swapped: a counter says that
     signals wait, so a signal that lands as the block begins or ends is never lost."""
-    global _deferring
+    global _deferring, _deferred
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -191,7 +190,7 @@ def signals_deferred() -> Iterator[None]:
     finally:
         _deferring -= 1  # one after this is raised by the handler itself
         if not _deferring and _deferred:
-            _deferred.clear()
+            _deferred = False
             raise KeyboardInterrupt
 
 
@@ -232,8 +231,9 @@ def _joined_at_exit() -> list[threading.Thread]:
     zenoh-python's callback threads. Those wait for the samples of a subscriber until its
     session is closed, and Python can raise KeyboardInterrupt between any two bytecodes, so
     a signal can land after a run ended and before its session's close begins: the exit then
-    waited for them for ever (an agent, SIGTERMed as it found the world gone: 2 times in 80
-    such races, measured). They hold nothing that needs to be written."""
+    waited for them for ever (an agent SIGTERMed as it found the world gone: 17 times in 80
+    such races before this, measured; docs/performance.md). They hold nothing that needs
+    to be written."""
     main = threading.main_thread()
     return [t for t in threading.enumerate() if t is not main and t.is_alive()
             and not t.daemon and not t.name.endswith(ZENOH_CALLBACK_THREAD)]

@@ -327,9 +327,8 @@ class _Supervisor:
         children = self.job.children
         if world.proc.returncode != 0 or self.summary is None:
             # an agent's death is the usual cause: name it rather than the world
-            for c in _dead_agents(children):
-                raise LaunchFailed(c.describe_exit())
-            raise LaunchFailed(world.describe_exit())
+            dead = _dead_agents(children)
+            raise LaunchFailed((dead[0] if dead else world).describe_exit())
         # The agents exit on the world's "done"; give them a moment before stopping them.
         deadline = time.monotonic() + 5.0
         for c in children:
