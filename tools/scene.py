@@ -195,12 +195,19 @@ def metres_per_px(sc: Scenario) -> float:
     spread = target_spread = 0.0
     for k, a in enumerate(sc.agents):
         spread = max(spread, math.hypot(z[k][0] - cx, z[k][1] - cy))
-        nb = sc.neighbours_of(a.id)
-        if nb:
-            tx = sum(z[index[j]][0] + c[0] for j, c in nb) / len(nb)
-            ty = sum(z[index[j]][1] + c[1] for j, c in nb) / len(nb)
-            target_spread = max(target_spread, math.hypot(tx - cx, ty - cy))
+        if (t := target(sc.neighbours_of(a.id), index, z)) is not None:
+            target_spread = max(target_spread, math.hypot(t[0] - cx, t[1] - cy))
     return view_height(spread, target_spread, sc.control.D, len(z)) / PANEL_PX
+
+
+def target(nb, index: dict[int, int], z) -> tuple[float, float] | None:
+    """z_i* = mean over N_i of (z_j + c_ji)   (eq. 5), for an agent whose neighbours and
+    offsets are ``nb``; None without neighbours."""
+    if not nb:
+        return None
+    sx = sum(z[index[j]][0] + c[0] for j, c in nb)
+    sy = sum(z[index[j]][1] + c[1] for j, c in nb)
+    return (sx / len(nb), sy / len(nb))
 
 
 class SceneBuilder:
@@ -292,10 +299,4 @@ class SceneBuilder:
         return SceneEntity(timestamp=ts, frame_id=FOLLOW_FRAME, id=entity, lines=lines)
 
     def _target(self, a: int, z) -> tuple[float, float] | None:
-        """z_a* = mean over N_a of (z_j + c_ja)   (eq. 5)."""
-        nb = self.neighbours[a]
-        if not nb:
-            return None
-        sx = sum(z[self.index[j]][0] + c[0] for j, c in nb)
-        sy = sum(z[self.index[j]][1] + c[1] for j, c in nb)
-        return (sx / len(nb), sy / len(nb))
+        return target(self.neighbours[a], self.index, z)
