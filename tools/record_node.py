@@ -35,6 +35,7 @@ def run_recorder(run: str, bus: Bus, out: str | Path, *, scenario_file: str | No
     writer = LogWriter(out, sc, run=run, mode=params.run.get("mode", "?"),
                        scenario_file=scenario_file, overwrite=overwrite,
                        time_origin_ns=params.run.get("time_origin_ns"))  # the world's clock
+    interrupted = False
     try:
         channel = bus.channel(keys.everything)
         bus.watch(keys.world_alive, "world")
@@ -43,17 +44,14 @@ def run_recorder(run: str, bus: Bus, out: str | Path, *, scenario_file: str | No
         try:
             rec.run()
         except KeyboardInterrupt:
-            with signals_deferred():  # a second signal (the launcher's end) waits
-                rec.flush()  # keep what has already arrived, then finish the file
+            interrupted = True
             raise
-        with signals_deferred():
-            counts = writer.close()
-        return {**counts, "most_behind": rec.most_behind}
     finally:
-        if not writer.closed:
-            with signals_deferred():
-                writer.close()  # Ctrl-C, SIGTERM, an error: the file is still finished
-
+        with signals_deferred():  # a second signal (the launcher's end) waits for the file
+            if interrupted:
+                rec.flush()  # keep what has already arrived, then finish the file
+            counts = writer.close()  # Ctrl-C, SIGTERM, an error: the file is still finished
+    return {**counts, "most_behind": rec.most_behind}
 
 SLICE = 256  # messages written between two emptyings of the bus channel
 
