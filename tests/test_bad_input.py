@@ -532,6 +532,9 @@ def test_a_byte_order_mark_is_no_key(tmp_path, cli):
     path.write_bytes(b"\xef\xbb\xbf" + BASE.encode())
     r = cli("simulate", path, "--set", "scenario.duration=0.1", "--json")
     assert r.returncode == 0, r.stderr
+    r = cli("sweep", path, "--set", "scenario.duration=0.1", "--vary",  # reads it as simulate
+            "controller.eta=1:2:1", "--methods", "rvf", "--out", tmp_path / "sweep")
+    assert r.returncode == 0, r.stderr
 
 
 @pytest.mark.parametrize("override, needles", [

@@ -175,18 +175,17 @@ def load_scenarios(config: str, base_overrides: Sequence[str], varies: Sequence[
                    points: Sequence[Point]) -> list[Any]:
     """Each point's Scenario (a point whose combination of values is invalid gets the error's
     line instead). The file is read once: a 4000-point grid loads in seconds."""
-    import tomllib
-
     from world import scenario
 
-    # the file was loaded once already (its first and last values checked), so it reads
-    data = tomllib.loads(Path(config).read_text(encoding="utf-8")) if points else {}
+    if not points:
+        return []
+    data, where = scenario.read(config)  # as formation simulate reads it
     out: list[Any] = []
     for p in points:
         try:
-            d = scenario.apply_overrides(data, [*base_overrides, *p.overrides(varies)])
-            d.setdefault("scenario", {})["method"] = p.method
-            out.append(scenario.from_dict(d, where=str(config), default_name=Path(config).stem))
+            out.append(scenario.from_data(data, [*base_overrides, *p.overrides(varies)],
+                                          p.method, where=where,
+                                          default_name=Path(config).stem))
         except scenario.ScenarioError as exc:
             out.append(str(exc))
     return out

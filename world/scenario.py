@@ -270,6 +270,14 @@ def load(path: str | Path, overrides: Iterable[str] = (), method: str | None = N
     ``checked`` is called with it once it is valid, before the paper's assumptions are
     checked (seconds for thousands of agents): to refuse it, or to say that this takes a
     while."""
+    data, where = read(path)
+    return from_data(data, overrides, method, where=where, default_name=Path(path).stem,
+                     checked=checked)
+
+
+def read(path: str | Path) -> tuple[dict, str]:
+    """A scenario file's TOML, and the name errors give it; a ScenarioError (one line) for a
+    file that is missing, not text, or not TOML."""
     path = Path(path)
     where = _clip(str(path), 4096)  # a file name may hold a newline too
     try:
@@ -283,12 +291,19 @@ def load(path: str | Path, overrides: Iterable[str] = (), method: str | None = N
                             "is not UTF-8") from None
     except OSError as exc:
         raise ScenarioError(f"{where}: cannot read: {exc.strerror or exc}") from None
+    return _toml(text, where), where
+
+
+def from_data(data: dict, overrides: Iterable[str] = (), method: str | None = None, *,
+              where: str, default_name: str,
+              checked: Callable[[Scenario], None] | None = None) -> Scenario:
+    """The scenario of a file's TOML (``read``) with ``overrides`` and ``method``, validated;
+    ``data`` itself is not changed (a sweep builds every point from one reading)."""
     try:
-        data = _toml(text, where)
         data = apply_overrides(data, overrides, source=where)
         if method is not None:
             _table(data, "scenario", f"--method {method}", source=where)["method"] = method
-        return from_dict(data, where=where, default_name=path.stem, checked=checked)
+        return from_dict(data, where=where, default_name=default_name, checked=checked)
     except RecursionError:  # arrays or tables inside each other thousands of times over
         raise ScenarioError(f"{where}: nested too deeply for a scenario (arrays or tables "
                             "inside each other hundreds of times; a scenario needs three "
