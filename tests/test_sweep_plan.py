@@ -7,6 +7,7 @@ import pytest
 
 from tools import sweep as sw
 from tools import sweep_engine as se
+from world import batch
 
 from .conftest import TEN, TWO
 
@@ -54,7 +55,8 @@ def test_chunks_hold_one_shape_at_most_max_batch_and_share_the_workers(tmp_path)
     assert sorted(k for c in chunks for k in c.keys) == sorted(keys)  # every run, once
     for c in chunks:
         assert 1 <= len(c.keys) <= 25
-        assert len({se.shape(sc) for sc in c.scenarios}) == 1  # one duration per chunk
+        assert len({sc.duration for sc in c.scenarios}) == 1  # one duration per chunk
+        assert batch.batchable(list(c.scenarios)) is None  # the engine takes it whole
         assert [sc.latency.seed for sc in c.scenarios] == [int(k[-1]) for k in c.keys]
     assert len(chunks) == 6  # 60 runs per duration: 25 + 25 + 10, twice
     assert [c.index for c in chunks] == list(range(6))

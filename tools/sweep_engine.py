@@ -15,10 +15,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from world import batch
 from world.scenario import Scenario
 
-ENGINES = ("auto", "batch", "reference")
-MAX_BATCH = 250  # runs one chunk steps at once (the batched engine's default)
+MAX_BATCH = batch.MAX_BATCH  # runs one chunk steps at once
 
 
 @dataclass(frozen=True)
@@ -32,27 +32,11 @@ class Chunk:
     scenarios: tuple[Scenario, ...]
 
 
-def batch_engine():
-    """``world.batch``, or None when this install has no batched engine."""
-    try:
-        from world import batch
-    except ImportError:
-        return None
-    return batch if hasattr(batch, "summarize_batch") else None
-
-
-def shape(sc: Scenario) -> tuple:
-    """What the runs of one batch must share (world.batch.batchable's rule): the agents, the
-    formation graph with its labels, dt and the number of steps. A grid that varies one of
-    them is cut into one group per value."""
-    return (sc.ids, tuple(sorted((e.src, e.dst, e.c) for e in sc.edges)), sc.dt, sc.steps)
+shape = batch.shape  # what the runs of one chunk share
 
 
 def why_not_batch(scenarios: Sequence[Scenario]) -> str | None:
     """None when the batched engine can run every scenario (shape by shape), else one line."""
-    batch = batch_engine()
-    if batch is None:
-        return "this install has no batched engine (world/batch.py)"
     for group in group_by_shape(range(len(scenarios)), scenarios).values():
         why = batch.batchable([scenarios[i] for i in group])
         if why is not None:
@@ -132,9 +116,6 @@ def summarize(scenarios: Sequence[Scenario], engine: str, *, max_batch: int = MA
     """For each scenario exactly ``metrics.summarize(simulator.simulate(sc), sc)``, on the
     engine named; ``progress(k)`` is told the runs finished."""
     if engine == "batch":
-        batch = batch_engine()
-        if batch is None:
-            raise RuntimeError("this install has no batched engine (world/batch.py)")
         return batch.summarize_batch(list(scenarios), max_batch=max_batch, progress=progress)
     from world import metrics, simulator
 

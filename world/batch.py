@@ -42,7 +42,9 @@ class BatchError(FormationError, ValueError):
     """Scenarios the engine cannot run together; str() is the one-line reason."""
 
 
-def _shape(sc: Scenario) -> tuple:
+def shape(sc: Scenario) -> tuple:
+    """What the runs of one batch must share: the agents, the formation graph with its
+    labels, dt and the number of steps (a sweep cuts its grid into one group per shape)."""
     return (sc.ids, tuple(sorted((e.src, e.dst, e.c) for e in sc.edges)), sc.dt, sc.steps)
 
 
@@ -60,7 +62,7 @@ def batchable(scenarios: Sequence[Scenario]) -> str | None:
         if sc.ids != first.ids:
             return (f"the scenarios differ in their agents ({first.n} agents {_ids(first)} vs "
                     f"{sc.n} agents {_ids(sc)}); a batch runs one shape")
-        a, b = _shape(first), _shape(sc)
+        a, b = shape(first), shape(sc)
         if a[1] != b[1]:
             return (f"the scenarios differ in their formation graph ({first.path} vs "
                     f"{sc.path}); a batch runs one graph")

@@ -99,7 +99,6 @@ class Engine:
         self.act = _Link(plan.actuate, (B, N), own, N, 1)
         self.not_self = ~np.eye(N, dtype=bool)[None]
         self.any_beacons = not plan.sensor.all()
-        self.finite = np.ones(B, dtype=bool)  # which runs stayed finite (see run)
 
     def run(self, observer: Observer) -> dict[str, np.ndarray]:
         """Step every run to the end; returns the messages each channel lost, per run."""
