@@ -261,14 +261,15 @@ def test_agent_id_2_to_the_32_on_the_agent_command_line(cli, no_process):
 
 
 @pytest.mark.parametrize("depth", [10, 100, 300, 1000, 3000])
-def test_nesting_at_any_depth_loads_or_is_one_line(depth, tmp_path, cli):
+def test_nesting_at_any_depth_is_one_line(depth, tmp_path, cli):
     """Wherever Python's recursion gives out (in tomllib, in copying, in showing the value),
-    the outcome is the same one line."""
+    the outcome is one line: the position that is not two numbers, or the nesting itself."""
     deep = "[" * depth + "1.0, 2.0" + "]" * depth
     path = write(tmp_path, edit("position = [3.0, 0.0]", f"position = {deep}"))
     for args in (["simulate", path], ["simulate", TWO, "--set", f"agents.1.position={deep}"]):
-        r = cli(*args)
-        check_one_line_error(r, "agents[0].position" if depth < 100 else "")
+        line = check_one_line_error(cli(*args))
+        assert "agents[0].position" in line or (depth >= 100 and "nested too deeply" in line), \
+            line
 
 
 @pytest.mark.parametrize("name", ["ünïcødé 名前", "a/b", "**"])

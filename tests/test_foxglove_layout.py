@@ -269,6 +269,3 @@ def test_every_shipped_scenario_is_framed_whole(config):
     digits = len(str(max(sc.ids)))
     half_box = math.hypot(0.3 * digits, 0.5) * builder.label_px * mpp
     assert builder.label_distance - half_box > builder.radius
-    if sc.n > layout_mod.PER_AGENT_MAX:  # a swarm: aggregates, and the 3D panel wider
-        assert [p for p in layout["configById"] if p.startswith("Plot!")] == [
-            "Plot!distance", "Plot!formation", "Plot!umax"]

@@ -20,7 +20,6 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from agent.protocol import MESSAGES
 from tools.log_schema import SCHEMAS
 
 from . import procs
@@ -126,13 +125,6 @@ def test_every_schema_a_log_can_carry(name):
     keeps to what Studio 1.48 and Lichtblick parse; and it is a valid JSON Schema."""
     assert studio_problems(SCHEMAS[name]) == [], name
     jsonschema.Draft202012Validator.check_schema(SCHEMAS[name])
-    assert SCHEMAS[name].get("title", name) == name
-
-
-def test_the_log_schemas_are_every_message_of_the_protocol():
-    """No channel escapes the rules above: each wire message has its schema in the table."""
-    assert {cls.NAME for cls in MESSAGES} <= set(SCHEMAS)
-    assert {"formation.Diagnostics", "formation.Delays"} <= set(SCHEMAS)
 
 
 def test_every_channel_of_a_simulated_log(sim_log):

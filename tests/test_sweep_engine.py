@@ -8,13 +8,13 @@ import csv
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
+from agent.zenoh_bus import free_port
 from tools import sweep_plots
 
 from . import procs
@@ -194,12 +194,6 @@ def test_a_worker_killed_mid_sweep_has_its_chunk_redone(cluster, tmp_path, forma
     assert rows_of(tmp_path / "local" / "results.csv")[1] == rows
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.parametrize("address, needle", [
     ("garbage", "not a scheduler address"),
     ("tcp://127.0.0.1:99999", "port in 1-65535"),
@@ -207,7 +201,7 @@ def _free_port() -> int:
 ])
 def test_bad_cluster_address_is_one_line(address, needle, tmp_path, formation):
     if address == "FREE":
-        address = f"tcp://127.0.0.1:{_free_port()}"  # nothing listens there
+        address = f"tcp://127.0.0.1:{free_port()}"  # nothing listens there
     r = formation("sweep", TWO, "--vary", "latency.peer.delay=0:0.1:0.1", "--cluster", address,
                   "--out", tmp_path / "x", timeout=30)
     one_line_error(r, needle)
