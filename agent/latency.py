@@ -7,35 +7,38 @@ uniform on [0, 1). It is delivered at the first step at or after its send time p
 delay: step k + ceil(delay / dt) (computed with a tolerance of 1e-9 steps, so that 0.05 s at
 dt = 0.01 s is 5 steps and not 6). A lost message is never delivered.
 
-U1 and U2 are not drawn from a stateful generator: they are a hash (splitmix64) of the seed,
-the channel, the sender, the receiver and the send step. So whoever receives a message, the
-reference simulator or a real agent process, computes the same fate for it, in any order,
-with no shared state. docs/latency.md states the model with a worked example.
+Delays come in bursts on a real stack, so the model has three correlated parts as well, each
+off unless the scenario asks for it: process stalls (agent/stalls.py: a stalled sender sends
+nothing, a stalled receiver takes what is due when it wakes), shared stalls (machine-wide
+events that stall many processes at the same steps) and bursty links (agent/links.py: a
+two-state Gilbert-Elliott process per link or per channel, with the channel's values in the
+good state and its own in the bad one).
+
+Nothing is drawn from a stateful generator: every draw is a hash (splitmix64) of the seed and
+of what it is for (agent/fatehash.py). So whoever receives a message, the reference simulator
+or a real agent process, computes the same fate for it, in any order, with no shared state.
+docs/latency.md states the model with worked examples.
 """
 
 from __future__ import annotations
 
-import functools
-import math
 from dataclasses import dataclass, field
+from typing import Any
+
+from agent.fatehash import CODES, STEP_TOL, link_hash, mix, steps, uniforms
+from agent.links import EVERY_LINK, Bursts, Chain, LinkModel
+from agent.stalls import Schedule, Stalls
 
 CHANNELS = ("sense", "peer", "actuate")
 WORLD = -1  # the world's id on the sense and actuate links
-_CHANNEL_CODE = {"sense": 1, "peer": 2, "actuate": 3}
-SENSOR_CODE = 4  # the range sensor's measurement noise draws from the same hash (agent/sensing.py)
-_MASK = (1 << 64) - 1
-_STEP_TOL = 1e-9
+_CHANNEL_CODE = {ch: CODES[ch] for ch in CHANNELS}
+SENSOR_CODE = CODES["sensor"]  # the range sensor's noise draws from the same hash
+_STEP_TOL = STEP_TOL
+_steps = steps
+_link_hash = link_hash
+_mix = mix
 
-
-@dataclass(frozen=True)
-class LinkModel:
-    delay: float = 0.0  # [s]
-    jitter: float = 0.0  # [s], uniform extra delay on [0, jitter)
-    loss: float = 0.0  # probability in [0, 1)
-
-    @property
-    def is_zero(self) -> bool:
-        return self.delay == 0.0 and self.jitter == 0.0 and self.loss == 0.0
+__all__ = ["CHANNELS", "WORLD", "Bursts", "LatencyModel", "LinkModel", "Stalls", "uniforms"]
 
 
 @dataclass(frozen=True)
@@ -45,37 +48,98 @@ class LatencyModel:
     actuate: LinkModel = LinkModel()
     links: dict[tuple[int, int], LinkModel] = field(default_factory=dict)  # peer (from, to)
     seed: int = 0
+    stalls: Stalls = Stalls()
+    bursts: dict[str, Bursts] = field(default_factory=dict)  # channel -> its bursts
+    # per-agent values of the sense and actuate links: ("sense", i) or ("actuate", i)
+    ends: dict[tuple[str, int], LinkModel] = field(default_factory=dict)
+    # a link's own bursts: (channel, src, dst); with scope "channel" only the bad values differ
+    link_bursts: dict[tuple[str, int, int], Bursts] = field(default_factory=dict)
+    # the stall schedules and burst chains computed so far, per dt (not part of the model)
+    _memo: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def is_zero(self) -> bool:
         return (self.sense.is_zero and self.peer.is_zero and self.actuate.is_zero
-                and all(m.is_zero for m in self.links.values()))
+                and all(m.is_zero for m in self.links.values())
+                and all(m.is_zero for m in self.ends.values()) and not self.correlated)
+
+    @property
+    def correlated(self) -> bool:
+        """Whether stalls or bursts are on: then a message's fate depends on more than its
+        own link's values."""
+        return not self.stalls.is_zero or bool(self.bursts)
 
     def link(self, channel: str, src: int, dst: int) -> LinkModel:
+        """The link's values (in the good state, when its channel is bursty)."""
         if channel == "peer":
             return self.links.get((src, dst), self.peer)
-        return self.sense if channel == "sense" else self.actuate
+        if channel == "sense":
+            return self.ends.get(("sense", dst), self.sense)
+        return self.ends.get(("actuate", src), self.actuate)
+
+    def bursts_of(self, channel: str, src: int, dst: int) -> Bursts | None:
+        """The link's bursts, or None when its channel has none."""
+        if channel not in self.bursts:
+            return None
+        return self.link_bursts.get((channel, src, dst), self.bursts[channel])
 
     def min_delay_steps(self, channel: str, src: int, dst: int, dt: float) -> int:
         """No message on this link can arrive sooner than this many steps after it was sent."""
-        return _steps(self.link(channel, src, dst).delay, dt)
+        delay = self.link(channel, src, dst).shortest()
+        b = self.bursts_of(channel, src, dst)
+        if b is not None:
+            delay = min(delay, b.bad.shortest())
+        return _steps(delay, dt)
 
     def delivery(self, channel: str, src: int, dst: int, step: int, dt: float) -> int | None:
         """The step at which a message sent at ``step`` is delivered, or None if it is lost."""
         m = self.link(channel, src, dst)
-        if m.is_zero:
-            return step
-        u1, u2 = uniforms(self.seed, _CHANNEL_CODE[channel], src, dst, step)
-        if u2 < m.loss:
-            return None
-        return step + _steps(m.delay + m.jitter * u1, dt)
+        if not self.correlated:
+            if m.is_zero:
+                return step
+            return _fate(m, self.seed, channel, src, dst, step, dt)
+        if self.schedule(src, dt).stalled(step):
+            return None  # a stalled process sends nothing
+        b = self.bursts_of(channel, src, dst)
+        if b is not None and self.chain(channel, src, dst, dt).bad(step):
+            m = b.bad
+        due = step if m.is_zero else _fate(m, self.seed, channel, src, dst, step, dt)
+        return None if due is None else self.schedule(dst, dt).wake(due)
+
+    def schedule(self, process: int, dt: float) -> Schedule:
+        """Which steps ``process`` (an agent's id, or WORLD) is stalled at."""
+        key = ("stalls", process, dt)
+        got = self._memo.get(key)
+        if got is None:
+            got = self._memo[key] = Schedule(self.stalls, self.seed, process, dt)
+        return got
+
+    def chain(self, channel: str, src: int, dst: int, dt: float) -> Chain:
+        """The burst state of a link (or of its whole channel) at every step."""
+        b = self.bursts[channel]
+        if b.scope == "channel":
+            src = dst = EVERY_LINK
+        else:
+            b = self.link_bursts.get((channel, src, dst), b)
+        key = ("bursts", channel, src, dst, dt)
+        got = self._memo.get(key)
+        if got is None:
+            got = self._memo[key] = Chain(b, self.seed, CODES[f"bursts:{channel}"], src, dst, dt)
+        return got
 
     def max_delay(self) -> float:
-        every = [self.sense, self.peer, self.actuate, *self.links.values()]
-        return max(m.delay + m.jitter for m in every)
+        every = [self.sense, self.peer, self.actuate, *self.links.values(),
+                 *self.ends.values(), *(b.bad for b in self.bursts.values()),
+                 *(b.bad for b in self.link_bursts.values())]
+        return max(m.longest() for m in every)
 
     def describe(self) -> str:
-        return f"communication latency up to {self.max_delay():g} s (and loss)"
+        text = f"communication latency up to {self.max_delay():g} s (and loss)"
+        if not self.stalls.is_zero:
+            text += ", process stalls"
+        if self.bursts:
+            text += ", bursts on " + ", ".join(sorted(self.bursts))
+        return text
 
     def idle(self, step: int) -> tuple[int, ...]:
         """Indices of the agents the world gives zero input at ``step``: none in the model
@@ -86,12 +150,48 @@ class LatencyModel:
              peer_links: list[tuple[int, int]] | None = None) -> dict[str, int]:
         return lost_counts(self, ids, steps, dt, peer_links)
 
+    def can_lose(self, channel: str, src: int, dst: int) -> bool:
+        """Whether any message of this link can be lost."""
+        if self.link(channel, src, dst).loss > 0.0 or not self.stalls.of(src).is_zero:
+            return True
+        b = self.bursts_of(channel, src, dst)
+        return (b is not None and b.bad.loss > 0.0) or not self.stalls.shared.is_zero
+
     def to_dict(self) -> dict:
-        return {
-            "seed": self.seed,
-            **{ch: vars_(getattr(self, ch)) for ch in CHANNELS},
-            "links": [{"from": a, "to": b, **vars_(m)} for (a, b), m in sorted(self.links.items())],
-        }
+        """The model as a scenario's [latency] table says it (its resolved form; the wire's
+        form is agent/protocol/params.py's, with every table written out)."""
+        out: dict[str, Any] = {"seed": self.seed, **{ch: getattr(self, ch).to_dict()
+                                                      for ch in CHANNELS}}
+        for ch, b in sorted(self.bursts.items()):
+            out[ch]["bursts"] = b.to_dict()
+        out["links"] = [self._link_dict("peer", a, b, m)
+                        for (a, b), m in sorted(self.links.items())]
+        for (ch, a), m in sorted(self.ends.items()):
+            out["links"].append(self._link_dict(ch, *((WORLD, a) if ch == "sense" else (a, WORLD)),
+                                                m))
+        if not self.stalls.agents.is_zero or self.stalls.world is not None \
+                or self.stalls.by_agent:
+            out["stalls"] = self.stalls.to_dict()
+        if not self.stalls.shared.is_zero:
+            out["shared_stalls"] = self.stalls.shared.to_dict()
+        return out
+
+    def _link_dict(self, channel: str, src: int, dst: int, m: LinkModel) -> dict:
+        end: dict[str, Any] = {"from": src, "to": dst} if channel == "peer" else \
+            {"channel": channel, **({"to": dst} if channel == "sense" else {"from": src})}
+        out = {**end, **m.to_dict()}
+        b = self.link_bursts.get((channel, src, dst))
+        if b is not None:
+            out["bursts"] = b.to_dict()
+        return out
+
+
+def _fate(m: LinkModel, seed: int, channel: str, src: int, dst: int, step: int,
+          dt: float) -> int | None:
+    u1, u2 = uniforms(seed, _CHANNEL_CODE[channel], src, dst, step)
+    if u2 < m.loss:
+        return None
+    return step + _steps(m.seconds(u1), dt)
 
 
 def lost_counts(model: LatencyModel, ids: tuple[int, ...], steps: int, dt: float,
@@ -110,40 +210,11 @@ def lost_counts(model: LatencyModel, ids: tuple[int, ...], steps: int, dt: float
     }
     for ch, pairs in links.items():
         for src, dst in pairs:
-            if model.link(ch, src, dst).loss == 0.0:
+            if not model.can_lose(ch, src, dst):
                 continue
             out[ch] += sum(model.delivery(ch, src, dst, k, dt) is None for k in range(steps))
     return out
 
 
 def vars_(m: LinkModel) -> dict:
-    return {"delay": m.delay, "jitter": m.jitter, "loss": m.loss}
-
-
-def _steps(seconds: float, dt: float) -> int:
-    """ceil(seconds / dt), forgiving the rounding of a whole number of steps."""
-    return max(0, math.ceil(seconds / dt - _STEP_TOL))
-
-
-def _mix(x: int) -> int:
-    """splitmix64's finaliser: a bijection of 64-bit integers that scrambles every bit."""
-    x = (x + 0x9E3779B97F4A7C15) & _MASK
-    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _MASK
-    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _MASK
-    return x ^ (x >> 31)
-
-
-@functools.lru_cache(maxsize=65536)
-def _link_hash(seed: int, channel: int, src: int, dst: int) -> int:
-    """The hash of a link, computed once: each message then costs two mixes, not six."""
-    h = _mix(seed & _MASK)
-    for part in (channel, src, dst):
-        h = _mix(h ^ (part & _MASK))
-    return h
-
-
-def uniforms(seed: int, channel: int, src: int, dst: int, step: int) -> tuple[float, float]:
-    """Two independent uniforms on [0, 1), a pure function of their five arguments."""
-    h = _mix(_link_hash(seed, channel, src, dst) ^ (step & _MASK))
-    h2 = _mix(h ^ 0x5DEECE66D)
-    return (h >> 11) * 2.0**-53, (h2 >> 11) * 2.0**-53
+    return m.to_dict()
