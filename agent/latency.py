@@ -88,7 +88,7 @@ class LatencyModel:
         delay = self.link(channel, src, dst).shortest()
         b = self.bursts_of(channel, src, dst)
         if b is not None:
-            delay = min(delay, b.bad.shortest())
+            delay = min([delay, *(m.shortest() for m in b.links())])
         return _steps(delay, dt)
 
     def delivery(self, channel: str, src: int, dst: int, step: int, dt: float) -> int | None:
@@ -101,8 +101,8 @@ class LatencyModel:
         if self.schedule(src, dt).stalled(step):
             return None  # a stalled process sends nothing
         b = self.bursts_of(channel, src, dst)
-        if b is not None and self.chain(channel, src, dst, dt).bad(step):
-            m = b.bad
+        if b is not None:
+            m = b.values(self.chain(channel, src, dst, dt).state(step), m)
         due = step if m.is_zero else _fate(m, self.seed, channel, src, dst, step, dt)
         return None if due is None else self.schedule(dst, dt).wake(due)
 
@@ -129,8 +129,8 @@ class LatencyModel:
 
     def max_delay(self) -> float:
         every = [self.sense, self.peer, self.actuate, *self.links.values(),
-                 *self.ends.values(), *(b.bad for b in self.bursts.values()),
-                 *(b.bad for b in self.link_bursts.values())]
+                 *self.ends.values(), *(m for b in self.bursts.values() for m in b.links()),
+                 *(m for b in self.link_bursts.values() for m in b.links())]
         return max(m.longest() for m in every)
 
     def describe(self) -> str:
@@ -155,7 +155,8 @@ class LatencyModel:
         if self.link(channel, src, dst).loss > 0.0 or not self.stalls.of(src).is_zero:
             return True
         b = self.bursts_of(channel, src, dst)
-        return (b is not None and b.bad.loss > 0.0) or not self.stalls.shared.is_zero
+        return (b is not None and any(m.loss > 0.0 for m in b.links())) or \
+            self.stalls.shared.hits(src)
 
     def to_dict(self) -> dict:
         """The model as a scenario's [latency] table says it (its resolved form; the wire's

@@ -54,47 +54,72 @@ class LinkModel:
 
 
 @dataclass(frozen=True)
-class Bursts:
-    """A channel's Gilbert-Elliott process: its links (or, with ``scope = "channel"``, all of
-    them together) spend on average ``mean_good`` seconds in the good state, where the
-    channel's own values apply, and ``mean_bad`` seconds in the bad state, where ``bad``
-    applies."""
+class BurstState:
+    """One state of a bursty link: how long it lasts on average, the link's values in it
+    (None: the link's own values, as in a Gilbert-Elliott good state), and where the link
+    goes when it leaves it (a table of state numbers with their weights)."""
 
-    mean_good: float  # [s], at least dt
-    mean_bad: float  # [s], at least dt
-    bad: LinkModel
-    scope: str = "link"
-
-    def probabilities(self, dt: float) -> tuple[float, float, float]:
-        """(good -> bad, bad -> good) per step, and the stationary share of the bad state."""
-        enter, leave = dt / self.mean_good, dt / self.mean_bad
-        return enter, leave, enter / (enter + leave)
+    mean: float  # [s], at least dt: the state is left at a step with probability dt / mean
+    link: LinkModel | None
+    next: Table
 
     def to_dict(self) -> dict:
-        return {"scope": self.scope, "mean_good": self.mean_good, "mean_bad": self.mean_bad,
-                **self.bad.to_dict()}
+        out: dict = {"mean": self.mean, "next": _weights(self.next)}
+        if self.link is not None:
+            out.update(self.link.to_dict())
+        return out
+
+
+@dataclass(frozen=True)
+class Bursts:
+    """A channel's bursts: a Markov chain over ``states`` per link (or, with ``scope =
+    "channel"``, one for all its links together). Two states with ``link=None`` first are a
+    Gilbert-Elliott process: the channel's own values in the good state, others in the bad."""
+
+    states: tuple[BurstState, ...]
+    scope: str = "link"
+
+    @classmethod
+    def gilbert_elliott(cls, mean_good: float, mean_bad: float, bad: LinkModel,
+                        scope: str = "link") -> Bursts:
+        return cls((BurstState(mean_good, None, Table((1.0,), (1.0,))),
+                    BurstState(mean_bad, bad, Table((0.0,), (1.0,)))), scope)
+
+    def values(self, state: int, own: LinkModel) -> LinkModel:
+        return self.states[state].link or own
+
+    def links(self) -> list[LinkModel]:
+        return [s.link for s in self.states if s.link is not None]
+
+    def to_dict(self) -> dict:
+        return {"scope": self.scope, "states": [s.to_dict() for s in self.states]}
+
+
+def _weights(t: Table) -> list[float]:
+    """A state's ``next`` as one weight per state number."""
+    out = [0.0] * (int(max(t.values)) + 1)
+    for v, w in zip(t.values, t.weights, strict=True):
+        out[int(v)] += w
+    return out
 
 
 class Chain:
-    """The state (bad or not) of one bursty link, or channel, at every step. Step 0 is bad
-    with the stationary probability; then, from good, it turns bad when u < enter, and from
-    bad it turns good when u < leave, u being the first uniform of (seed, code, src, dst, k)."""
+    """The state of one bursty link (or channel) at every step: state 0 at step 0; at step
+    k > 0, in state s, the chain leaves s when u1 < dt / mean_s and goes to the state drawn
+    from s's ``next`` table with u2, (u1, u2) = uniforms(seed, code, src, dst, k)."""
 
     def __init__(self, bursts: Bursts, seed: int, code: int, src: int, dst: int,
                  dt: float) -> None:
-        self.enter, self.leave, self.stationary = bursts.probabilities(dt)
+        self.leave = [dt / s.mean for s in bursts.states]
+        self.next = [s.next for s in bursts.states]
         self.key = (seed, code, src, dst)
-        self.states = bytearray()
+        self.states = bytearray(1)
 
-    def bad(self, step: int) -> bool:
+    def state(self, step: int) -> int:
         states = self.states
         while len(states) <= step:
             k = len(states)
-            u = uniforms(*self.key, k)[0]
-            if k == 0:
-                states.append(u < self.stationary)
-            elif states[k - 1]:
-                states.append(not u < self.leave)
-            else:
-                states.append(u < self.enter)
-        return bool(states[step])
+            s = states[-1]
+            u1, u2 = uniforms(*self.key, k)
+            states.append(int(self.next[s].draw(u2)) if u1 < self.leave[s] else s)
+        return states[step]

@@ -39,13 +39,17 @@ class StallModel:
 @dataclass(frozen=True)
 class SharedStalls(StallModel):
     share: float = 1.0  # probability that an event stalls a given process
+    world: bool = True  # whether the events can stall the world too
 
     @property
     def is_zero(self) -> bool:
         return self.rate == 0.0 or self.share == 0.0
 
+    def hits(self, process: int) -> bool:
+        return not self.is_zero and (process >= 0 or self.world)
+
     def to_dict(self) -> dict:
-        return {**super().to_dict(), "share": self.share}
+        return {**super().to_dict(), "share": self.share, "world": self.world}
 
 
 @dataclass(frozen=True)
@@ -95,7 +99,7 @@ class Schedule:
     def __init__(self, stalls: Stalls, seed: int, process: int, dt: float) -> None:
         self.own, self.shared = stalls.of(process), stalls.shared
         self.p_own = self.own.rate * dt
-        self.p_shared = 0.0 if self.shared.is_zero else self.shared.rate * dt
+        self.p_shared = self.shared.rate * dt if self.shared.hits(process) else 0.0
         self.seed, self.process, self.dt = seed, process, dt
         self.flags = bytearray()
         self.left = 0

@@ -44,6 +44,9 @@ class MessageFates:
     idle_from: dict[int, int] = field(default_factory=dict)  # agent index -> first idle step
     source: str = ""
     seed: int = 0  # what the range sensor's noise hashes with (the run's own seed)
+    # agent id -> the steps it sent a command for (realtime agents skip steps they were too
+    # late for: what the latency fit reads as stalls, world/latency_fit.py)
+    computed: dict[int, set[int]] = field(default_factory=dict)
 
     is_zero = False
 
@@ -129,6 +132,7 @@ def fates_from_messages(ids: Iterable[int], steps: int, dt: float,
 
     for msg in messages:
         if isinstance(msg, CommandMsg):
+            f.computed.setdefault(msg.agent, set()).add(msg.step)
             used(("sense", WORLD, msg.agent, msg.sense_stamp), msg.step)
             for j, s in msg.heard:
                 used(("peer", j, msg.agent, s), msg.step)
