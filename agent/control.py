@@ -41,7 +41,7 @@ def repulsion(z: Vec, others: Sequence[Vec], p: ControlParams) -> tuple[Vec, tup
 
 def _norm(u: Vec) -> float:
     """||u|| as sqrt(x x + y y): the formula numpy computes bit for bit too (the batched
-    engine, world/batch_law.py), which math.hypot and numpy.hypot do not agree on."""
+    engine, world/batch/law.py), which math.hypot and numpy.hypot do not agree on."""
     return math.sqrt(u[0] * u[0] + u[1] * u[1])
 
 

@@ -33,7 +33,7 @@ from typing import NoReturn
 
 ENV = "FORMATION_PARENT"
 DIR_ENV = "FORMATION_LAUNCH_DIR"
-DIR_PREFIX = "formation-launch-"  # tools/launch.py's temporary directories: nothing else
+DIR_PREFIX = "formation-launch-"  # tools/launch/supervisor.py's temporary directories: nothing else
 FULL_EXIT_ENV = "FORMATION_FULL_EXIT"  # "1": exit through the interpreter's teardown
 ORPHAN_GRACE = 1.5  # [s] from the launcher's death to this process's end, at the latest
 _PR_SET_PDEATHSIG = 1

@@ -1,4 +1,4 @@
-"""Benchmark: the batched engine (world/batch.py) against the reference simulator's sweep, on
+"""Benchmark: the batched engine (world/batch/) against the reference simulator's sweep, on
 the ten-agent paper scenario (60 s, 6000 steps) with jitter and loss on the peer channel
 (issue 14). Not a test: run it and read the table.
 

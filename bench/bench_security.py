@@ -10,7 +10,7 @@ Run from the repository root (a few minutes on two cores; --quick about one):
    the real-time factor (sim seconds / the stepping loop's wall time, start-up excluded),
    ms per step, and the start-up (every process up and ready).
 2. Routing only, as the prototype measured it: a world (Zenoh peer, the configs of
-   tools/security.py) routes ``--messages`` BEACON-sized puts from one client to another
+   tools/launch/security.py) routes ``--messages`` BEACON-sized puts from one client to another
    (beacon/0, publisher, congestion control BLOCK); the world's CPU time per routed message
    and the rate, for: open, usrpwd, usrpwd + ACL (exact keys), usrpwd + ACL (wildcards),
    mutual TLS + usrpwd + ACL. The ACL lists are those of an N = 10 run.
@@ -114,7 +114,7 @@ def variant_configs(name: str, d: Path, n: int = 10) -> tuple[str, str, str]:
     """(world, sender, receiver) config files of one variant; the sender is agent 0, the
     receiver agent 1, which may hear 0."""
     from agent.zenoh_bus import free_port
-    from tools.security import secure_configs, write_private
+    from tools.launch.security import secure_configs, write_private
 
     scheme = "tls" if name.startswith("mtls") else "tcp"
     endpoint = f"{scheme}/127.0.0.1:{free_port()}"

@@ -18,7 +18,7 @@ end is made of:
 3. The whole run: the test's own trials (SIGTERM of the launcher while it spawns the recorder,
    once the agents are up, while the run runs; two-agent scenario), from the signal to the last
    process of the run gone, with ``leave`` and with the full teardown, alternated, with
-   ``--load`` CPUs of busy processes (tools/load.py) beside them, as a loaded machine.
+   ``--load`` CPUs of busy processes (tools/launch/load.py) beside them, as a loaded machine.
 
 Every session is on 127.0.0.1 with multicast scouting off; every process is stopped by its
 pid. The machine is shared: how busy it was before the start is printed.
@@ -94,8 +94,9 @@ def signal_latency(wake: bool, n: int) -> list[float]:
 
 CHILD = textwrap.dedent("""
     import sys
-    import world.main, world.node, tools.recorder, tools.launch  # what the world and the
-    from agent.zenoh_bus import ZenohBus, free_port, loopback, make_config  # launcher hold
+    # what the world and the launcher hold
+    import world.main, world.node, tools.log.recorder, tools.launch.supervisor
+    from agent.zenoh_bus import ZenohBus, free_port, loopback, make_config
     from agent.lifeline import run_and_leave
     ZenohBus.open(make_config("peer", listen=[loopback(free_port())])).close()
     def main():
@@ -158,9 +159,9 @@ def launcher_ends(full: bool, trials: int, tmp: Path) -> list[tuple[str, float, 
 
 
 def start_load(cpus: float) -> list[subprocess.Popen]:
-    from tools.load import shares
+    from tools.launch.load import shares
 
-    return [subprocess.Popen([sys.executable, "-m", "tools.load", repr(s)], cwd=ROOT)
+    return [subprocess.Popen([sys.executable, "-m", "tools.launch.load", repr(s)], cwd=ROOT)
             for s in shares(cpus)]
 
 

@@ -277,7 +277,7 @@ def test_a_name_that_is_no_run_id_runs_and_records(name, tmp_path, cli):
     """A run id is derived from any name (agent/protocol/keys.py): simulate --record writes a
     whole log under it, nothing beside the log, and report reads it back."""
     from agent.protocol import check_run, run_id_for
-    from tools import logread
+    from tools.log import reader as logread
 
     path = write(tmp_path, named(name))
     out = tmp_path / "out"
@@ -296,7 +296,7 @@ def test_a_name_that_is_no_run_id_runs_and_records(name, tmp_path, cli):
 
 @pytest.mark.parametrize("name", ["ünïcødé 名前", "a/b", "**"])
 def test_default_log_path_is_a_file_name_for_any_name(name, tmp_path):
-    from tools.recorder import default_log_path
+    from tools.log.recorder import default_log_path
 
     p = default_log_path(name, tmp_path)
     assert p.parent == tmp_path and "/" not in p.name and "*" not in p.name
@@ -367,12 +367,12 @@ def ring(n: int) -> str:
 @pytest.fixture
 def no_assumption_checks(monkeypatch):
     """The paper's assumptions (work in n^3) must not be reached."""
-    from world import scenario
+    from world.scenario import loading
 
     def refuse(sc):
         raise AssertionError("the assumptions were checked")
 
-    monkeypatch.setattr(scenario, "_with_warnings", refuse)
+    monkeypatch.setattr(loading, "_with_warnings", refuse)
 
 
 def test_2000_agents_simulate_refuses_at_once(tmp_path, cli, monkeypatch, no_assumption_checks):
@@ -388,7 +388,7 @@ def test_2000_agents_simulate_refuses_at_once(tmp_path, cli, monkeypatch, no_ass
 
 def test_2000_agents_launch_is_capped_at_once(tmp_path, cli, monkeypatch, no_process,
                                                no_assumption_checks):
-    from tools import capacity
+    from tools.launch import capacity
 
     monkeypatch.setattr(capacity, "meminfo_mb", lambda field: 8192.0)
     path = write(tmp_path, ring(2000))
@@ -400,7 +400,8 @@ def test_2000_agents_launch_is_capped_at_once(tmp_path, cli, monkeypatch, no_pro
 def test_2000_agents_that_fit_say_so_before_the_long_checks(tmp_path, monkeypatch, capsys):
     """A scenario of thousands of agents that is run: a line on stderr before the checks
     whose work grows as n^3 (seconds; lstsq took a minute before)."""
-    from world import options, scenario
+    from world import options
+    from world.scenario import loading
 
     monkeypatch.setattr(options, "available_memory", lambda: 2**50)
     seen = []
@@ -409,7 +410,7 @@ def test_2000_agents_that_fit_say_so_before_the_long_checks(tmp_path, monkeypatc
         seen.append(capsys.readouterr().err)
         return sc
 
-    monkeypatch.setattr(scenario, "_with_warnings", spy)
+    monkeypatch.setattr(loading, "_with_warnings", spy)
     path = write(tmp_path, ring(2000))
     args = argparse_args(path)
     assert options.load_scenario(args).n == 2000
@@ -431,15 +432,16 @@ def test_many_agents_checks_equal_the_exact_ones(monkeypatch):
 
     from agent.spec import Edge
     from world import scenario
+    from world.scenario import graph
 
     sc = scenario.from_dict(tomllib.loads(ring(60)))
     bent = dataclasses.replace(sc, edges=(Edge(sc.edges[0].src, sc.edges[0].dst, (0.5, -0.25)),
                                           *sc.edges[1:]))
     for s in (sc, bent):
-        monkeypatch.setattr(scenario, "LSTSQ_MAX", 10**9)
-        exact, exact_residual = scenario.target_shape(s)
-        monkeypatch.setattr(scenario, "LSTSQ_MAX", 10)
-        fast, residual = scenario.target_shape(s)
+        monkeypatch.setattr(graph, "LSTSQ_MAX", 10**9)
+        exact, exact_residual = graph.target_shape(s)
+        monkeypatch.setattr(graph, "LSTSQ_MAX", 10)
+        fast, residual = graph.target_shape(s)
         assert np.allclose(fast, exact, rtol=0, atol=1e-9)
         assert residual == pytest.approx(exact_residual, abs=1e-9)
     assert residual > 1e-3  # the bent one: the warning's condition holds either way

@@ -1,8 +1,10 @@
-"""The batched engine (world/batch.py) against the reference simulator: every trajectory bit
+"""The batched engine (world/batch/) against the reference simulator: every trajectory bit
 for bit and every summary equal, on the paper's scenarios, the smooth switch, RPA, both
 sensing modes and random scenes with delay, jitter and loss on every channel."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -143,7 +145,7 @@ def test_batchable_names_why_scenarios_cannot_share_a_batch():
     assert "steps" in batchable([two, scenario.load(TWO, ["scenario.duration=10"])])
     other = scenario.from_dict({**two.resolved, "edges": two.resolved["edges"][:1]})
     assert "graph" in batchable([two, other])
-    replayed = scenario.replace(two, latency=MessageFates(dt=two.dt, steps=two.steps))
+    replayed = dataclasses.replace(two, latency=MessageFates(dt=two.dt, steps=two.steps))
     assert "latency" in batchable([two, replayed])
 
 

@@ -1,4 +1,4 @@
-"""Foxglove layouts (issues 4 and 12): tools/layout.py, ``formation layout`` and the shipped
+"""Foxglove layouts (issues 4 and 12): tools/log/layout.py, ``formation layout`` and the shipped
 configs/foxglove_layout.json.
 
 The format is the one Foxglove's and Lichtblick's "Import from file" read: {"configById",
@@ -20,9 +20,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from tools import layout as layout_mod
-from tools import logread, scene
-from tools.scene import FOLLOW_FRAME, agent_hex
+from tools.log import layout as layout_mod
+from tools.log import reader as logread
+from tools.log import scene
+from tools.log.scene import FOLLOW_FRAME, agent_hex
 from world import scenario as scenario_mod
 from world import simulator
 

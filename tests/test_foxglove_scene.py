@@ -16,8 +16,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from tools import layout as layout_mod
-from tools import scene
+from tools.log import layout as layout_mod
+from tools.log import scene
 
 BACKGROUND = (244, 244, 245)
 CLASH = 25.0

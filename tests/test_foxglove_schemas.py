@@ -20,7 +20,7 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from tools.log_schema import SCHEMAS
+from tools.log.schema import SCHEMAS
 
 from . import procs
 from .conftest import TWO, run_formation
@@ -121,7 +121,7 @@ def test_the_rules_catch_the_schemas_studio_dropped():
 @pytest.mark.parametrize("name", sorted(SCHEMAS))
 def test_every_schema_a_log_can_carry(name):
     """Every channel schema the recorder, ``simulate --record`` and ``formation view`` write
-    (tools/log_schema.py), including those only a launch has (hello, status, report, delays),
+    (tools/log/schema.py), including those only a launch has (hello, status, report, delays),
     keeps to what Studio 1.48 and Lichtblick parse; and it is a valid JSON Schema."""
     assert studio_problems(SCHEMAS[name]) == [], name
     jsonschema.Draft202012Validator.check_schema(SCHEMAS[name])

@@ -24,7 +24,7 @@ import websockets
 from websockets.exceptions import InvalidStatus
 
 from agent.zenoh_bus import free_port, loopback
-from tools import foxglove_ws
+from tools.live import foxglove_ws
 
 from . import procs
 

@@ -1,6 +1,6 @@
 """A fuzz test of everything a user types: scenario files and ``--set`` values (issue 11).
 
-Hypothesis builds scenario files from the loader's real schema (world/scenario.py: every
+Hypothesis builds scenario files from the loader's real schema (world/scenario/schema.py: every
 section, key, agent, edge and latency link), each value either plausible for its key or any
 TOML value of any type (NaN, infinities, huge numbers, strings with control characters,
 arrays, tables), then mutates the data (a key dropped, an unknown key, a table replaced by a

@@ -1,4 +1,4 @@
-"""Logs that survive crashes (issue 11, point 3): tools/logrecover.py on real files.
+"""Logs that survive crashes (issue 11, point 3): tools/log/recover.py on real files.
 
 Every log here is a real one (``formation simulate --record`` or a real ``formation launch``),
 then cut, or damaged byte by byte. What is recovered is judged against the whole log read by
@@ -22,7 +22,8 @@ import pytest
 from mcap.reader import make_reader
 
 from agent.zenoh_bus import free_port, loopback
-from tools import logread, logrecover
+from tools.log import reader as logread
+from tools.log import recover as logrecover
 
 from . import procs
 from .conftest import TWO, run_formation

@@ -1,4 +1,5 @@
-"""tools.plots writes the Section 4 figures as real, non-blank PNGs for any number of agents."""
+"""tools.plots.paper writes the Section 4 figures as real, non-blank PNGs for any number of
+agents."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from tools.plots import DPI, FIGSIZE, write_figures
+from tools.plots.paper import DPI, FIGSIZE, write_figures
 from world import scenario as scenario_mod
 from world.simulator import simulate
 

@@ -150,7 +150,7 @@ def test_the_load_runs_with_the_run_and_leaves_nothing(tmp_path):
 
         def burners():
             return [p for p in procs.children(launcher.pid)
-                    if "tools.load" in procs.cmdline(p)]
+                    if "tools.launch.load" in procs.cmdline(p)]
 
         found = procs.wait_for(lambda: len(burners()) == 2 and burners(), 30, "2 busy processes")
         assert sorted(procs.cmdline(p)[-1] for p in found) == ["0.5", "1.0"]

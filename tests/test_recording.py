@@ -121,7 +121,7 @@ def test_scene_is_foxglove_scene_update(ten_log):
         assert {f"agent/{a}" for a in range(1, 11)} <= ids
         assert {"graph", "active_repulsion"} <= ids
         agent = next(e for e in scene.entities if e.id == "agent/1")
-        assert agent.frame_id == "formation"  # the frame at the centroid (tools/scene.py)
+        assert agent.frame_id == "formation"  # the frame at the centroid (tools/log/scene.py)
         assert agent.cylinders[0].size.x == pytest.approx(0.4)  # radius 0.2 m
         radii = sorted(max(abs(p.x - agent.cylinders[0].pose.position.x)
                            for p in line.points) for line in agent.lines[:2])
@@ -231,7 +231,7 @@ def test_sigkill_of_the_recorder_keeps_all_but_the_last_chunk(tmp_path):
         out, err = launcher.communicate(timeout=60)
     finally:
         procs.stop(launcher)
-    # exit status 3: the run completed, its log did not (tools/launch.py)
+    # exit status 3: the run completed, its log did not (tools/launch/supervisor.py)
     assert launcher.returncode == 3 and "recorder" in err and "SIGKILL" in err
     # Read the torn file front to back: every complete chunk decodes (CRCs checked) and the
     # chunks hold at most about one second of sim time, so little is lost.
@@ -250,7 +250,7 @@ def test_sigkill_of_the_recorder_keeps_all_but_the_last_chunk(tmp_path):
 
 def test_undecodable_messages_are_written_raw_and_counted(tmp_path):
     from agent.protocol import Keys
-    from tools.recorder import LogWriter
+    from tools.log.recorder import LogWriter
     from world import scenario
 
     sc = scenario.load(TWO, ["scenario.duration=1"])
@@ -268,7 +268,7 @@ def test_undecodable_messages_are_written_raw_and_counted(tmp_path):
 
 def test_a_flood_of_garbage_is_counted_but_cannot_grow_the_log(tmp_path):
     from agent.protocol import Keys
-    from tools.recorder import UNDECODED_BYTES, UNDECODED_KEEP, LogWriter
+    from tools.log.recorder import UNDECODED_BYTES, UNDECODED_KEEP, LogWriter
     from world import scenario
 
     sc = scenario.load(TWO, ["scenario.duration=1"])

@@ -3,7 +3,7 @@
 What is asserted, and against what:
 - against the log read with mcap's own reader (CRCs checked) and re-encoded here with the
   struct formats of docs/protocol.md, independently of the project's code (STATUS is JSON
-  text, compared as JSON), and against tools.logread.wire_messages byte for byte;
+  text, compared as JSON), and against tools.log.reader.wire_messages byte for byte;
 - for a log recorded from a real launch, against the payloads a plain subscriber caught live
   from the world during that launch, key by key;
 - the order: the whole received sequence, across keys too, is the log's log-time order (ties in
@@ -26,7 +26,7 @@ import zenoh
 from mcap.reader import make_reader
 
 from agent.zenoh_bus import free_port, loopback, make_config
-from tools import logread
+from tools.log import reader as logread
 
 from . import procs
 from .conftest import TWO

@@ -1,5 +1,5 @@
 """Closed runs (issue 11, point 1): credentials, authentication and the access-control policy
-of tools/security.py, on real Zenoh sessions, each in its own OS process (tests/zactor.py).
+of tools/launch/security.py, on real Zenoh sessions, each in its own OS process (tests/zactor.py).
 
 The first part drives sessions directly: the world is a zactor peer with the world's config
 (usrpwd dictionary + deny-by-default ACL) and the declarations world/node.py makes; agents and
@@ -26,7 +26,7 @@ import stat
 import pytest
 
 from agent.zenoh_bus import free_port
-from tools.security import SecurityError, secure_configs, write_private
+from tools.launch.security import SecurityError, secure_configs, write_private
 
 from . import procs
 from .actors import Actors

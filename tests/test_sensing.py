@@ -153,7 +153,8 @@ def test_the_shipped_swarm_scenarios_are_what_they_say():
 
 
 def test_launch_refuses_more_agents_than_the_machine_holds_in_one_line(monkeypatch, capsys):
-    from tools import capacity, cli
+    from tools import cli
+    from tools.launch import capacity
 
     n, why = capacity.max_agents()
     assert n > 100 and why  # this machine holds swarm_100

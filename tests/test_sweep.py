@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from agent import bounds
-from tools import sweep as sw
+from tools.sweep import grid as sw
 from world import metrics, scenario, simulator
 
 from . import procs

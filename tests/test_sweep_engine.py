@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from agent.zenoh_bus import free_port
-from tools import sweep_plots
+from tools.sweep import plots as sweep_plots
 
 from . import procs
 from .conftest import TEN, TWO

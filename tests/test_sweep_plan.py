@@ -1,12 +1,13 @@
-"""How a sweep picks its engine and cuts its runs into chunks (tools/sweep.py,
-tools/sweep_engine.py): unit tests of that logic, no process started."""
+"""How a sweep picks its engine and cuts its runs into chunks (tools/sweep/plan.py,
+tools/sweep/engine.py): unit tests of that logic, no process started."""
 
 from __future__ import annotations
 
 import pytest
 
-from tools import sweep as sw
-from tools import sweep_engine as se
+from tools.sweep import engine as se
+from tools.sweep import grid
+from tools.sweep import plan as sp
 from world import batch
 
 from .conftest import TEN, TWO
@@ -14,7 +15,7 @@ from .conftest import TEN, TWO
 
 def plan_of(tmp_path, config=TWO, varies=("latency.peer.delay=0:0.1:0.05",), seeds=2,
             overrides=("scenario.duration=2",)):
-    return sw.plan(str(config), [sw.parse_vary(v) for v in varies], methods=["rvf", "rpa"],
+    return sp.plan(str(config), [grid.parse_vary(v) for v in varies], methods=["rvf", "rpa"],
                    seeds=seeds, out=tmp_path, base_overrides=list(overrides))
 
 
@@ -30,21 +31,21 @@ def test_plan_loads_each_point_as_its_scenario(tmp_path):
 
 def test_auto_takes_the_batched_engine_and_batch_refusal_is_a_line(tmp_path, monkeypatch):
     pl = plan_of(tmp_path)
-    assert sw.choose_engine("auto", pl, distributed=False) == ("batch", None)
-    assert sw.choose_engine("reference", pl, distributed=False) == ("reference", None)
-    assert sw.choose_engine("auto", pl, distributed=True) == ("launch", None)
-    with pytest.raises(sw.SweepError, match="--distributed"):
-        sw.choose_engine("batch", pl, distributed=True)
+    assert sp.choose_engine("auto", pl, distributed=False) == ("batch", None)
+    assert sp.choose_engine("reference", pl, distributed=False) == ("reference", None)
+    assert sp.choose_engine("auto", pl, distributed=True) == ("launch", None)
+    with pytest.raises(grid.SweepError, match="--distributed"):
+        sp.choose_engine("batch", pl, distributed=True)
     # an engine that refuses the grid: auto falls back and says why, batch is an error
     from world import batch
 
     monkeypatch.setattr(batch, "batchable", lambda scs: "a reason of the engine's")
-    engine, note = sw.choose_engine("auto", pl, distributed=False)
+    engine, note = sp.choose_engine("auto", pl, distributed=False)
     assert engine == "reference"
     assert note.startswith("sweep: on the reference simulator") and "a reason of the" in note
     assert "\n" not in note
-    with pytest.raises(sw.SweepError, match="^--engine batch: .*a reason of the engine's$"):
-        sw.choose_engine("batch", pl, distributed=False)
+    with pytest.raises(grid.SweepError, match="^--engine batch: .*a reason of the engine's$"):
+        sp.choose_engine("batch", pl, distributed=False)
 
 
 def test_chunks_hold_one_shape_at_most_max_batch_and_share_the_workers(tmp_path):
@@ -79,5 +80,5 @@ def test_a_chunk_runs_to_the_rows_of_its_points(tmp_path):
     rows = se.run_chunk(chunk)
     ref = se.summarize(chunk.scenarios, "reference", progress=seen.append)
     assert seen == [1, 2, 3, 4]
-    assert rows == [[*k, *sw.metric_cells(s)] for k, s in zip(keys, ref, strict=True)]
+    assert rows == [[*k, *grid.metric_cells(s)] for k, s in zip(keys, ref, strict=True)]
     assert len(rows[0]) == len(pl.cols)

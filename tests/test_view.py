@@ -21,8 +21,8 @@ import pytest
 import websockets
 
 from agent.zenoh_bus import free_port, loopback
-from tools import logread
-from tools.log_schema import SCHEMAS
+from tools.log import reader as logread
+from tools.log.schema import SCHEMAS
 
 from . import procs
 
@@ -154,7 +154,8 @@ def test_viewer_follows_restarts_and_switches_runs(sim_log, monkeypatch):
     import foxglove
 
     from agent.protocol import Params, Status
-    from tools import logread, view
+    from tools.live import view
+    from tools.log import reader as logread
 
     log = logread.open_log(sim_log)
     scenario = json.loads(log.meta["scenario"])

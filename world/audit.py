@@ -35,7 +35,7 @@ class Hit:
 @dataclass(frozen=True)
 class Facts:
     """What the audit reads of a run's record (``facts`` computes them from a trajectory; the
-    batched engine, world/batch_metrics.py, streams them step by step)."""
+    batched engine, world/batch/metrics.py, streams them step by step)."""
 
     below3: Hit | None = None  # rho's Theorem 3 bound not below epsilon (RVF runs)
     below3_rho: int = 0  # rho at the first such (step, agent)

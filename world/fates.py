@@ -144,7 +144,7 @@ def fates_from_messages(ids: Iterable[int], steps: int, dt: float,
 
 
 def fates_from_log(log) -> MessageFates:
-    """The fates of a recorded run (a tools.logread.Log)."""
+    """The fates of a recorded run (a tools.log.reader.Log)."""
     from agent import protocol
 
     def messages():

@@ -5,7 +5,7 @@ formation error(t) = max_i,c |ztilde_i,c(t)|, the largest component of ztilde = 
 below the scenario's tolerance.
 
 Every formula here is written so that numpy gives the same bits whatever the array's shape
-(the batched engine, world/batch_metrics.py, computes them step by step for many runs at
+(the batched engine, world/batch/metrics.py, computes them step by step for many runs at
 once): norms are sqrt(x x + y y), never hypot (whose last bit differs between math, numpy's
 SIMD and scalar loops), and sums run in an explicit order (never numpy's pairwise sum).
 """
@@ -140,7 +140,7 @@ def total_variation(u: np.ndarray) -> float:
     """sum over steps and agents of ||u_i(k+1) - u_i(k)|| [m/s^2]: how much the input moves."""
     if u.shape[0] < 2:
         return 0.0
-    # step by step, agent by agent: the order a streaming sum (world/batch_metrics.py) keeps
+    # step by step, agent by agent: the order a streaming sum (world/batch/metrics.py) keeps
     return float(np.cumsum(norms(np.diff(u, axis=0)).ravel())[-1])
 
 

@@ -15,7 +15,7 @@ import argparse
 import sys
 
 from agent.latency import WORLD
-from tools.logread import open_log
+from tools.log.reader import open_log
 from world.fates import fates_from_log, sampled
 
 

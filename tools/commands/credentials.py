@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
 
     from agent.options import check_run
     from agent.protocol import run_id_for
-    from tools.security import SecurityError, for_scenario
+    from tools.launch.security import SecurityError, for_scenario
 
     sc = load_scenario(args, runs=False)
     run_id = args.run or run_id_for(sc.name)

@@ -34,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="replace an existing log at the --record path")
     p.add_argument("--load", type=non_negative_float, default=0.0, metavar="CPUS",
                    help="keep this many CPUs busy (e.g. 1.5) while the run goes, with busy "
-                   "processes stopped with the run (tools/load.py): load as a variable")
+                   "processes stopped with the run (tools/launch/load.py): load as a variable")
     closed = p.add_mutually_exclusive_group()
     closed.add_argument("--insecure", action="store_true",
                         help="an open run: no credentials, no access control (for programs "
@@ -45,10 +45,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools.capacity import max_agents
-    from tools.launch import EXIT_LOG_FAILED, LaunchFailed, launch
-    from tools.recorder import default_log_path
-    from tools.security import SecurityError
+    from tools.launch.capacity import max_agents
+    from tools.launch.security import SecurityError
+    from tools.launch.supervisor import EXIT_LOG_FAILED, LaunchFailed, launch
+    from tools.log.recorder import default_log_path
     from world.summary import format_summary
 
     def fits(sc) -> None:
@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     # a bad scenario, or one too big for this machine, is reported before any process starts
     sc = load_scenario(args, check=fits)
     warn(sc)
-    from tools.load import check
+    from tools.launch.load import check
 
     if (why_not := check(args.load)) is not None:
         raise UsageError(f"--load {args.load:g}: {why_not}")

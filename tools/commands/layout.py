@@ -18,7 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools import layout
+    from tools.log import layout
 
     try:
         text = layout.command(args.source, args.overrides, args.out)
@@ -29,9 +29,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def beside(log) -> dict[str, str]:
-    """The Foxglove layout of a recorded run, written beside its log (tools/layout.py); a
+    """The Foxglove layout of a recorded run, written beside its log (tools/log/layout.py); a
     warning, not an error, when it cannot be."""
-    from tools import layout
+    from tools.log import layout
 
     try:
         return {"layout": str(layout.write_beside(log))}

@@ -22,8 +22,8 @@ def run(args: argparse.Namespace) -> int:
     from agent.bus import BusError
     from agent.lifeline import bind_to_parent
     from agent.zenoh_bus import ZenohBus
-    from tools.record_node import RecorderError, main_line, run_recorder
-    from tools.recorder import LogExists
+    from tools.log.record_node import RecorderError, main_line, run_recorder
+    from tools.log.recorder import LogExists
 
     bind_to_parent()
     options.use_credentials(args, "recorder")

@@ -18,7 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools import logrecover
+    from tools.log import recover as logrecover
 
     try:
         print(logrecover.recover_command(args.log, args.out, overwrite=args.overwrite,

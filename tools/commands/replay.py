@@ -36,8 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from agent.bus import BusError
-    from tools import logread
-    from tools.replay import ReplayError, run_replay
+    from tools.live.replay import ReplayError, run_replay
+    from tools.log import reader as logread
 
     options.use_credentials(args, "world")
     if args.connect:

@@ -18,8 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools import logread
     from tools.commands.simulate import write_plots
+    from tools.log import reader as logread
     from world import metrics
     from world.summary import format_summary
 
@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         summary["plots"] = write_plots(traj, log.scenario, args.out, "--out")
         if measured is not None:
-            from tools.delay_plots import write_delay_histograms
+            from tools.plots.delays import write_delay_histograms
 
             hist = write_delay_histograms(measured["links"], args.out, log.scenario.name)
             if hist is not None:

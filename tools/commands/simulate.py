@@ -77,7 +77,7 @@ def with_measured_latency(sc, args: argparse.Namespace):
     """The scenario with the message fates of the log ``--latency-from`` for latency."""
     import dataclasses
 
-    from tools import logread
+    from tools.log import reader as logread
     from world import fates
 
     try:
@@ -109,7 +109,7 @@ def with_measured_latency(sc, args: argparse.Namespace):
 
 def log_writer(path, sc, **kw):
     """An MCAP log writer at ``path``, or a UsageError saying why not."""
-    from tools.recorder import LogExists, LogWriter
+    from tools.log.recorder import LogExists, LogWriter
 
     try:
         return LogWriter(path, sc, **kw)
@@ -121,7 +121,7 @@ def log_writer(path, sc, **kw):
 
 def write_plots(traj, sc, out: str, option: str) -> list[str]:
     """The paper-style figures into ``out``; their paths."""
-    from tools import plots
+    from tools.plots import paper as plots
 
     try:
         return [str(p) for p in plots.write_figures(traj, sc, out)]

@@ -26,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="local worker processes, each running one chunk of runs at a time "
                    "(with --distributed: launches at a time)")
     p.add_argument("--engine", choices=("auto", "batch", "reference"), default="auto",
-                   help="auto (default): the batched engine (world/batch.py, many runs of one "
+                   help="auto (default): the batched engine (world/batch/, many runs of one "
                    "shape stepped as arrays) when it can run the grid, else the reference "
                    "simulator, with a line saying why; batch: the batched engine or exit 2")
     p.add_argument("--max-batch", type=at_least_one, default=None, metavar="B",
@@ -48,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools import sweep as sw
+    from tools.sweep.grid import SweepError
 
     varies, methods = _check_grid(args)
     if args.cluster is not None and args.distributed:
@@ -63,27 +63,28 @@ def run(args: argparse.Namespace) -> int:
         finally:
             if client is not None:
                 client.close()
-    except sw.SweepError as exc:
+    except SweepError as exc:
         raise UsageError(str(exc)) from exc
 
 
 def _connect(address: str):
-    from tools.sweep_cluster import connect
+    from tools.sweep.cluster import connect
 
     return connect(address)
 
 
 def _sweep(args: argparse.Namespace, varies, methods, sc, client) -> int:
-    from tools import sweep as sw
     from tools.progress import bar
-    from tools.sweep_plots import write_sweep_figures
+    from tools.sweep import grid, plan
+    from tools.sweep.plots import write_sweep_figures
+    from tools.sweep.run import sweep
 
-    pl = sw.plan(args.config, varies, methods=methods, seeds=args.seeds, out=Path(args.out),
+    pl = plan.plan(args.config, varies, methods=methods, seeds=args.seeds, out=Path(args.out),
                  base_overrides=args.overrides, distributed=args.distributed, mode=args.mode)
-    engine, note = sw.choose_engine(args.engine, pl, args.distributed)
+    engine, note = plan.choose_engine(args.engine, pl, args.distributed)
     if note is not None and args.engine == "auto" and pl.points:
         print(note, file=sys.stderr)
-    total = len(sw.grid(varies, methods, args.seeds))
+    total = len(grid.grid(varies, methods, args.seeds))
     on = {"launch": f"real {args.mode} launches", "batch": "the batched engine",
           "reference": "the reference simulator"}[engine]
     where = f"the Dask cluster at {args.cluster}" if client is not None else \
@@ -96,8 +97,8 @@ def _sweep(args: argparse.Namespace, varies, methods, sc, client) -> int:
             b.total = todo
             b.update(done - b.n)
 
-        result = sw.sweep(pl, engine=engine, jobs=args.jobs, progress=progress,
-                          mode=args.mode, cluster=client, max_batch=args.max_batch)
+        result = sweep(pl, engine=engine, jobs=args.jobs, progress=progress,
+                       mode=args.mode, cluster=client, max_batch=args.max_batch)
     figures = write_sweep_figures(Path(result["results"]), Path(args.out),
                                   [v.key for v in varies], sc.control.d, _eps_marks(sc))
     print(f"sweep: {result['ran']} runs done, {result['skipped']} already in "
@@ -120,13 +121,13 @@ def _eps_marks(sc) -> list[tuple[float, str]]:
 
 
 def _check_grid(args: argparse.Namespace):
-    from tools import sweep as sw
+    from tools.sweep import grid
 
     if not args.vary:
         raise UsageError("sweep: give at least one --vary KEY=START:STOP:STEP")
     try:
-        varies = [sw.parse_vary(v) for v in args.vary]
-    except sw.SweepError as exc:
+        varies = [grid.parse_vary(v) for v in args.vary]
+    except grid.SweepError as exc:
         raise UsageError(str(exc)) from exc
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     for m in methods:
@@ -138,8 +139,8 @@ def _check_grid(args: argparse.Namespace):
 
 def _check_keys(args: argparse.Namespace, varies):
     """Every varied key must be one a scenario has: checked on its first and last values."""
-    from tools.load import check
-    from tools.sweep import LAUNCH_KEYS, LAUNCH_PREFIX
+    from tools.launch.load import check
+    from tools.sweep.grid import LAUNCH_KEYS, LAUNCH_PREFIX
     from world import scenario
 
     sc = None

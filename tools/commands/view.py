@@ -21,7 +21,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from agent.bus import BusError
-    from tools.view import ViewError, run_view
+    from tools.live.view import ViewError, run_view
 
     options.use_credentials(args, "viewer")
     conf = options.client_setup(args)

@@ -7,7 +7,7 @@ stops its children by pid when the run ends, when the user interrupts it (Ctrl-C
 or when one of them dies; a signal that lands while a child is being started waits until the
 child is registered, so none is orphaned. Its temporary directory goes with it.
 
-By default the run is closed (tools/security.py): the launcher makes per-run credentials in
+By default the run is closed (tools/launch/security.py): the launcher makes per-run credentials in
 its private temporary directory, the world requires them and enforces an access-control
 policy, and every child gets only its own. ``insecure`` opens the run as before.
 
@@ -92,7 +92,7 @@ class Launch:
     listen: str | None = None  # the world's endpoint; None: a free port on 127.0.0.1
     insecure: bool = False  # an open run, as before credentials
     credentials: str | None = None  # credentials made by formation credentials
-    load: float = 0.0  # CPUs of busy work while the run goes (tools/load.py)
+    load: float = 0.0  # CPUs of busy work while the run goes (tools/launch/load.py)
     run: str = ""
     children: list[Child] = field(default_factory=list)
     tmpdir: Path | None = None
@@ -116,7 +116,7 @@ class Launch:
         """The run's id, its temporary directory, its credentials; the world's endpoint."""
         self.tmpdir = Path(tempfile.mkdtemp(prefix="formation-launch-"))  # 0700
         if self.credentials:
-            from tools.security import run_info
+            from tools.launch.security import run_info
 
             info = run_info(self.credentials)
             self.run, self.secret = info["run"], self.credentials
@@ -124,7 +124,7 @@ class Launch:
         self.run = f"{run_id_for(sc.name)}-{os.urandom(4).hex()}"
         endpoint = self.listen or loopback(free_port())
         if not self.insecure:
-            from tools.security import for_scenario
+            from tools.launch.security import for_scenario
 
             self.secret = str(self.tmpdir / "credentials")
             for_scenario(sc, self.run, self.secret, endpoint, listeners=("recorder",))
@@ -158,10 +158,10 @@ class Launch:
         return self._spawn("recorder", args, stdout=subprocess.PIPE)
 
     def start_load(self) -> None:
-        from tools.load import shares
+        from tools.launch.load import shares
 
         for k, share in enumerate(shares(self.load)):
-            self._spawn(f"load {k}", ["-m", "tools.load", repr(share)])
+            self._spawn(f"load {k}", ["-m", "tools.launch.load", repr(share)])
 
     def stop_load(self) -> None:
         for c in self.children:

@@ -1,6 +1,6 @@
 """``formation replay``: a recorded run back on Zenoh, at its recorded pace.
 
-Every wire message of the log (tools.logread.wire_messages: the exact bytes that were on the
+Every wire message of the log (tools.log.reader.wire_messages: the exact bytes that were on the
 wire, in log-time order) is published again on its own key, one publisher per key (declared
 when the key first appears, congestion control BLOCK, so nothing is dropped). Message n goes
 out at ``start + (log_time_n - log_time_0) / speed`` on the monotonic clock, so the pace
@@ -28,8 +28,8 @@ from agent.bus import Bus, Publisher
 from agent.errors import FormationError
 from agent.protocol import Keys, ProtocolError, encode_params
 from agent.zenoh_bus import ZenohBus
-from tools import logread
-from tools.recorder import UNDECODED_PREFIX
+from tools.log import reader as logread
+from tools.log.recorder import UNDECODED_PREFIX
 
 WAIT_SUBSCRIBER = 30.0  # [s] --wait-subscriber gives up after this long
 

@@ -1,9 +1,9 @@
 """``formation view``: a run, live, in Foxglove, through Foxglove's own WebSocket server.
 
 A Zenoh client subscribes to ``formation/**`` (or one run's keys); every message goes through
-the same ``tools.recorder.Transcriber`` as the MCAP recorder, with a sink that logs to
+the same ``tools.log.recorder.Transcriber`` as the MCAP recorder, with a sink that logs to
 foxglove-sdk channels instead of a file. So Foxglove shows the very channels of a log: one per
-wire key (JSON, with the JSON Schemas of tools/log_schema.py), ``/diagnostics`` (JSON) and
+wire key (JSON, with the JSON Schemas of tools/log/schema.py), ``/diagnostics`` (JSON) and
 ``/scene`` (foxglove.SceneUpdate: the protobuf bytes the Transcriber makes, logged on a channel
 that carries Foxglove's published protobuf schema, ``SceneUpdate.get_schema()``) and ``/tf``.
 Log time is the run's time origin (from its params: the world's start, or the replayed log's)
@@ -36,9 +36,9 @@ from agent.discovery import fetch_params
 from agent.errors import FormationError
 from agent.protocol import ROOT, Keys, ProtocolError, Status
 from agent.zenoh_bus import ZenohBus
-from tools import log_schema
-from tools import scene as scene_mod
-from tools.recorder import Transcriber, sim_time, wall_origin
+from tools.log import scene as scene_mod
+from tools.log import schema as log_schema
+from tools.log.recorder import Transcriber, sim_time, wall_origin
 from world import scenario as scenario_mod
 
 SILENT_SWITCH = 5.0  # [s] a run silent this long may be replaced by another
@@ -245,11 +245,11 @@ def _connect(conf: zenoh.Config, where: str) -> ZenohBus:
 def run_view(conf: zenoh.Config, *, port: int, run: str | None = None, where: str = "",
              wait: float = 10.0) -> None:
     """Serve until interrupted (KeyboardInterrupt propagates, after everything is closed)."""
-    from tools.foxglove_ws import Front, FrontError
+    from tools.live.foxglove_ws import Front, FrontError
 
     context = foxglove.Context()
     server = start_server(0, context)  # private; clients come through the front
-    try:  # the front accepts foxglove.websocket.v1 clients too (tools/foxglove_ws.py)
+    try:  # the front accepts foxglove.websocket.v1 clients too (tools/live/foxglove_ws.py)
         front = Front(server.port, port).start()
     except FrontError as exc:
         server.stop()

@@ -10,7 +10,7 @@ Every channel it names is one that does not depend on the run id (``/scene``, ``
 replayed or live. It depends on the number of agents (one series per agent) and on the spread
 (the camera's zoom):
 
-- a 3D panel that follows the frame "formation" (at the agents' centroid, tools/scene.py),
+- a 3D panel that follows the frame "formation" (at the agents' centroid, tools/log/scene.py),
   top-down and orthographic, zoomed out to hold every agent with its D circle and every
   formation target at every moment (tools/scene.view_height), on a 1 m grid that covers
   everywhere the agents went and the view around them; for a swarm, 70 % of the width;
@@ -35,9 +35,9 @@ from typing import Any
 
 import numpy as np
 
-from tools.recorder import DIAGNOSTICS_TOPIC, SCENE_TOPIC
-from tools.scene import FOLLOW_FRAME, FRAME, SWARM, agent_hex
-from tools.scene import view_height as view_height_of
+from tools.log.recorder import DIAGNOSTICS_TOPIC, SCENE_TOPIC
+from tools.log.scene import FOLLOW_FRAME, FRAME, SWARM, agent_hex
+from tools.log.scene import view_height as view_height_of
 from world.scenario import Scenario
 
 PER_AGENT_MAX = SWARM  # more agents than this: plots of aggregates, not one series per agent
@@ -118,7 +118,7 @@ def _agent(a: int) -> str:
 
 
 def view_height(f: RunFacts) -> float:
-    """How many metres the 3D panel shows top to bottom (tools/scene.py says what it holds)."""
+    """How many metres the 3D panel shows top to bottom (tools/log/scene.py says what it holds)."""
     return view_height_of(f.spread, f.target_spread, f.D, len(f.ids))
 
 
@@ -213,7 +213,7 @@ def facts_of_log(path: str | Path) -> RunFacts:
     """The facts of a logged run, from its world states (a log cut short gives what it has)."""
     from mcap.exceptions import McapError
 
-    from tools import logread
+    from tools.log import reader as logread
 
     try:
         log = logread.open_log(path)

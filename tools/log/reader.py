@@ -1,6 +1,6 @@
 """Reading a run back from its MCAP log alone: scenario, metadata, trajectory, wire messages.
 
-Every read goes through tools/logrecover.py, so a log that is not whole (a recorder killed
+Every read goes through tools/log/recover.py, so a log that is not whole (a recorder killed
 outright, a file cut or damaged) gives what it holds: its complete chunks, and a trajectory
 cut to the steps it has without a gap (``Log.partial``).
 """
@@ -16,9 +16,9 @@ import numpy as np
 
 from agent import protocol
 from agent.latency import lost_counts
-from tools import logrecover
-from tools.logrecover import LogError
-from tools.recorder import META_NAME, UNDECODED_PREFIX
+from tools.log import recover as logrecover
+from tools.log.recorder import META_NAME, UNDECODED_PREFIX
+from tools.log.recover import LogError
 from world.scenario import Scenario, ScenarioError, from_dict
 from world.trajectory import Trajectory
 

@@ -14,7 +14,7 @@ from agent.discovery import NoWorld, fetch_params
 from agent.errors import FormationError
 from agent.lifeline import signals_deferred
 from agent.protocol import Keys, ProtocolError, Report, Status
-from tools.recorder import LogWriter
+from tools.log.recorder import LogWriter
 
 
 class RecorderError(FormationError, RuntimeError):

@@ -1,7 +1,7 @@
 """Recording a run to MCAP: what crossed Zenoh, plus a 3D scene and per-step diagnostics.
 
 ``Transcriber`` turns wire messages into channels; ``LogWriter`` sends them to an MCAP file.
-Neither cares where the messages come from: the recorder process (tools/record_node.py) feeds
+Neither cares where the messages come from: the recorder process (tools/log/record_node.py) feeds
 them from a Zenoh subscription to every key of a run, ``formation simulate --record`` from the
 reference simulator's tap, so both kinds of run give the same channels.
 
@@ -12,8 +12,8 @@ Channels:
   run's own date and time; publish_time is the wall-clock time it was received;
 - ``/scene``: foxglove.SceneUpdate (protobuf, foxglove-sdk), every ``scene_period`` of sim
   time, and ``/tf``: foxglove.FrameTransform of the frame that follows the formation, at the
-  same times (tools/scene.py);
-- ``/diagnostics``: formation.Diagnostics (JSON, tools/diagnostics.py), every step;
+  same times (tools/log/scene.py);
+- ``/diagnostics``: formation.Diagnostics (JSON, tools/log/diagnostics.py), every step;
 - ``/delays``: formation.Delays (JSON), the real delays measured per channel, from every
   agent's reports (each second of a realtime run, and at its end) and the world's progress;
 - ``_undecoded/<key>``: a payload that is not a message of the protocol: its first
@@ -39,9 +39,10 @@ from mcap.writer import CompressionType, Writer
 from agent import delays, protocol
 from agent.errors import FormationError
 from agent.protocol import CommandMsg, ProtocolError, Report, Status, WorldState
-from tools import diagnostics, log_schema
-from tools import scene as scene_mod
-from tools.scene import SceneBuilder
+from tools.log import diagnostics
+from tools.log import scene as scene_mod
+from tools.log import schema as log_schema
+from tools.log.scene import SceneBuilder
 from world.scenario import Scenario, formation_offsets, laplacian
 
 SCENE_TOPIC = "/scene"
@@ -74,7 +75,7 @@ class Transcriber:
     """Turns wire messages into the log's channels and hands them to a sink.
 
     A sink has ``write(topic, schema, encoding, data, log_time_ns, publish_time_ns)`` (schema
-    is a name from tools/log_schema.py, "foxglove.SceneUpdate" or None for raw bytes) and
+    is a name from tools/log/schema.py, "foxglove.SceneUpdate" or None for raw bytes) and
     ``flush()``. The MCAP file is one sink; Foxglove's live WebSocket (``formation view``) is
     another.
     """

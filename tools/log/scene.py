@@ -78,7 +78,7 @@ LABEL_TEXT = ((0.0, 0.0, 0.0), 1.0)  # black: Foxglove boxes dark text in white
 DISC_PX = 10.0  # [px]
 LABEL_PX, LABEL_PX_SWARM = 16.0, 12.0  # id labels' font size [px], beyond SWARM agents
 CIRCLE_PX, TRAIL_PX, GRAPH_PX, REPULSION_PX = 1.25, 1.5, 1.25, 4.0  # line widths [px]
-# The view a layout gives the 3D panel (tools/layout.py): top-down, orthographic, every agent
+# The view a layout gives the 3D panel (tools/log/layout.py): top-down, orthographic, every agent
 # with its D circle and label at every moment, for a panel at least ASPECT_MIN as wide as it
 # is high (ASPECT_MIN_SWARM beyond SWARM agents, whose layout gives the 3D panel more width)
 ASPECT_MIN, ASPECT_MIN_SWARM, SWARM = 0.75, 0.9, 10

@@ -1,13 +1,13 @@
 """The JSON Schemas of a log's channels: the wire messages' own (``agent.protocol.SCHEMAS``)
-and those of the channels only a log has (``/diagnostics``: tools/diagnostics.py)."""
+and those of the channels only a log has (``/diagnostics``: tools/log/diagnostics.py)."""
 
 from __future__ import annotations
 
 from agent.protocol import SCHEMAS as WIRE_SCHEMAS
 from agent.protocol.base import INT, NUM, schema
-from tools import diagnostics
+from tools.log import diagnostics
 
-# /delays: one receiver's measured delays on one channel so far (tools/recorder.py)
+# /delays: one receiver's measured delays on one channel so far (tools/log/recorder.py)
 DELAYS = schema("formation.Delays", {
     "t": NUM, "source": {"type": "string"}, "agent": INT, "channel": {"type": "string"},
     "count": INT, "late": INT, "p50": NUM, "p95": NUM, "p99": NUM, "max": NUM})

@@ -3,10 +3,10 @@ scheduler.
 
 Dask is an optional extra (``pip install -e '.[cluster]'``): nothing here imports it before
 ``connect``. The workers must have formation-lab installed (they import
-``tools.sweep_engine.run_chunk`` to run a chunk); the scenarios travel with the chunks, so
+``tools.sweep.engine.run_chunk`` to run a chunk); the scenarios travel with the chunks, so
 they need no copy of the scenario file. A worker that dies has its tasks rescheduled by the
 scheduler on the workers left; the sweep writes each row once whatever runs twice
-(``tools.sweep.Rows``).
+(``tools.sweep.run.Rows``).
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ import importlib.util
 import logging
 import socket
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
-from tools.sweep import SweepError
-from tools.sweep_engine import Chunk, run_chunk
+from tools.sweep.engine import run_chunk
+from tools.sweep.grid import Chunk, ChunkDone, SweepError
 
 PROBE_TIMEOUT = 3.0  # [s] for the scheduler's port to accept a TCP connection
 CONNECT_TIMEOUT = 5.0  # [s] for the Dask handshake once it has
@@ -94,7 +94,7 @@ def slots(client: Any) -> int:
 
 
 def run_chunks(client: Any, chunks: Sequence[Chunk], max_batch: int,
-               done: Callable[[Chunk, Any], None]) -> None:
+               done: ChunkDone) -> None:
     """Submit every chunk and hand ``done`` each one's rows (or its exception) as it comes
     back. Ctrl-C cancels what the cluster has not finished."""
     from distributed import as_completed

@@ -12,24 +12,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
+from tools.sweep.grid import Chunk, metric_cells
 from world import batch
 from world.scenario import Scenario
 
 MAX_BATCH = batch.MAX_BATCH  # runs one chunk steps at once
-
-
-@dataclass(frozen=True)
-class Chunk:
-    """Runs one worker does in one call: ``keys[i]`` (the CSV's identifying cells) is run
-    as ``scenarios[i]``."""
-
-    index: int
-    engine: str  # "batch" or "reference"
-    keys: tuple[tuple[str, ...], ...]
-    scenarios: tuple[Scenario, ...]
 
 
 shape = batch.shape  # what the runs of one chunk share
@@ -76,8 +65,6 @@ def run_chunk(chunk: Chunk, max_batch: int = MAX_BATCH) -> list[list[str] | str]
     """For each run of the chunk, in the chunk's order, its CSV row, or the one line saying
     why it failed. A chunk is at most one batch, so its runs finish together and the sweep
     counts them as the chunk comes back."""
-    from tools.sweep import metric_cells
-
     out = []
     for key, s in zip(chunk.keys, _summaries(list(chunk.scenarios), chunk.engine, max_batch),
                       strict=True):

@@ -15,10 +15,10 @@ and numpy.hypot, numpy's pairwise sums, both sides now use one formula; the smoo
 saturation's tanh is ``math.tanh`` element by element), so each run's trajectory is the
 reference's bit for bit and its summary equal key for key (tests/test_batch.py).
 
-How it is organised: batch_plan.py (the scenarios as arrays), batch_hash.py (the latency
-model for all messages of a step), batch_law.py (the control law and the sensor),
-batch_engine.py (the step loop, the views, the actuation hold), batch_metrics.py (the
-summary, streamed step by step so that no trajectory is kept).
+How it is organised: this package's __init__ is its API; plan.py (the scenarios as arrays),
+latency.py (the latency model for all messages of a step), law.py (the control law and the
+sensor), engine.py (the step loop, the views, the actuation hold), metrics.py (the summary,
+streamed step by step so that no trajectory is kept).
 """
 
 from __future__ import annotations
@@ -29,9 +29,9 @@ import numpy as np
 
 from agent.errors import FormationError
 from agent.latency import LatencyModel
-from world.batch_engine import Engine
-from world.batch_metrics import Streams
-from world.batch_plan import make_plan
+from world.batch.engine import Engine
+from world.batch.metrics import Streams
+from world.batch.plan import make_plan
 from world.scenario import Scenario
 from world.trajectory import Trajectory
 

@@ -5,7 +5,7 @@ Each run's state lives in row b of every array; no operation mixes rows, so a ru
 are what it would compute alone. The views are the brains' (agent/brain.py): agent i's own
 state (with, in sensor mode, the readings that came with it) newest by stamp, the newest
 beacon of every peer by its step, and the world's held command newest by stamp, zero
-before the first. A message is delivered by its channel's latency (world/batch_hash.py);
+before the first. A message is delivered by its channel's latency (world/batch/latency.py);
 what a delayed message carries is read back from a ring of the last ``window`` steps.
 """
 
@@ -16,10 +16,10 @@ from typing import Protocol
 import numpy as np
 
 from agent.brain import PRIOR
-from world import batch_law as law
 from world import dynamics
-from world.batch_hash import Channel, Pending, uniforms
-from world.batch_plan import Plan
+from world.batch import law
+from world.batch.latency import Channel, Pending, uniforms
+from world.batch.plan import Plan
 
 
 class Observer(Protocol):

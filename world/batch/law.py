@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from world.batch_plan import Graph, Law
+from world.batch.plan import Graph, Law
 
 
 def seq_sum(terms: np.ndarray, axis: int) -> np.ndarray:

@@ -18,8 +18,8 @@ import numpy as np
 from agent import bounds
 from world import audit as audit_mod
 from world import metrics
-from world.batch_law import Active
-from world.batch_plan import Plan
+from world.batch.law import Active
+from world.batch.plan import Plan
 
 CHUNK = 64  # steps kept before the metrics are brought up to date: one op per chunk, not per
 # step (at a few hundred runs, numpy's cost per call, not the arithmetic, is what counts)
@@ -98,7 +98,7 @@ class _Buffer:
 
 
 class Streams:
-    """The engine's observer that keeps what the summaries need (see world/batch_engine.py)."""
+    """The engine's observer that keeps what the summaries need (see world/batch/engine.py)."""
 
     def __init__(self, plan: Plan) -> None:
         self.plan = plan

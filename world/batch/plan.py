@@ -17,7 +17,7 @@ import numpy as np
 from agent.latency import SENSOR_CODE, WORLD, LatencyModel
 from agent.saturation import HARD
 from agent.sensing import BEACONS, SENSOR
-from world.batch_hash import Channel, link_hashes
+from world.batch.latency import Channel, link_hashes
 from world.scenario import Scenario
 
 
