@@ -158,33 +158,47 @@ class LatencyModel:
         return (b is not None and any(m.loss > 0.0 for m in b.links())) or \
             self.stalls.shared.hits(src)
 
-    def to_dict(self) -> dict:
-        """The model as a scenario's [latency] table says it (its resolved form; the wire's
-        form is agent/protocol/params.py's, with every table written out)."""
-        out: dict[str, Any] = {"seed": self.seed, **{ch: getattr(self, ch).to_dict()
+    def to_dict(self, explicit: bool = False) -> dict:
+        """The model as a scenario's [latency] table says it: its resolved form, or with
+        ``explicit`` every distribution written out as its table (the wire's form: each
+        process then draws from the same numbers; agent/protocol/latency.py reads it)."""
+        out: dict[str, Any] = {"seed": self.seed, **{ch: getattr(self, ch).to_dict(explicit)
                                                       for ch in CHANNELS}}
         for ch, b in sorted(self.bursts.items()):
-            out[ch]["bursts"] = b.to_dict()
-        out["links"] = [self._link_dict("peer", a, b, m)
+            out[ch]["bursts"] = b.to_dict(explicit)
+        out["links"] = [self._link_dict("peer", a, b, m, explicit)
                         for (a, b), m in sorted(self.links.items())]
         for (ch, a), m in sorted(self.ends.items()):
-            out["links"].append(self._link_dict(ch, *((WORLD, a) if ch == "sense" else (a, WORLD)),
-                                                m))
+            src, dst = (WORLD, a) if ch == "sense" else (a, WORLD)
+            out["links"].append(self._link_dict(ch, src, dst, m, explicit))
+        for ch, a, b in sorted(self.link_bursts):
+            if not any(x.get("bursts") is not None and _ends(x, ch) == (a, b)
+                       for x in out["links"]):
+                m = self.link(ch, a, b)
+                out["links"].append(self._link_dict(ch, a, b, m, explicit))
         if not self.stalls.agents.is_zero or self.stalls.world is not None \
                 or self.stalls.by_agent:
-            out["stalls"] = self.stalls.to_dict()
+            out["stalls"] = self.stalls.to_dict(explicit)
         if not self.stalls.shared.is_zero:
-            out["shared_stalls"] = self.stalls.shared.to_dict()
+            out["shared_stalls"] = self.stalls.shared.to_dict(explicit)
         return out
 
-    def _link_dict(self, channel: str, src: int, dst: int, m: LinkModel) -> dict:
+    def _link_dict(self, channel: str, src: int, dst: int, m: LinkModel,
+                   explicit: bool) -> dict:
         end: dict[str, Any] = {"from": src, "to": dst} if channel == "peer" else \
             {"channel": channel, **({"to": dst} if channel == "sense" else {"from": src})}
-        out = {**end, **m.to_dict()}
+        out = {**end, **m.to_dict(explicit)}
         b = self.link_bursts.get((channel, src, dst))
         if b is not None:
-            out["bursts"] = b.to_dict()
+            out["bursts"] = b.to_dict(explicit)
         return out
+
+
+def _ends(link: dict, channel: str) -> tuple[int, int] | None:
+    """(src, dst) of a link of ``to_dict``'s list, if it is one of ``channel``."""
+    if link.get("channel", "peer") != channel:
+        return None
+    return link.get("from", WORLD), link.get("to", WORLD)
 
 
 def _fate(m: LinkModel, seed: int, channel: str, src: int, dst: int, step: int,

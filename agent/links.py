@@ -46,10 +46,10 @@ class LinkModel:
     def longest(self) -> float:
         return max(self.delays.values) if self.delays is not None else self.delay + self.jitter
 
-    def to_dict(self) -> dict:
+    def to_dict(self, explicit: bool = False) -> dict:
         out = {"delay": self.delay, "jitter": self.jitter, "loss": self.loss}
         if self.delays is not None:
-            out["delays"] = self.delays.to_dict()
+            out["delays"] = self.delays.to_dict(explicit)
         return out
 
 
@@ -63,10 +63,10 @@ class BurstState:
     link: LinkModel | None
     next: Table
 
-    def to_dict(self) -> dict:
-        out: dict = {"mean": self.mean, "next": _weights(self.next)}
+    def to_dict(self, states: int = 2, explicit: bool = False) -> dict:
+        out: dict = {"mean": self.mean, "next": _weights(self.next, states)}
         if self.link is not None:
-            out.update(self.link.to_dict())
+            out.update(self.link.to_dict(explicit))
         return out
 
 
@@ -91,13 +91,14 @@ class Bursts:
     def links(self) -> list[LinkModel]:
         return [s.link for s in self.states if s.link is not None]
 
-    def to_dict(self) -> dict:
-        return {"scope": self.scope, "states": [s.to_dict() for s in self.states]}
+    def to_dict(self, explicit: bool = False) -> dict:
+        return {"scope": self.scope,
+                "states": [s.to_dict(len(self.states), explicit) for s in self.states]}
 
 
-def _weights(t: Table) -> list[float]:
+def _weights(t: Table, states: int) -> list[float]:
     """A state's ``next`` as one weight per state number."""
-    out = [0.0] * (int(max(t.values)) + 1)
+    out = [0.0] * states
     for v, w in zip(t.values, t.weights, strict=True):
         out[int(v)] += w
     return out

@@ -32,8 +32,8 @@ class StallModel:
     def is_zero(self) -> bool:
         return self.rate == 0.0
 
-    def to_dict(self) -> dict:
-        return {"rate": self.rate, "length": self.lengths.to_dict()}
+    def to_dict(self, explicit: bool = False) -> dict:
+        return {"rate": self.rate, "length": self.lengths.to_dict(explicit)}
 
 
 @dataclass(frozen=True)
@@ -48,8 +48,8 @@ class SharedStalls(StallModel):
     def hits(self, process: int) -> bool:
         return not self.is_zero and (process >= 0 or self.world)
 
-    def to_dict(self) -> dict:
-        return {**super().to_dict(), "share": self.share, "world": self.world}
+    def to_dict(self, explicit: bool = False) -> dict:
+        return {**super().to_dict(explicit), "share": self.share, "world": self.world}
 
 
 @dataclass(frozen=True)
@@ -79,12 +79,13 @@ class Stalls:
         return max((max(1, steps(max(m.lengths.values), dt)) for m in models
                     if not m.is_zero), default=0)
 
-    def to_dict(self) -> dict:
-        out: dict[str, Any] = self.agents.to_dict()
+    def to_dict(self, explicit: bool = False) -> dict:
+        out: dict[str, Any] = self.agents.to_dict(explicit)
         if self.world is not None:
-            out["world"] = self.world.to_dict()
+            out["world"] = self.world.to_dict(explicit)
         if self.by_agent:
-            out["agent"] = [{"id": a, **m.to_dict()} for a, m in sorted(self.by_agent.items())]
+            out["agent"] = [{"id": a, **m.to_dict(explicit)}
+                            for a, m in sorted(self.by_agent.items())]
         return out
 
 

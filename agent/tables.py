@@ -38,6 +38,8 @@ class Table:
     def mean(self) -> float:
         return sum(v * w for v, w in zip(self.values, self.weights, strict=True)) / self.total
 
-    def to_dict(self) -> Any:
-        return self.form if self.form is not None else \
-            {"values": list(self.values), "weights": list(self.weights)}
+    def to_dict(self, explicit: bool = False) -> Any:
+        """As the scenario said it, or (``explicit``: the wire's form) the table itself."""
+        if self.form is not None and not explicit:
+            return self.form
+        return {"values": list(self.values), "weights": list(self.weights)}

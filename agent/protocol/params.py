@@ -9,9 +9,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-from agent.latency import CHANNELS, LatencyModel, LinkModel
 from agent.params import METHODS, SWITCHES, ControlParams
 from agent.protocol.base import VERSION, ProtocolError
+from agent.protocol.latency import latency_from_json
 from agent.saturation import KINDS
 from agent.sensing import MODES, Sensing
 from agent.spec import AgentStart, Edge, RunSpec
@@ -51,7 +51,7 @@ def spec_to_json(spec: RunSpec) -> dict[str, Any]:
         "agents": [{"id": a.id, "position": list(a.position), "velocity": list(a.velocity)}
                    for a in spec.agents],
         "edges": [{"from": e.src, "to": e.dst, "c": list(e.c)} for e in spec.edges],
-        "latency": spec.latency.to_dict(),
+        "latency": spec.latency.to_dict(explicit=True),
         "sensing": {"mode": spec.sensing.mode, "range": spec.sensing.range,
                     "noise": spec.sensing.noise},
     }
@@ -75,7 +75,7 @@ def spec_from_json(d: dict[str, Any]) -> RunSpec:
     edges = tuple(Edge(_uint(e["from"], "edge"), _uint(e["to"], "edge"), _vec(e["c"]))
                   for e in d["edges"])
     return RunSpec(_finite(d["dt"], "dt"), _finite(d["duration"], "duration"),
-                   ControlParams(**ctl), agents, edges, _latency(d["latency"]),
+                   ControlParams(**ctl), agents, edges, latency_from_json(d["latency"]),
                    _sensing(d["sensing"]))
 
 
@@ -85,15 +85,6 @@ def _sensing(d: dict[str, Any]) -> Sensing:
         raise ProtocolError(f"params: sensing.mode {mode!r} is not one of {MODES}")
     return Sensing(mode, _finite(d["range"], "sensing.range"),
                    _finite(d["noise"], "sensing.noise"))
-
-
-def _latency(d: dict[str, Any]) -> LatencyModel:
-    def link(x: dict) -> LinkModel:
-        return LinkModel(*(_finite(x[k], k) for k in ("delay", "jitter", "loss")))
-
-    links = {(_uint(x["from"], "link"), _uint(x["to"], "link")): link(x) for x in d["links"]}
-    return LatencyModel(**{ch: link(d[ch]) for ch in CHANNELS}, links=links,
-                        seed=_int(d["seed"], "latency seed"))
 
 
 def _finite(x: Any, what: str) -> float:

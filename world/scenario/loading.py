@@ -13,27 +13,21 @@ from pathlib import Path
 from typing import Any
 
 from agent import bounds
-from agent.latency import CHANNELS, LatencyModel, LinkModel
 from agent.params import ControlParams
 from agent.sensing import Sensing
 from agent.spec import AgentStart, Edge, RunSpec
 from world.scenario import assumptions
+from world.scenario.latency import check_latency
 from world.scenario.overrides import apply_overrides, table
 from world.scenario.schema import (
     AGENT_KEYS,
     EDGE_KEYS,
-    LATENCY_KEYS,
-    LINK_KEYS,
     MAX_STEPS,
-    PEER_LINK_KEYS,
     SECTIONS,
     TOP_LEVEL,
-    Bad,
     ScenarioError,
     check_table,
     clip,
-    integer,
-    shown,
     vec2,
 )
 
@@ -133,7 +127,7 @@ def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
     agents = _check_agents(data.get("agents"), where)
     ids = {a.id for a in agents}
     edges = _check_edges(data.get("edges", []), where, ids)
-    latency = check_latency(data.get("latency", {}), where, ids)
+    latency = check_latency(data.get("latency", {}), where, ids, s["dt"])
     sensing = _sensing(sec["sensing"], c)
     name = s["name"] or default_name
     resolved = {
@@ -247,37 +241,3 @@ def _control_params(s: dict, c: dict, where: str) -> ControlParams:
     law = {f.name: c[f.name] for f in dataclass_fields(ControlParams)
            if f.name not in ("method", "epsilon")}
     return ControlParams(method=s["method"], epsilon=epsilon, **law)
-
-
-def check_latency(raw: Any, where: str, ids: set[int]) -> LatencyModel:
-    if not isinstance(raw, dict):
-        raise ScenarioError(f"{where}: latency: must be a table")
-    for key in raw:
-        if key not in LATENCY_KEYS:
-            raise ScenarioError(f"{where}: latency.{clip(key)}: unknown key; valid keys in "
-                                "latency: " + ", ".join(LATENCY_KEYS))
-    seed = raw.get("seed", 0)
-    try:
-        seed = integer(seed)
-    except Bad as bad:
-        raise ScenarioError(f"{where}: latency.seed: {bad}, got {shown(seed)}") from None
-    channels = {ch: LinkModel(**check_table(raw.get(ch, {}), LINK_KEYS, where, f"latency.{ch}"))
-                for ch in CHANNELS}
-    links_raw = raw.get("links", [])
-    if not isinstance(links_raw, list):
-        raise ScenarioError(f"{where}: latency.links: must be an array of [[latency.links]] "
-                            "tables")
-    links: dict[tuple[int, int], LinkModel] = {}
-    for k, item in enumerate(links_raw):
-        name = f"latency.links[{k}]"
-        lk = check_table(item, PEER_LINK_KEYS, where, name)
-        for end in ("from", "to"):
-            if lk[end] not in ids:
-                raise ScenarioError(f"{where}: {name}.{end}: no agent has id {lk[end]}; ids are "
-                                    + ", ".join(str(i) for i in sorted(ids)))
-        base = channels["peer"]
-        links[(lk["from"], lk["to"])] = LinkModel(
-            delay=base.delay if lk["delay"] is None else lk["delay"],
-            jitter=base.jitter if lk["jitter"] is None else lk["jitter"],
-            loss=base.loss if lk["loss"] is None else lk["loss"])
-    return LatencyModel(seed=seed, links=links, **channels)

@@ -9,9 +9,9 @@ from collections.abc import Iterable
 from typing import Any
 
 from agent.latency import CHANNELS
+from world.scenario.latency import SETTABLE
 from world.scenario.schema import (
     AGENT_KEYS,
-    LINK_KEYS,
     SECTIONS,
     TOP_LEVEL,
     ScenarioError,
@@ -76,13 +76,19 @@ def _set_key(data: dict, parts: list[str], value: Any, where: str, source: str) 
         if parts[1:] == ["seed"]:
             table(data, "latency", where, source=source)["seed"] = value
             return
-        if len(parts) == 3 and parts[1] in CHANNELS and parts[2] in LINK_KEYS:
+        path = tuple(parts[1:-1])
+        if path in SETTABLE and parts[-1] in SETTABLE[path]:
             section = table(data, "latency", where, source=source)
-            table(section, parts[1], where, f"latency.{parts[1]}", source=source)[parts[2]] = value
+            for k in range(len(path)):
+                section = table(section, path[k], where, "latency." + ".".join(path[:k + 1]),
+                                source=source)
+            section[parts[-1]] = value
             return
         raise ScenarioError(
-            f"{where}: unknown key '{key}'; valid keys: latency.seed and latency.CHANNEL.KEY "
-            f"with CHANNEL one of {', '.join(CHANNELS)} and KEY one of {', '.join(LINK_KEYS)}")
+            f"{where}: unknown key '{key}'; valid keys: latency.seed, latency.CHANNEL.KEY "
+            f"(CHANNEL one of {', '.join(CHANNELS)}, KEY one of {', '.join(SETTABLE[('peer',)])}"
+            "), latency.CHANNEL.bursts.KEY, latency.stalls.KEY, latency.stalls.world.KEY, "
+            "latency.shared_stalls.KEY")
     if head == "agents":
         if len(parts) != 3 or parts[2] not in AGENT_KEYS or parts[2] == "id":
             raise ScenarioError(

@@ -228,7 +228,7 @@ PEER_LINK_KEYS: dict[str, Field] = {
 }
 
 
-LATENCY_KEYS = ("seed", *CHANNELS, "links")
+LATENCY_KEYS = ("seed", *CHANNELS, "links", "stalls", "shared_stalls")
 
 
 TOP_LEVEL = (*SECTIONS, "latency", "agents", "edges")
