@@ -18,7 +18,7 @@ import numpy as np
 from agent.brain import PRIOR
 from world import dynamics
 from world.batch import law
-from world.batch.latency import Channel, Pending, uniforms
+from world.batch.latency import LOST, Channel, Pending, uniforms
 from world.batch.plan import Plan
 
 
@@ -34,35 +34,48 @@ class Observer(Protocol):
 
 class _Link:
     """A channel's deliveries into views of ``shape`` (B, L): the stamp of what each view
-    holds, and rings of the last ``window`` steps' messages, read back when delivered.
+    holds, and rings of the last ``ring`` steps' messages, read back when delivered.
     ``source[b, l]`` is the row of a ring step's (B * S, 2) values that link l of run b
-    carries (S values per run: the senders')."""
+    carries (S values per run: the senders'). ``ends`` are the sending and receiving process
+    of each link (world/batch/stalls.py's numbering): a stalled sender's message is lost, and
+    what is due to a stalled receiver waits until it wakes (the newest by stamp)."""
 
     def __init__(self, ch: Channel, shape: tuple[int, int], source: np.ndarray,
-                 width: int, values: int) -> None:
+                 width: int, values: int, ends: tuple[np.ndarray, np.ndarray],
+                 longest_stall: int) -> None:
         self.ch = ch
         self.stamp = np.full(shape, PRIOR, dtype=np.int64)
         self.pending = None if ch.zero else Pending(ch.window, shape)
         self.lost = np.zeros(shape[0], dtype=np.int64)
         self.source = source
+        self.src, self.dst = ends
+        self.carry = np.full(shape, LOST, dtype=np.int64)  # due to a stalled receiver
+        self.ring = ch.window + longest_stall  # what is read back is at most this old
         self.rows = shape[0] * width  # rows of one ring step
-        self.rings = [] if ch.zero else [np.zeros((ch.window * self.rows, 2))
+        self.rings = [] if ch.zero else [np.zeros((self.ring * self.rows, 2))
                                          for _ in range(values)]
 
-    def deliver(self, k: int, *sent: np.ndarray) -> None:
-        """Send step k's messages (``sent``: (B, S, 2) arrays) and copy into ``views`` ((B,
-        L, 2) arrays, one per value sent) what reaches each at k, if newer than it holds."""
-        due, lost = self.ch.due(k)
-        if lost is not None:
-            self.lost += lost
-        s = k % self.ch.window
+    def deliver(self, k: int, stalled: np.ndarray | None, *sent: np.ndarray) -> None:
+        """Send step k's messages (``sent``: (B, S, 2) arrays) and find what reaches each
+        view at k (``update`` copies it in); ``stalled``: (B, N + 1) who is stalled at k."""
+        due = self.ch.due(k)
+        if stalled is not None:
+            due = np.where(stalled[:, self.src], LOST, due)  # a stalled process sends nothing
+        if stalled is not None or self.ch.lossy:
+            self.lost += ((due == LOST) & self.ch.exists).sum(axis=-1)
+        s = k % self.ring
         for ring, x in zip(self.rings, sent, strict=True):
             ring[s * self.rows:(s + 1) * self.rows] = x.reshape(self.rows, 2)
         self.pending.put(k, due)
         got = self.pending.take(k)
+        if stalled is not None:  # a stalled receiver takes what is due when it wakes
+            asleep = stalled[:, self.dst]
+            both = np.maximum(self.carry, got)
+            self.carry = np.where(asleep, both, LOST)
+            got = np.where(asleep, LOST, both)
         self.newer = (got > self.stamp)[..., None]
         self.stamp = np.maximum(self.stamp, got)
-        self.at = (got % self.ch.window) * self.rows + self.source
+        self.at = (got % self.ring) * self.rows + self.source
 
     def update(self, *views: np.ndarray) -> None:
         """Copy into ``views`` ((B, L, 2), one per value sent) what reached them at this
@@ -85,18 +98,22 @@ class Engine:
         self.own_z, self.own_v = self.z.copy(), self.v.copy()
         self.seen = law.sensed(self.dpair, plan.range, self.square) & plan.sensor[:, None, None]
         self.seen_z = np.broadcast_to(self.z[:, None, :, :], (B, N, N, 2)).copy()
-        self.sense = _Link(plan.sense, (B, N), own, N, 2)
-        w = plan.sense.window
+        st = plan.stalls
+        longest = st.longest if st.on else 0
+        agents, world = np.arange(N), np.full(N, N)
+        self.sense = _Link(plan.sense, (B, N), own, N, 2, (world, agents), longest)
+        w = self.sense.ring
         self.ring_seen = None if plan.sense.zero else (np.zeros((w, B, N, N), bool),
                                                        np.zeros((w, B, N, N, 2)))
         # peer views: what each receiver heard on each link (the sender's own view)
         L = len(plan.links)
         self.heard_z, self.heard_v = self.z[:, plan.src].copy(), self.v[:, plan.src].copy()
         self.peer = _Link(plan.peer, (B, L), np.arange(B)[:, None] * N + plan.src[None, :],
-                          N, 2)
+                          N, 2, (plan.src, plan.dst), longest)
         # the world's held commands (actuate channel)
         self.held = np.zeros((B, N, 2))
-        self.act = _Link(plan.actuate, (B, N), own, N, 1)
+        self.act = _Link(plan.actuate, (B, N), own, N, 1, (agents, world), longest)
+        self.stalled: np.ndarray | None = None
         self.not_self = ~np.eye(N, dtype=bool)[None]
         self.any_beacons = not plan.sensor.all()
 
@@ -105,6 +122,8 @@ class Engine:
         with np.errstate(over="ignore", invalid="ignore"):  # a run flying apart: see batch.py
             observer.state(0, self.z, self.v, self.dpair)
             for k in range(self.p.steps):
+                if self.p.stalls.on:
+                    self.stalled = self.p.stalls.step(k)
                 self._sense(k)
                 self._beacons(k)
                 u, g, beta, on, amax = self._commands()
@@ -145,10 +164,10 @@ class Engine:
         if self.sense.pending is None:
             self.own_z, self.own_v, self.seen, self.seen_z = self.z, self.v, seen, pos
             return
-        self.sense.deliver(k, self.z, self.v)
+        self.sense.deliver(k, self.stalled, self.z, self.v)
         self.sense.update(self.own_z, self.own_v)
         hs, hp = self.ring_seen
-        w = self.p.sense.window
+        w = self.sense.ring
         hs[k % w], hp[k % w] = seen, pos
         b, i = np.nonzero(self.sense.newer[..., 0])
         slot = self.sense.stamp[b, i] % w
@@ -159,7 +178,7 @@ class Engine:
             self.heard_z = np.take(self.own_z, self.p.src, axis=1)
             self.heard_v = np.take(self.own_v, self.p.src, axis=1)
             return
-        self.peer.deliver(k, self.own_z, self.own_v)
+        self.peer.deliver(k, self.stalled, self.own_z, self.own_v)
         self.peer.update(self.heard_z, self.heard_v)
 
     def _commands(self):
@@ -182,6 +201,6 @@ class Engine:
         if self.act.pending is None:
             self.held = u
             return
-        self.act.deliver(k, u)
+        self.act.deliver(k, self.stalled, u)
         self.held = self.held.copy()  # the observers keep the last step's
         self.act.update(self.held)

@@ -18,6 +18,7 @@ from agent.latency import SENSOR_CODE, WORLD, LatencyModel
 from agent.saturation import HARD
 from agent.sensing import BEACONS, SENSOR
 from world.batch.latency import Channel, link_hashes
+from world.batch.stalls import Stalls
 from world.scenario import Scenario
 
 
@@ -100,6 +101,8 @@ class Plan:
     sense: Channel
     peer: Channel
     actuate: Channel
+    dst: np.ndarray  # (L,): the receiving agent's index of each peer link
+    stalls: Stalls
 
     @property
     def b(self) -> int:
@@ -167,4 +170,6 @@ def make_plan(scs: Sequence[Scenario]) -> Plan:
         range=_col([s.sensing.range for s in scs]), noise=_col(noise), noise_hash=noise_hash,
         sense=Channel("sense", lats, [(WORLD, a) for a in ids], every, dt),
         peer=Channel("peer", lats, links, exists, dt),
-        actuate=Channel("actuate", lats, [(a, WORLD) for a in ids], every, dt))
+        actuate=Channel("actuate", lats, [(a, WORLD) for a in ids], every, dt),
+        dst=np.array([pos[b] for _, b in links], dtype=np.int64),
+        stalls=Stalls(lats, ids, dt))
