@@ -33,6 +33,8 @@ class StallModel:
         return self.rate == 0.0
 
     def to_dict(self, explicit: bool = False) -> dict:
+        if self.rate == 0.0:  # no stall: its length means nothing
+            return {"rate": 0.0}
         return {"rate": self.rate, "length": self.lengths.to_dict(explicit)}
 
 

@@ -176,3 +176,49 @@ def test_latency_from_a_log_that_is_not_realtime_is_one_line(sim_log, formation)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "a simulate run" in lines[0] and "realtime" in lines[0], r.stderr
+
+
+@pytest.mark.slow
+def test_latency_fit_of_a_realtime_log_writes_a_scenario_that_replays_the_fitted_model(
+        realtime_run):
+    d = realtime_run["dir"]
+    r = run_formation("latency", "fit", d / "rt.mcap", "--out", d / "fit.toml", "--draws", "3",
+                      "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    check = out["check"]
+    for key in ("sense_stale", "actuate_stale", "actuate_longest", "actuate_half", "costall"):
+        assert len(check[key]["draws"]) == 3 and check[key]["real"] is not None, key
+    # the real run's stale share is what the fit reproduces first of all
+    lo, hi = min(check["actuate_stale"]["draws"]), max(check["actuate_stale"]["draws"])
+    assert 0.5 * lo - 0.01 <= check["actuate_stale"]["real"] <= 2 * hi + 0.01
+    fitted = scenario.load(d / "fit.toml")
+    assert fitted.ids == scenario.load(TEN).ids and fitted.steps == 400
+    runs = [run_formation("simulate", d / "fit.toml", "--set", f"latency.seed={s}", "--json")
+            for s in (0, 1)]
+    assert all(x.returncode == 0 for x in runs), runs[0].stderr
+    # a second run over the same output is refused, and replaced with --overwrite
+    again = run_formation("latency", "fit", d / "rt.mcap", "--out", d / "fit.toml")
+    assert again.returncode == 2 and "--overwrite" in again.stderr
+    # --latency-mode sampled draws from that fitted model
+    s = run_formation("simulate", TEN, "--set", "scenario.duration=4", "--latency-from",
+                      d / "rt.mcap", "--latency-mode", "sampled", "--latency-seed", "1",
+                      "--save", d / "sampled.npz")
+    assert s.returncode == 0, s.stderr
+    fit1 = run_formation("simulate", d / "fit.toml", "--set", "latency.seed=1", "--save",
+                         d / "fit1.npz")
+    assert fit1.returncode == 0, fit1.stderr
+    assert Trajectory.load(d / "sampled.npz").same_as(Trajectory.load(d / "fit1.npz"))
+
+
+def test_latency_fit_of_a_log_that_is_not_realtime_is_one_line(sim_log, formation, tmp_path):
+    r = formation("latency", "fit", sim_log)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert "a simulate run" in lines[0] and "realtime" in lines[0]
+    bad = tmp_path / "no.mcap"
+    bad.write_bytes(b"not a log")
+    r = formation("latency", "fit", bad)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    r = formation("latency", "fit", sim_log, "--states", "0")
+    assert r.returncode == 2 and "--states" in r.stderr

@@ -41,7 +41,7 @@ from agent.stalls import SharedStalls, StallModel, Stalls
 from agent.tables import Table
 
 MAX_LAG = 8  # lateness beyond this many steps is counted as this many
-_BW_ITERATIONS = 60
+_BW_ITERATIONS = 200  # at most: it stops when the likelihood no longer grows
 _TINY = 1e-9
 
 
@@ -149,12 +149,31 @@ def _table(counts: Counter, dt: float) -> Table:
 def lags(fates, channel: str, src: int, dst: int, steps: int, dt: float) -> np.ndarray:
     """(steps,) int: each message's lag until delivered (first used, for a run's own fates),
     -1 for a message never delivered."""
+    table = getattr(fates, "table", None)
+    if isinstance(table, dict):  # a recorded run's fates: read its table once
+        by_link = _by_link(fates, steps)
+        return by_link.get((channel, src, dst), np.full(steps, -1, dtype=np.int64))
     out = np.full(steps, -1, dtype=np.int64)
     for k in range(steps):
         due = fates.delivery(channel, src, dst, k, dt)
         if due is not None:
             out[k] = due - k
     return out
+
+
+def _by_link(fates, steps: int) -> dict[tuple[str, int, int], np.ndarray]:
+    memo = getattr(fates, "_lags", None)
+    if memo is None or memo[0] != steps:
+        out: dict[tuple[str, int, int], np.ndarray] = {}
+        for (ch, src, dst, k), due in fates.table.items():
+            if 0 <= k < steps:
+                row = out.get((ch, src, dst))
+                if row is None:
+                    row = out[(ch, src, dst)] = np.full(steps, -1, dtype=np.int64)
+                row[k] = due - k
+        memo = (steps, out)
+        fates._lags = memo
+    return memo[1]
 
 
 def _actuate(fates, ids, steps, dt, quiet, states: int) -> tuple[dict, dict]:
@@ -217,6 +236,7 @@ def baum_welch(x: np.ndarray, observed: np.ndarray, states: int,
     start = np.full(k, 1.0 / k)
     loglik = -math.inf
     for _ in range(iterations if k > 1 else 1):
+        before = loglik
         q = np.clip(p, _TINY, 1 - _TINY)
         loge = xf @ np.log(q).T + ((1 - xf) * mf) @ np.log(1 - q).T  # (T, K)
         top = loge.max(axis=1, keepdims=True)
@@ -230,6 +250,8 @@ def baum_welch(x: np.ndarray, observed: np.ndarray, states: int,
         a = xi / np.maximum(xi.sum(axis=1, keepdims=True), _TINY)
         start = gamma[0]
         p = (gamma.T @ (xf * mf)) / np.maximum(gamma.T @ mf, _TINY)
+        if loglik - before < 1e-6 * abs(loglik):
+            break
     order = np.argsort(p.mean(axis=1), kind="stable")
     return a[order][:, order], p[order], loglik
 

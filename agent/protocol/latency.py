@@ -62,7 +62,8 @@ def _bursts(x: Any) -> Bursts:
 
 def _stall(x: Any) -> StallModel:
     _object(x, "stall")
-    return StallModel(_num(x["rate"]), _table(x["length"]))
+    rate = _num(x["rate"])
+    return StallModel(rate, _table(x["length"])) if rate > 0 else StallModel()
 
 
 def _stalls(d: dict) -> Stalls:

@@ -9,6 +9,7 @@ from tools.commands import (
     agent,
     bound,
     credentials,
+    latency,
     launch,
     layout,
     record,
@@ -26,5 +27,5 @@ COMMANDS: dict[str, ModuleType] = {
     "simulate": simulate, "launch": launch, "world": world, "record": record,
     "report": report, "agent": agent, "sweep": sweep, "replay": replay, "view": view,
     "recover": recover, "layout": layout, "credentials": credentials, "bound": bound,
-    "ring": ring,
+    "ring": ring, "latency": latency,
 }

@@ -25,11 +25,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--latency-from", metavar="LOG.mcap",
                    help="instead of the scenario's latency model, the message fates a recorded "
                    "distributed run (a realtime one, say) really had (world/fates.py)")
-    p.add_argument("--latency-mode", choices=("exact", "sampled"), default="exact",
-                   help="with --latency-from: exact (that run's own fates: its trajectory) or "
-                   "sampled (drawn from its per-link distributions, with --latency-seed)")
+    p.add_argument("--latency-mode", choices=("exact", "sampled", "independent"),
+                   default="exact",
+                   help="with --latency-from: exact (that run's own fates: its trajectory), "
+                   "sampled (a draw of the latency model fitted to them, stalls and bursts "
+                   "included: formation latency fit) or independent (each message drawn "
+                   "alone from its link's measured lags), with --latency-seed")
     p.add_argument("--latency-seed", type=int, default=0, metavar="N",
-                   help="with --latency-mode sampled: the seed of the draws (default 0)")
+                   help="with --latency-mode sampled or independent: the seed of the draws "
+                   "(default 0)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -102,8 +106,14 @@ def with_measured_latency(sc, args: argparse.Namespace):
     if not table.table:
         raise UsageError(f"--latency-from {args.latency_from}: the log holds no command or "
                          "state to read the fates from")
-    if args.latency_mode == "sampled":
+    if args.latency_mode == "independent":
         table = fates.sampled(table, sc.ids, args.latency_seed)
+    elif args.latency_mode == "sampled":
+        from world.latency_fit import fit
+
+        model = fit(table, sc.ids, sc.steps, sc.dt, sc.beacon_links()).model
+        return dataclasses.replace(sc, latency=dataclasses.replace(
+            model, seed=args.latency_seed))
     return dataclasses.replace(sc, latency=table)
 
 
