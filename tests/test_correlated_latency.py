@@ -152,6 +152,7 @@ def test_every_component_loads_and_survives_the_resolved_form_and_the_wire():
     assert pareto.weights[0] == pytest.approx(1 - (0.02 / 0.03) ** 1.5)
 
 
+@pytest.mark.timeout(300)  # four 4 s ten-agent runs on the reference, beside the batch
 @pytest.mark.parametrize("mode", ["sensor", "beacons"])
 def test_reference_and_batched_engine_agree_bit_for_bit_with_every_component(mode):
     scs = [scenario.from_dict({**ten_with_everything(4.0, mode=mode),

@@ -15,6 +15,9 @@ from world import latency_fit, scenario
 from .conftest import TEN
 from .synthetic_fates import synthetic_fates
 
+# a two-minute synthetic run and its fit: about 10 s on a quiet machine, more beside others
+pytestmark = pytest.mark.timeout(300)
+
 DT = 0.01
 STEPS = 12000  # two minutes: enough events for the rates to be read to about 15 %
 
