@@ -124,6 +124,20 @@ def test_the_log_holds_the_delays_and_report_draws_them(realtime_run):
                 if ch.topic == "/delays"]
     assert {r["channel"] for r in rows} == {"sense", "peer", "actuate"}
     assert {r["source"] for r in rows} >= {"world", "agent 1"}
+    # the run's bursts: the stale counts at each step are the shares and half-shares it prints
+    sc = scenario.load(TEN, ["scenario.duration=4"])
+    b = rep["bursts"]
+    assert (d / "plots" / "bursts.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for ch in ("sense", "actuate"):
+        c = b[ch]
+        assert len(c["stale_agents"]) == sc.steps
+        assert sum(c["stale_agents"]) == round(c["stale_share"] * sc.n * sc.steps)
+        assert c["half_share"] == sum(2 * x >= sc.n for x in c["stale_agents"]) / sc.steps
+        assert c["longest"] == max(c["longest_by_agent"].values())
+        assert sum(int(k) * v for k, v in c["run_lengths"].items()) == sum(c["stale_agents"])
+    text = run_formation("report", d / "rt.mcap")
+    assert text.returncode == 0 and f"longest stale run {b['actuate']['longest']} steps" in \
+        text.stdout, text.stdout
 
 
 @pytest.mark.slow

@@ -20,6 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from tools.commands.simulate import write_plots
     from tools.log import reader as logread
+    from tools.log.bursts import burst_structure, public
     from world import metrics
     from world.summary import format_summary
 
@@ -37,6 +38,9 @@ def run(args: argparse.Namespace) -> int:
     measured = logread.measured_delays(log)
     if measured is not None:
         summary["delays"] = measured
+    structure = burst_structure(log)
+    if structure is not None:
+        summary["bursts"] = public(structure)
     if args.out:
         summary["plots"] = write_plots(traj, log.scenario, args.out, "--out")
         if measured is not None:
@@ -45,5 +49,17 @@ def run(args: argparse.Namespace) -> int:
             hist = write_delay_histograms(measured["links"], args.out, log.scenario.name)
             if hist is not None:
                 summary["plots"].append(str(hist))
-    print(json.dumps(summary) if args.json else format_summary(summary))
+        if structure is not None:
+            from tools.plots.bursts import write_burst_figure
+
+            summary["plots"].append(str(write_burst_figure(structure, args.out,
+                                                           log.scenario.name)))
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(format_summary(summary))
+        if structure is not None:
+            from tools.log.bursts import text
+
+            print("\n".join(text(structure)))
     return 1 if summary.get("error") else 0
