@@ -265,3 +265,18 @@ def test_a_bad_latency_table_is_one_line(table, needles, tmp_path, formation):
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     for needle in needles:
         assert needle in lines[0], (needle, lines[0])
+
+
+def test_the_worked_example_of_latency_md():
+    """docs/latency.md's worked example of stalls and bursts, to the step."""
+    m = LatencyModel(peer=LinkModel(delay=0.01, loss=0.1), seed=7,
+                     stalls=Stalls(agents=StallModel(rate=8.0, lengths=Table((0.02, 0.04),
+                                                                             (3.0, 1.0)))),
+                     bursts={"peer": Bursts.gilbert_elliott(0.08, 0.03, LinkModel(delay=0.03))})
+    assert [m.delivery("peer", 2, 1, k, DT) for k in range(16)] == \
+        [1, 2, 3, 6, None, None, None, None, 9, 14, 14, 14, 14, 14, 15, None]
+    chain = m.chain("peer", 2, 1, DT)
+    assert [chain.state(k) for k in range(16)] == [0, 0, 0, 0, 1, 1, 0, 0, 0, 1, 1, 0, 0, 0,
+                                                   0, 0]
+    assert [k for k in range(16) if m.schedule(2, DT).stalled(k)] == [4, 5, 6, 7, 15]
+    assert [k for k in range(16) if m.schedule(1, DT).stalled(k)] == [4, 5, 12, 13]

@@ -1,19 +1,24 @@
 """The real-delays study (docs/delay-study.md, "Real delays"): realtime launches of the paper's
-scenarios at several loads, each replayed through the reference simulator with its own
-measured message fates (exact) and drawn from their distributions (sampled, several seeds).
+scenarios at several loads, each fitted with the latency model (formation latency fit) and
+replayed through the simulator with its own fates (exact), with draws of its fitted model
+(sampled: stalls and bursts) and with independent per-message draws (independent: what the
+model could do before it had bursts).
 
-    python docs/delay-study/real_delays.py OUT_DIR [--loads 0,1,1.5,2] [--seeds 10]
+    python docs/delay-study/real_delays.py OUT_DIR [--loads 0,1,2] [--seeds 20] [--draws 20]
+    python docs/delay-study/real_delays.py OUT_DIR --analyse-only     # the logs already there
 
-Writes OUT_DIR/results.json (one record per launch), OUT_DIR/real_delays.md (the tables quoted
-in the study) and OUT_DIR/real_delays.png (min distance: the real run, its exact replay and the
-spread of the sampled replays, per load). Every launch is a real `formation launch --mode
-realtime --load L --record`, every replay a `formation simulate --latency-from LOG --json`;
-this script only runs them and tabulates what they print.
+Writes, in OUT_DIR: one log per launch (SCENARIO-METHOD-loadL.mcap), results.json (one record
+per launch), real_delays.md (the tables quoted in the study) and real_delays.png (min
+distance: the real run, its exact replay and the spreads of the fitted and independent
+draws). Every launch is a real `formation launch --mode realtime --load L --record`, every
+fit a `formation latency fit --json`, every replay a run of the reference simulator or of
+the batched engine, which give the same numbers bit for bit.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -23,6 +28,8 @@ from pathlib import Path
 
 SCENARIOS = {"two": "configs/paper_two_agents.toml", "ten": "configs/paper_ten_agents.toml"}
 METHODS = ("rvf", "rpa")
+FACTOR = 1.5  # the burst statistics' target: draws within this factor of the real run's
+BURSTS = ("sense_longest", "sense_half", "actuate_longest", "actuate_half")
 
 
 def formation(*args: str) -> dict:
@@ -34,60 +41,94 @@ def formation(*args: str) -> dict:
     return json.loads(r.stdout)
 
 
-def outcome(s: dict) -> dict:
+def launch(name: str, method: str, load: float, log: Path) -> dict:
+    before = os.getloadavg()[0]
+    t0 = time.monotonic()
+    s = formation("launch", SCENARIOS[name], "--method", method, "--mode", "realtime",
+                  "--load", f"{load:g}", "--record", str(log), "--overwrite")
+    return {"scenario": name, "method": method, "load": load, "loadavg_before": before,
+            "loadavg_after": os.getloadavg()[0], "wall": time.monotonic() - t0,
+            "realtime": s["realtime"],
+            "real_run": {"min_distance": s["min_distance"],
+                         "convergence_time": s["convergence_time"]}}
+
+
+def analyse(rec: dict, log: Path, seeds: int, draws: int) -> dict:
+    """Fit, and replay: exact, sampled (the fit's draws) and independent, ``seeds`` each."""
+    from tools.log.reader import open_log
+    from world import metrics, scenario, simulator
+    from world.batch import summarize_batch
+    from world.fates import fates_from_log, sampled
+
+    fit = formation("latency", "fit", str(log), "--draws", str(draws))
+    rec["fit"] = {"notes": fit["notes"], "check": {k: v for k, v in fit["check"].items()
+                                                   if k != "peer_links"}}
+    lg = open_log(log)
+    sc = scenario.load(SCENARIOS[rec["scenario"]], method=rec["method"])
+    fates = fates_from_log(lg)
+    exact = metrics.summarize(simulator.simulate(dataclasses.replace(sc, latency=fates)), sc)
+    rec["exact"] = _outcome(exact)
+    model = scenario.from_dict({**dict(sc.resolved), "latency": fit["latency"]},
+                               where=str(log)).latency
+    fitted = [dataclasses.replace(sc, latency=dataclasses.replace(model, seed=s, _memo={}))
+              for s in range(seeds)]
+    rec["sampled"] = [_outcome(x) for x in summarize_batch(fitted)]
+    rec["independent"] = [_outcome(metrics.summarize(simulator.simulate(
+        dataclasses.replace(sc, latency=sampled(fates, sc.ids, s))), sc)) for s in range(seeds)]
+    return rec
+
+
+def _outcome(s: dict) -> dict:
     return {"min_distance": s["min_distance"], "collisions": len(s["collisions"] or []),
             "convergence_time": s["convergence_time"]}
 
 
-def launch(name: str, method: str, load: float, out: Path, seeds: int) -> dict:
-    log = out / f"{name}-{method}-load{load:g}.mcap"
-    before = os.getloadavg()[0]
-    t0 = time.monotonic()
-    s = formation("launch", SCENARIOS[name], "--method", method, "--mode", "realtime",
-                  "--load", f"{load:g}", "--record", str(log))
-    wall = time.monotonic() - t0
-    chans = s["delays"]["channels"]
-    rec = {"scenario": name, "method": method, "load": load, "loadavg_before": before,
-           "wall": wall, "real": outcome(s), "realtime": s["realtime"],
-           "delays": {ch: {k: v for k, v in c.items() if k != "hist"} for ch, c in chans.items()}}
-    exact = formation("simulate", SCENARIOS[name], "--method", method, "--latency-from", str(log))
-    rec["exact"] = outcome(exact)
-    rec["sampled"] = [outcome(formation("simulate", SCENARIOS[name], "--method", method,
-                                        "--latency-from", str(log), "--latency-mode", "sampled",
-                                        "--latency-seed", str(k)))
-                      for k in range(seeds)]
-    return rec
+def _spread(xs: list[dict]) -> tuple[float, float, float]:
+    d = sorted(x["min_distance"] for x in xs)
+    return d[0], d[len(d) // 2], d[-1]
 
 
-def table(records: list[dict]) -> str:
-    rows = ["| scenario | method | load (CPUs) | 1-min load avg before | missed deadlines "
-            "(agent-steps) | sense p50 / p99 / max (ms) | peer p50 / p99 / max (ms) | actuate "
-            "p50 / p99 / max (ms) | late / never arrived (sense, peer, actuate) | real min d (m) "
-            "| exact replay min d | sampled min d: min - max (median) | real inside sampled? "
-            "| converged real / exact / sampled |",
-            "|" + "---|" * 14]
+def within(real: float, draws: list[float]) -> bool:
+    """The draws' median within FACTOR of the real value (both 0 counts as within)."""
+    med = sorted(draws)[len(draws) // 2]
+    if real == 0 or med == 0:
+        return real == med
+    return 1 / FACTOR <= med / real <= FACTOR
+
+
+def tables(records: list[dict]) -> str:
+    out = ["| scenario | method | --load | load avg before, after | missed deadlines "
+           "| real min d (m) | exact replay | fitted model, draws: min - max (median) "
+           "| real inside? | independent draws: min - max (median) | real inside? |",
+           "|" + "---|" * 11]
     for r in records:
-        d = r["delays"]
-        ms = [f"{d[c]['p50']:.2f} / {d[c]['p99']:.2f} / {d[c]['max']:.1f}"
-              for c in ("sense", "peer", "actuate")]
-        late = ", ".join(f"{d[c]['late']}/{d[c]['never_arrived']}"
-                         for c in ("sense", "peer", "actuate"))
-        sm = sorted(x["min_distance"] for x in r["sampled"])
-        inside = sm[0] <= r["real"]["min_distance"] <= sm[-1]
-        conv = sum(x["convergence_time"] is not None for x in r["sampled"])
-        rows.append(
-            f"| {r['scenario']} | {r['method']} | {r['load']:g} | {r['loadavg_before']:.1f} | "
-            f"{r['realtime']['missed_deadline']} | {' | '.join(ms)} | {late} | "
-            f"{r['real']['min_distance']:.4f} | {r['exact']['min_distance']:.4f} | "
-            f"{sm[0]:.4f} - {sm[-1]:.4f} ({sm[len(sm) // 2]:.4f}) | "
-            f"{'yes' if inside else 'no'} | "
-            f"{_conv(r['real'])} / {_conv(r['exact'])} / {conv} of {len(sm)} |")
-    return "\n".join(rows)
+        real = r["exact"]["min_distance"]
+        f, i = _spread(r["sampled"]), _spread(r["independent"])
+        out.append(f"| {r['scenario']} | {r['method']} | {r['load']:g} | "
+                   f"{r['loadavg_before']:.1f}, {r.get('loadavg_after', float('nan')):.1f} | "
+                   f"{r['realtime']['missed_deadline']} | "
+                   f"{r['real_run']['min_distance']:.4f} | {real:.4f} | {f[0]:.4f} - {f[2]:.4f}"
+                   f" ({f[1]:.4f}) | {'yes' if f[0] <= real <= f[2] else '**no**'} | "
+                   f"{i[0]:.4f} - {i[2]:.4f} ({i[1]:.4f}) | "
+                   f"{'yes' if i[0] <= real <= i[2] else 'no'} |")
+    out += ["", "| scenario | method | --load | " + " | ".join(
+        f"{k.replace('_', ' ')}: real / fitted draws median (min - max)" for k in BURSTS)
+        + " | all within 1.5x? |", "|" + "---|" * (4 + len(BURSTS))]
+    for r in records:
+        c = r["fit"]["check"]
+        cells, ok = [], True
+        for k in BURSTS:
+            d = c[k]["draws"]
+            med = sorted(d)[len(d) // 2]
+            ok &= within(c[k]["real"], d)
+            cells.append(f"{_f(c[k]['real'])} / {_f(med)} ({_f(min(d))} - {_f(max(d))})")
+        out.append(f"| {r['scenario']} | {r['method']} | {r['load']:g} | " + " | ".join(cells)
+                   + f" | {'yes' if ok else '**no**'} |")
+    return "\n".join(out)
 
 
-def _conv(o: dict) -> str:
-    t = o["convergence_time"]
-    return "no" if t is None else f"{t:.2f} s"
+def _f(x) -> str:
+    return f"{x:.4f}" if isinstance(x, float) else str(x)
 
 
 def figure(records: list[dict], path: Path) -> None:
@@ -97,27 +138,28 @@ def figure(records: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     names = sorted({r["scenario"] for r in records}, key=list(SCENARIOS).index)
-    fig, axes = plt.subplots(1, len(names), figsize=(6 * len(names), 4.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(names), figsize=(6.5 * len(names), 4.8), squeeze=False)
     for ax, name in zip(axes[0], names, strict=True):
         for k, method in enumerate(METHODS):
             rs = [r for r in records if r["scenario"] == name and r["method"] == method]
-            x = [r["load"] + (k - 0.5) * 0.12 for r in rs]
-            colour = f"C{k}"
-            ax.boxplot([[s["min_distance"] for s in r["sampled"]] for r in rs], positions=x,
-                       widths=0.1, manage_ticks=False, boxprops={"color": colour},
-                       whiskerprops={"color": colour}, capprops={"color": colour},
-                       medianprops={"color": colour}, showfliers=False, whis=(0, 100))
-            ax.plot(x, [r["real"]["min_distance"] for r in rs], "o", color=colour,
-                    label=f"{method}: real run")
-            ax.plot(x, [r["exact"]["min_distance"] for r in rs], "x", color="k", ms=8,
-                    label="exact replay" if k == 0 else None)
+            for j, (key, style) in enumerate((("sampled", "-"), ("independent", ":"))):
+                x = [r["load"] + (k - 0.5) * 0.3 + (j - 0.5) * 0.1 for r in rs]
+                colour = f"C{k}"
+                ax.boxplot([[s["min_distance"] for s in r[key]] for r in rs], positions=x,
+                           widths=0.08, manage_ticks=False, whis=(0, 100), showfliers=False,
+                           boxprops={"color": colour, "linestyle": style},
+                           whiskerprops={"color": colour, "linestyle": style},
+                           capprops={"color": colour}, medianprops={"color": colour})
+            x = [r["load"] + (k - 0.5) * 0.3 for r in rs]
+            ax.plot(x, [r["exact"]["min_distance"] for r in rs], "o", color=f"C{k}", ms=7,
+                    label=f"{method}: the real run (= its exact replay)")
         ax.axhline(0.5, color="r", lw=0.8, ls="--", label="d = 0.5 m")
         ax.set_title(f"{name} agents, realtime at 100 Hz")
-        ax.set_xlabel("--load (CPUs kept busy)")
+        ax.set_xlabel("--load (CPUs kept busy beside the run)")
         ax.set_ylabel("min distance (m)")
-        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=4)
-    fig.suptitle("Real runs, their exact replay, and the spread of sampled replays (boxes: "
-                 "min-max and quartiles)", fontsize=9)
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3)
+    fig.suptitle("Real runs against draws of their fitted model (solid boxes) and independent "
+                 "per-message draws (dotted): min - max and quartiles", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -125,27 +167,48 @@ def figure(records: list[dict], path: Path) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("out")
-    ap.add_argument("--loads", default="0,1,1.5,2")
-    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--loads", default="0,1,2")
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--draws", type=int, default=20)
     ap.add_argument("--scenarios", default="two,ten")
+    ap.add_argument("--analyse-only", action="store_true",
+                    help="no launch: fit and replay the logs already in OUT_DIR")
     a = ap.parse_args()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "results.json"
-    records = json.loads(path.read_text()) if path.exists() else []
-    done = {(r["scenario"], r["method"], r["load"]) for r in records}
+    launched = {(r["scenario"], r["method"], r["load"]): r
+                for r in (json.loads(path.read_text()) if path.exists() else [])}
+    records = []
     for name in a.scenarios.split(","):
         for load in (float(x) for x in a.loads.split(",")):
             for method in METHODS:
-                if (name, method, load) in done:
-                    continue
+                log = out / f"{name}-{method}-load{load:g}.mcap"
                 print(f"{name} {method} load {load:g} ...", file=sys.stderr, flush=True)
-                records.append(launch(name, method, load, out, a.seeds))
+                if a.analyse_only:
+                    rec = _from_log(name, method, load, log, launched.get((name, method, load)))
+                else:
+                    rec = launch(name, method, load, log)
+                records.append(analyse(rec, log, a.seeds, a.draws))
                 path.write_text(json.dumps(records, indent=1))
-    (out / "real_delays.md").write_text(table(records) + "\n")
+    (out / "real_delays.md").write_text(tables(records) + "\n")
     figure(records, out / "real_delays.png")
-    print(table(records))
+    print(tables(records))
     return 0
+
+
+def _from_log(name: str, method: str, load: float, log: Path, before: dict | None) -> dict:
+    """A launch's record: what results.json said of it, else what its log says."""
+    keys = ("scenario", "method", "load", "loadavg_before", "wall", "realtime")
+    if before is not None:
+        return {**{k: before[k] for k in keys},
+                "real_run": before.get("real_run", before.get("real"))}
+    s = formation("report", str(log))
+    return {"scenario": name, "method": method, "load": load,
+            "loadavg_before": float("nan"), "wall": s.get("wall_time", float("nan")),
+            "realtime": s.get("realtime", {"missed_deadline": "?"}),
+            "real_run": {"min_distance": s["min_distance"],
+                         "convergence_time": s["convergence_time"]}}
 
 
 if __name__ == "__main__":
