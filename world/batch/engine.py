@@ -103,8 +103,9 @@ class Engine:
         agents, world = np.arange(N), np.full(N, N)
         self.sense = _Link(plan.sense, (B, N), own, N, 2, (world, agents), longest)
         w = self.sense.ring
-        self.ring_seen = None if plan.sense.zero else (np.zeros((w, B, N, N), bool),
-                                                       np.zeros((w, B, N, N, 2)))
+        # what was sensed with each state, for the runs in sensor mode (none: no ring)
+        self.ring_seen = None if plan.sense.zero or not plan.sensor.any() else (
+            np.zeros((w, B, N, N), bool), np.zeros((w, B, N, N, 2)))
         # peer views: what each receiver heard on each link (the sender's own view)
         L = len(plan.links)
         self.heard_z, self.heard_v = self.z[:, plan.src].copy(), self.v[:, plan.src].copy()
@@ -166,6 +167,8 @@ class Engine:
             return
         self.sense.deliver(k, self.stalled, self.z, self.v)
         self.sense.update(self.own_z, self.own_v)
+        if self.ring_seen is None:  # no run senses: the readings are never looked at
+            return
         hs, hp = self.ring_seen
         w = self.sense.ring
         hs[k % w], hp[k % w] = seen, pos
