@@ -383,6 +383,37 @@ def test_a_chunk_claiming_absurd_sizes_is_skipped(sim_log, tmp_path):
     assert 100 <= rep["log"]["partial"]["steps"] < 300
 
 
+@pytest.mark.parametrize("footer", [True, False], ids=["indexed", "stream"])
+def test_an_attachment_that_fails_its_crc_is_left_out(sim_log, tmp_path, footer):
+    """mcap's reader skips an attachment's CRC: the scan checks it, and the rest is read."""
+    data = bytearray(sim_log.read_bytes())
+    with open(sim_log, "rb") as f:
+        [ai] = make_reader(f).get_summary().attachment_indexes
+    data[ai.offset + ai.length - 20] ^= 0xFF  # a byte of the scenario file it holds
+    path = tmp_path / "att.mcap"
+    path.write_bytes(bytes(data if footer else data[:data_end(sim_log)]))
+    rec = logrecover.scan(path)
+    assert rec.attachments == [] and rec.method == ("indexed" if footer else "stream")
+    assert any("corrupt Attachment record (CRC mismatch)" in p for p in rec.problems)
+    assert rec.messages == whole(sim_log)[0].statistics.message_count
+
+
+def test_a_chunk_declaring_another_size_than_its_frame_is_skipped(sim_log, tmp_path):
+    """Its uncompressed size one byte off: zstd would decompress by its frame's size and the
+    CRC would hold; the size the chunk declares is checked against the frame before that."""
+    data = bytearray(sim_log.read_bytes())
+    c = chunks_of(sim_log)
+    at = c[1].chunk_start_offset + 9 + 16  # its uncompressed size
+    (size,) = struct.unpack_from("<Q", data, at)
+    data[at:at + 8] = struct.pack("<Q", size + 1)
+    path = tmp_path / "size.mcap"
+    path.write_bytes(bytes(data))
+    rec = logrecover.scan(path)
+    assert rec.skipped_chunks == 1 and len(rec.chunks) == len(c) - 1
+    assert any(f"decompresses to {size} bytes, not the {size + 1} it declares" in p
+               for p in rec.problems)
+
+
 def _with_scenario(src, dst, change) -> None:
     """A copy of a whole log (mcap's own reader and writer) with its scenario metadata
     changed by ``change(dict)``."""

@@ -9,35 +9,39 @@ and channels again, Statistics, ChunkIndex, AttachmentIndex, MetadataIndex, Summ
 the Footer and the closing magic. A recorder killed outright leaves the file as it was at its
 last flush: every chunk before it whole, no summary and no footer.
 
-``scan(path)`` reads what is there, with every length checked against the record it is in
-and the file it is in (so no length field, however absurd, allocates more than the file
-holds) and every CRC checked:
+``scan(path)`` (tools/log/scan.py) reads what is there. Every record is read by mcap's own
+stream reader and record types, and every chunk broken up by mcap's ``breakup_chunk`` with its
+CRC checked; what formation-lab adds (tools/log/records.py) keeps any length field, however
+absurd, from allocating more than the record it is in, and checks what the library leaves out
+(the sizes a chunk declares against its frame, the CRCs of attachments and of the summary):
 
 - *indexed*, when the footer, the summary (its CRC) and the statistics agree: the chunks,
-  metadata and attachments are found from their indexes;
+  metadata and attachments are read where their indexes say. When every one of them holds,
+  the log is whole and its messages are read by mcap's indexed reader itself;
 - otherwise a *forward stream* read of the records from the start, which stops cleanly at the
   first record the file ends inside (the tail of a killed recorder). A chunk whose framing is
   consistent but whose content does not decompress or fails its CRC is skipped and reading
-  goes on at the next record boundary; a record whose framing is broken (an opcode that does
-  not exist, a length beyond the file, fields that do not add up) makes the reader look
-  forward for the next chunk or attachment whose framing is consistent and whose CRC holds
-  (or for the DataEnd record), and stop if there is none. After DataEnd it reads on through
-  the summary (its schemas, channels and statistics) as far as the file goes.
+  goes on at the next record; a record whose framing is broken (an opcode that does not exist,
+  a length beyond the file, fields that do not add up) makes the reader look forward for the
+  next chunk or attachment whose framing is consistent and whose CRC holds, or for the
+  DataEnd record (tools/log/resync.py: what no library does), and stop if there is none.
+  After DataEnd it reads on through the summary (its schemas, channels and statistics) as far
+  as the file goes.
 
-Every chunk is decompressed (bounded by the size it declares, itself at most MAX_CHUNK) and
-CRC-checked before it counts; a chunk cut by the end of the file is not used (its CRC cannot
-be checked). A chunk's time range is taken from its messages, not from its header (which no
-CRC covers). Metadata records have no CRC in MCAP: they are only checked to parse. What was
-recovered, and what was not and why, is in the ``Recovery`` it returns, which also gives the
-header, metadata, schemas, channels, attachments and messages (``iter_messages``: in file
-order, or in log-time order with ties in file order, exactly as mcap's indexed reader orders
-them). A file that is not MCAP at all raises ``LogError`` (one line).
+A chunk counts once it decompressed (at most MAX_CHUNK bytes, as many as it declares) and its
+CRC held; a chunk cut by the end of the file is not used (its CRC cannot be checked). A
+chunk's time range is taken from its messages, not from its header (which no CRC covers).
+Metadata records have no CRC in MCAP: they are only checked to parse. What was recovered,
+and what was not and why, is in the ``Recovery`` it returns (tools/log/recovery.py), which
+also gives the header, metadata, schemas, channels, attachments and messages
+(``iter_messages``: in file order, or in log-time order with ties in file order, as mcap's
+indexed reader orders them). A file that is not MCAP at all raises ``LogError`` (one line).
 
 ``rewrite(recovery, out)`` writes every recovered record as a complete, indexed MCAP (summary,
 chunk and message indexes, statistics; one chunk per original chunk), behind ``formation
 recover LOG --out FIXED.mcap``.
 
-The last section holds what is particular to formation-lab: the run's contiguous steps, a
+The rest of this module is particular to formation-lab: the run's contiguous steps, a
 trajectory cut to them, and the lines that say what a partial log holds.
 """
 

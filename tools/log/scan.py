@@ -1,53 +1,57 @@
-"""Scanning a log: by its index when its footer, summary and statistics are intact, else front
-to back, resynchronising after a damaged record (tools/log/recover.py describes both)."""
+"""Scanning a log for what it holds: by its index when its footer, summary and statistics are
+intact, else front to back, going on after a damaged record (tools/log/recover.py describes
+both). Every record is read by mcap's reader (tools/log/records.py); what the scan adds is
+the order of the reads, the checks MCAP's index implies and the library does not make (the
+summary's CRC, the counts of the statistics against the indexes, a Footer only at the end),
+and where to go on after damage (tools/log/resync.py).
+"""
 
 from __future__ import annotations
 
 import os
 import zlib
 from pathlib import Path
+from typing import BinaryIO
 
-from mcap.records import Channel, Schema
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+)
 
 from tools.log.records import (
-    DATA_END_HEAD,
-    FOOTER_LEN,
     HEAD,
+    KNOWN,
     MAGIC,
-    OP_ATTACHMENT,
-    OP_ATTACHMENT_INDEX,
-    OP_CHANNEL,
-    OP_CHUNK,
-    OP_CHUNK_INDEX,
-    OP_FOOTER,
-    OP_HEADER,
-    OP_MESSAGE,
-    OP_METADATA,
-    OP_METADATA_INDEX,
-    OP_SCHEMA,
-    OP_STATISTICS,
-    U32,
-    U64,
-    ChunkRef,
     Corrupt,
-    Fields,
     LogError,
+    attachment_crc,
     chunk_records,
+    chunk_span,
+    head,
     op_name,
-    parse,
+    read_record,
 )
-from tools.log.recovery import Recovery
+from tools.log.recovery import ChunkRef, Recovery
+from tools.log.resync import resync
+
+FOOTER_LEN = HEAD.size + 20  # a Footer record: summary start, summary offset start, CRC
 
 
 class Scanner:
-    def __init__(self, path: Path, f, size: int) -> None:
+    def __init__(self, path: Path, f: BinaryIO, size: int) -> None:
         self.f, self.size = f, size
         self.rec = Recovery(path=path, size=size)
-
-    def read_at(self, offset: int, n: int) -> bytes:
-        n = max(0, min(n, self.size - offset))
-        self.f.seek(offset)
-        return self.f.read(n)
 
     # --- records ---------------------------------------------------------------------------
 
@@ -71,108 +75,123 @@ class Scanner:
         rec.messages = sum(rec.channel_counts.values())
         rec.orphans = sum(counts.values()) - rec.messages
 
-    def chunk(self, offset: int, body: bytes) -> ChunkRef:
-        """Check a chunk (decompress, CRC, records); Corrupt if it does not hold."""
+    def chunk(self, offset: int, length: int, chunk: Chunk) -> ChunkRef:
+        """Check a chunk (sizes, decompression, CRC, records); Corrupt if it does not hold."""
         schemas, channels, counts, times = [], [], {}, []
-        for op, r in chunk_records(body, ids=True):
-            if op == OP_SCHEMA:
+        for r in chunk_records(chunk):
+            if isinstance(r, Message):
+                counts[r.channel_id] = counts.get(r.channel_id, 0) + 1
+                times.append(r.log_time)
+            elif isinstance(r, Schema):
                 schemas.append(r)
-            elif op == OP_CHANNEL:
+            elif isinstance(r, Channel):
                 channels.append(r)
-            else:
-                counts[r[0]] = counts.get(r[0], 0) + 1
-                times.append(r[1])
         for s in schemas:
             self.add_schema(s)
         for c in channels:
             self.add_channel(c)
-        return ChunkRef(offset=offset, length=9 + len(body), start_time=min(times, default=0),
-                        end_time=max(times, default=0), counts=counts)
+        return ChunkRef(offset=offset, length=HEAD.size + length,
+                        start_time=min(times, default=0), end_time=max(times, default=0),
+                        counts=counts)
 
-    def record(self, offset: int, op: int, body: bytes) -> bool:
-        """Take one framed record; False if it is corrupt."""
+    def record(self, offset: int, op: int, length: int) -> tuple[bool, int | None]:
+        """Take the record at ``offset`` (framed as ``op``, ``length``): whether it is sound,
+        and how far its fields reach (a chunk's may end before its length field says, which
+        the stream read then trusts; None when they do not fit in it)."""
         rec = self.rec
+        if op not in KNOWN:  # a record of a kind MCAP leaves to others (opcode >= 0x80)
+            return True, length
+        span = None
         try:
-            if op == OP_CHUNK:
-                rec.chunks.append(self.chunk(offset, body))
-                return True
-            r = parse(op, body)
+            r = read_record(self.f, offset, length)
+            span = chunk_span(r) if isinstance(r, Chunk) else length
+            if isinstance(r, Chunk):
+                rec.chunks.append(self.chunk(offset, length, r))
+            elif isinstance(r, Attachment):
+                written, computed = attachment_crc(self.f, offset, r)
+                if written and written != computed:
+                    raise Corrupt("CRC mismatch")
         except Corrupt as exc:
-            if op == OP_CHUNK:
-                rec.skipped_chunks += 1
+            rec.skipped_chunks += op == Opcode.CHUNK
             rec.note(offset, f"corrupt {op_name(op)} record ({exc}); skipped")
-            return False
-        if op == OP_HEADER:
+            return False, span
+        if isinstance(r, Header):
             rec.header = rec.header or r
-        elif op == OP_SCHEMA:
+        elif isinstance(r, Schema):
             self.add_schema(r)
-        elif op == OP_CHANNEL:
+        elif isinstance(r, Channel):
             self.add_channel(r)
-        elif op == OP_MESSAGE:
+        elif isinstance(r, Message):
             rec.loose.append((offset, r))
-        elif op == OP_METADATA:
+        elif isinstance(r, Metadata):
             rec.metadata.append(r)
-        elif op == OP_ATTACHMENT:
+        elif isinstance(r, Attachment):
             rec.attachments.append(r)
-        elif op == OP_STATISTICS:
+        elif isinstance(r, Statistics):
             rec.statistics = r
-        return True
+        return True, span
 
     # --- indexed reading -------------------------------------------------------------------
 
-    def summary(self) -> dict[int, list] | None:
-        """The summary section's records by opcode, if the footer and the summary are intact
-        (else None, with nothing noted: the stream read says what is wrong)."""
-        size = self.size
-        if size < 8 + FOOTER_LEN + 8 or self.read_at(size - 8, 8) != MAGIC:
+    def summary(self) -> list | None:
+        """The summary section's records, if the footer and the summary are intact (else
+        None, with nothing noted: the stream read says what is wrong)."""
+        size, footer_at = self.size, self.size - len(MAGIC) - FOOTER_LEN
+        if footer_at < len(MAGIC):
             return None
-        foot = self.read_at(size - 8 - FOOTER_LEN, FOOTER_LEN)
-        op, length = HEAD.unpack_from(foot, 0)
-        if op != OP_FOOTER or length != 20:
+        self.f.seek(size - len(MAGIC))
+        if self.f.read(len(MAGIC)) != MAGIC or head(self.f, footer_at, size) != (
+                Opcode.FOOTER, FOOTER_LEN - HEAD.size):
             return None
-        start, offsets_start, crc = parse(OP_FOOTER, foot[9:])
-        footer_at = size - 8 - FOOTER_LEN
+        try:
+            footer = read_record(self.f, footer_at, FOOTER_LEN - HEAD.size)
+        except Corrupt:
+            return None
+        start = footer.summary_start if isinstance(footer, Footer) else 0
         if start == 0 or not 8 <= start <= footer_at:
             return None
-        data = self.read_at(start, footer_at - start)
-        if crc and zlib.crc32(foot[:9 + 16], zlib.crc32(data)) != crc:
+        # The summary's CRC runs from its start through the footer's fields before the CRC
+        self.f.seek(start)
+        crc = zlib.crc32(self.f.read(footer_at + HEAD.size + 16 - start))
+        if footer.summary_crc and crc != footer.summary_crc:
             return None
-        out: dict[int, list] = {}
-        p = 0
+        out, p = [], start
         try:
-            while p < len(data):
-                if len(data) - p < 9:
+            while p < footer_at:
+                framing = head(self.f, p, footer_at)
+                if framing is None or framing[1] > footer_at - p - HEAD.size:
                     return None
-                op, length = HEAD.unpack_from(data, p)
-                if length > len(data) - p - 9:
-                    return None
-                out.setdefault(op, []).append(parse(op, data[p + 9:p + 9 + length]))
-                p += 9 + length
+                if framing[0] in KNOWN:
+                    out.append(read_record(self.f, p, framing[1]))
+                p += HEAD.size + framing[1]
         except Corrupt:
             return None
         return out
 
     def indexed(self) -> bool:
         s = self.summary()
-        if s is None or len(s.get(OP_STATISTICS, [])) != 1:
+        stats = [r for r in s or () if isinstance(r, Statistics)]
+        if len(stats) != 1:
             return False
-        st = s[OP_STATISTICS][0]
-        chunks, metas, atts = (s.get(OP_CHUNK_INDEX, []), s.get(OP_METADATA_INDEX, []),
-                               s.get(OP_ATTACHMENT_INDEX, []))
+        st = stats[0]
+        chunks = [(r.chunk_start_offset, r.chunk_length) for r in s if isinstance(r, ChunkIndex)]
+        metas = [(r.offset, r.length) for r in s if isinstance(r, MetadataIndex)]
+        atts = [(r.offset, r.length) for r in s if isinstance(r, AttachmentIndex)]
         if (st.chunk_count != len(chunks) or st.metadata_count != len(metas)
                 or st.attachment_count != len(atts)
                 or (st.chunk_count == 0 and st.message_count > 0)):
             return False  # indexes missing: only the stream read sees everything
         rec = self.rec
         rec.method, rec.footer, rec.statistics = "indexed", True, st
-        for sc in s.get(OP_SCHEMA, []):
-            self.add_schema(sc)
-        for ch in s.get(OP_CHANNEL, []):
-            self.add_channel(ch)
-        self.framed(8, OP_HEADER)
-        for offset, length, op in sorted({(o, n, OP_METADATA) for o, n in metas}
-                                         | {(o, n, OP_ATTACHMENT) for o, n in atts}
-                                         | {(o, n, OP_CHUNK) for o, n in chunks}):
+        for r in s:
+            if isinstance(r, Schema):
+                self.add_schema(r)
+            elif isinstance(r, Channel):
+                self.add_channel(r)
+        self.framed(8, Opcode.HEADER)
+        for offset, length, op in sorted({(o, n, Opcode.METADATA) for o, n in metas}
+                                         | {(o, n, Opcode.ATTACHMENT) for o, n in atts}
+                                         | {(o, n, Opcode.CHUNK) for o, n in chunks}):
             self.framed(offset, op, length)
         self.tally()
         if rec.messages != st.message_count:
@@ -184,17 +203,16 @@ class Scanner:
     def framed(self, offset: int, want: int, length: int | None = None) -> bool:
         """Read and take the record at ``offset``, which an index says is a ``want`` record
         (of that total length, if given); False, with a note, if it is not there whole."""
-        head = self.read_at(offset, 9)
-        op, n = HEAD.unpack_from(head, 0) if len(head) == 9 else (0, 0)
-        if op != want or (length is not None and n + 9 != length) \
-                or n > self.size - offset - 9:
-            self.rec.skipped_chunks += want == OP_CHUNK
+        op, n = head(self.f, offset, self.size) or (0, 0)
+        if op != want or (length is not None and n + HEAD.size != length) \
+                or n > self.size - offset - HEAD.size:
+            self.rec.skipped_chunks += want == Opcode.CHUNK
             self.rec.note(offset, f"the {op_name(want)} record an index points at is not there "
                           f"whole (a record ({op_name(op)}) of {n} bytes"
                           + ("" if length is None else f" where the index says {length - 9}")
                           + "); skipped")
             return False
-        return self.record(offset, op, self.read_at(offset + 9, n))
+        return self.record(offset, op, n)[0]
 
     # --- stream reading --------------------------------------------------------------------
 
@@ -205,146 +223,75 @@ class Scanner:
             if p == size:
                 rec.note(p, "the file ends here, with no footer")
                 break
-            if size - p < 9:
+            framing = head(self.f, p, size)
+            if framing is None:
                 rec.note(p, f"the file ends inside a record header ({size - p} of 9 bytes)")
                 break
-            op, length = HEAD.unpack_from(self.read_at(p, 9), 0)
-            valid = 1 <= op <= 15 or op >= 0x80
-            fits = length <= size - p - 9
-            if op == OP_FOOTER and fits:
-                if length == 20 and p + 9 + 20 + 8 == size and self.read_at(size - 8, 8) == MAGIC:
+            op, length = framing
+            valid = op in KNOWN or op >= 0x80
+            fits = length <= size - p - HEAD.size
+            if op == Opcode.FOOTER and fits:
+                if p + FOOTER_LEN + len(MAGIC) == size and length == FOOTER_LEN - HEAD.size \
+                        and self._ends_with_magic():
                     rec.footer = True
                     p = size
                     break
                 valid = False  # a footer anywhere else is not one
             if valid and fits:
-                body = self.read_at(p + 9, length)
-                span = _chunk_span(body) if op == OP_CHUNK else length
-                if self.record(p, op, body):
+                ok, span = self.record(p, op, length)
+                if ok:
                     suspect = None
                     if span is not None and span < length:
                         # a sound chunk in a record longer than its fields: trust the fields
                         rec.note(p, f"a Chunk record of {length} bytes whose fields end at "
                                  f"{span}; read on from there")
                         length = span
-                elif not (op == OP_CHUNK and span == length):
+                elif not (op == Opcode.CHUNK and span == length):
                     suspect = p if suspect is None else suspect
                 # a sound record, or one whose framing may hold (a chunk whose fields add up
                 # to its length): go on after it; if what follows is not a record, the next
                 # turn looks for one from just after ``suspect``
-                p += 9 + length
+                p += HEAD.size + length
                 continue
-            nxt = self.resync((p if suspect is None else suspect) + 1)
-            if valid and nxt is None:
-                # the file ends inside this record: the tail of a writer that was killed (or a
-                # corrupt length; only a later sound chunk could tell, and there is none)
-                rec.cut_chunk = op == OP_CHUNK
-                rec.note(p, f"the file ends inside a {op_name(op)} record "
-                         f"({size - p - 9} of its {length} bytes)")
-                break
-            if op == OP_FOOTER:
-                why = "a Footer record that does not end the file with the closing magic"
-            elif valid:
-                why = (f"a record ({op_name(op)}) whose length {length} runs past the end of "
-                       "the file")
-            else:
-                why = f"not a record (opcode 0x{op:02x})"
-            rec.skipped_chunks += op == OP_CHUNK
+            nxt = self._after_damage(p, op, length, valid, suspect)
             if nxt is None:
-                rec.note(p, f"corrupt: {why}; nothing readable after it")
                 break
-            rec.note(p, f"corrupt: {why}; resumed at byte {nxt}")
             p, suspect = nxt, None
         rec.read_to = p
         self.tally()
 
-    def resync(self, start: int) -> int | None:
-        """The offset of the next chunk or attachment whose framing is consistent and whose
-        CRC holds, or of the DataEnd record, from ``start`` on (None if there is none)."""
-        window, pos = 1 << 20, start
-        while pos < self.size:
-            buf = self.read_at(pos, window + 64)
-            jd = buf.find(DATA_END_HEAD, 0, window + len(DATA_END_HEAD) - 1)
-            if jd >= window:
-                jd = -1
-            for j in sorted(_positions(buf, b"\x06", window) + _positions(buf, b"\x09", window)):
-                if 0 <= jd < j:
-                    break
-                if (self._sound_chunk_at(pos + j) if buf[j] == OP_CHUNK
-                        else self._sound_attachment_at(pos + j)):
-                    return pos + j
-            if jd >= 0:
-                return pos + jd
-            pos += window
-        return None
+    def _after_damage(self, p: int, op: int, length: int, valid: bool, suspect: int | None
+                      ) -> int | None:
+        """Where to read on after the record at ``p`` did not frame (None: nowhere), noted."""
+        rec, size = self.rec, self.size
+        nxt = resync(self.f, size, (p if suspect is None else suspect) + 1)
+        if valid and nxt is None:
+            # the file ends inside this record: the tail of a writer that was killed (or a
+            # corrupt length; only a later sound chunk could tell, and there is none)
+            rec.cut_chunk = op == Opcode.CHUNK
+            rec.note(p, f"the file ends inside a {op_name(op)} record "
+                     f"({size - p - 9} of its {length} bytes)")
+            return None
+        if op == Opcode.FOOTER:
+            why = "a Footer record that does not end the file with the closing magic"
+        elif valid:
+            why = f"a record ({op_name(op)}) whose length {length} runs past the end of the file"
+        else:
+            why = f"not a record (opcode 0x{op:02x})"
+        rec.skipped_chunks += op == Opcode.CHUNK
+        if nxt is None:
+            rec.note(p, f"corrupt: {why}; nothing readable after it")
+            return None
+        rec.note(p, f"corrupt: {why}; resumed at byte {nxt}")
+        return nxt
 
-    def _sound_attachment_at(self, at: int) -> bool:
-        head = self.read_at(at, 9)
-        if len(head) < 9:
-            return False
-        _, length = HEAD.unpack_from(head, 0)
-        if length < 32 or length > self.size - at - 9:
-            return False
-        body = self.read_at(at + 9, length)
-        try:
-            f = Fields(body)
-            f.take(16)
-            f.take(f.u32())
-            f.take(f.u32())
-            f.take(f.u64())
-            (crc,) = U32.unpack_from(f.take(4))
-        except Corrupt:
-            return False
-        return f.p == length and crc != 0 and zlib.crc32(body[:-4]) == crc
-
-    def _sound_chunk_at(self, at: int) -> bool:
-        head = self.read_at(at, 9 + 40 + 8)
-        if len(head) < 9 + 40:
-            return False
-        _, length = HEAD.unpack_from(head, 0)
-        if length < 40 or length > self.size - at - 9:
-            return False
-        (crc,) = U32.unpack_from(head, 9 + 24)
-        (clen,) = U32.unpack_from(head, 9 + 28)
-        if crc == 0 or clen > 8 or 9 + 40 + clen > len(head):
-            return False
-        comp = head[9 + 32:9 + 32 + clen]
-        if comp not in (b"", b"zstd", b"lz4"):
-            return False
-        (n,) = U64.unpack_from(head, 9 + 32 + clen)
-        if n != length - 40 - clen:
-            return False
-        body = self.read_at(at + 9, length)
-        try:
-            for _ in chunk_records(body):
-                pass
-        except Corrupt:
-            return False
-        return True
-
-
-def _positions(buf: bytes, byte: bytes, end: int) -> list[int]:
-    out, i = [], buf.find(byte, 0, end)
-    while i >= 0:
-        out.append(i)
-        i = buf.find(byte, i + 1, end)
-    return out
-
-
-def _chunk_span(body: bytes) -> int | None:
-    """How many bytes of a Chunk record's content its fields take (None if they overrun)."""
-    try:
-        f = Fields(body)
-        f.take(28)
-        f.take(f.u32())
-        f.take(f.u64())
-    except Corrupt:
-        return None
-    return f.p
+    def _ends_with_magic(self) -> bool:
+        self.f.seek(self.size - len(MAGIC))
+        return self.f.read(len(MAGIC)) == MAGIC
 
 
 def scan(path: str | Path) -> Recovery:
-    """Read what a log holds (see the module's docstring). LogError if the file cannot be
+    """Read what a log holds (see tools/log/recover.py). LogError if the file cannot be
     opened or is not MCAP."""
     path = Path(path)
     try:
