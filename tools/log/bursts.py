@@ -6,8 +6,6 @@ from __future__ import annotations
 
 from collections import Counter
 
-import numpy as np
-
 from tools.log.fit import real_lags
 from world.fates import fates_from_log
 from world.latency_fit import runs
@@ -60,7 +58,3 @@ def text(structure: dict) -> list[str]:
                      f"{c['longest']} steps (agent {worst[0]}); half the agents stale at once "
                      f"at {c['half_share']:.1%} of steps")
     return lines
-
-
-def matrix(structure: dict, channel: str) -> np.ndarray:
-    return structure[channel]["_matrix"]

@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+CHANNELS = ("sense", "actuate")  # tools.log.bursts.burst_structure's channels
 WHAT = {"sense": "sense (world -> agent): steps an agent took no new sense",
         "actuate": "actuate (agent -> world): steps the world held an older command"}
 
@@ -18,8 +19,6 @@ WHAT = {"sense": "sense (world -> agent): steps an agent took no new sense",
 def write_burst_figure(structure: dict, out_dir: str | Path, title: str) -> Path:
     """bursts.png: for each channel a raster (agent against time, dark where stale) and the
     number of agents stale at each step, with half of them marked."""
-    from tools.log.bursts import CHANNELS, matrix
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ids, dt = structure["agents"], structure["dt"]
@@ -30,7 +29,7 @@ def write_burst_figure(structure: dict, out_dir: str | Path, title: str) -> Path
     t_end = steps * dt
     for k, ch in enumerate(CHANNELS):
         raster, count = axes[2 * k], axes[2 * k + 1]
-        m = matrix(structure, ch)
+        m = structure[ch]["_matrix"]  # (agents, steps): stale or not
         raster.imshow(m, aspect="auto", interpolation="nearest", cmap="Greys",
                       extent=(0, t_end, len(ids) - 0.5, -0.5), vmin=0, vmax=1)
         raster.set_yticks(range(len(ids)), [str(a) for a in ids], fontsize=7)
