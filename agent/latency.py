@@ -134,12 +134,20 @@ class LatencyModel:
         return max(m.longest() for m in every)
 
     def describe(self) -> str:
-        text = f"communication latency up to {self.max_delay():g} s (and loss)"
+        """What of the model is on, for the audit: only the parts that are."""
+        every = [self.sense, self.peer, self.actuate, *self.links.values(),
+                 *self.ends.values(), *(m for b in self.bursts.values() for m in b.links()),
+                 *(m for b in self.link_bursts.values() for m in b.links())]
+        parts = []
+        if self.max_delay() > 0:
+            parts.append(f"delays up to {self.max_delay():g} s")
+        if any(m.loss > 0 for m in every):
+            parts.append("loss")
         if not self.stalls.is_zero:
-            text += ", process stalls"
+            parts.append("process stalls")
         if self.bursts:
-            text += ", bursts on " + ", ".join(sorted(self.bursts))
-        return text
+            parts.append("bursts on " + ", ".join(sorted(self.bursts)))
+        return "communication latency: " + ", ".join(parts or ["none"])
 
     def idle(self, step: int) -> tuple[int, ...]:
         """Indices of the agents the world gives zero input at ``step``: none in the model

@@ -280,3 +280,13 @@ def test_the_worked_example_of_latency_md():
                                                    0, 0]
     assert [k for k in range(16) if m.schedule(2, DT).stalled(k)] == [4, 5, 6, 7, 15]
     assert [k for k in range(16) if m.schedule(1, DT).stalled(k)] == [4, 5, 12, 13]
+
+
+def test_the_audit_names_only_the_parts_of_the_model_that_are_on():
+    stalls = Stalls(agents=StallModel(rate=1.0, lengths=Table((0.02,), (1.0,))))
+    assert LatencyModel(stalls=stalls).describe() == "communication latency: process stalls"
+    assert LatencyModel(peer=LinkModel(delay=0.1)).describe() == \
+        "communication latency: delays up to 0.1 s"
+    both = LatencyModel(peer=LinkModel(loss=0.1), bursts={
+        "peer": Bursts.gilbert_elliott(0.08, 0.03, LinkModel(delay=0.03))})
+    assert both.describe() == "communication latency: delays up to 0.03 s, loss, bursts on peer"
