@@ -115,6 +115,7 @@ def make_brain(spec: RunSpec, agent_id: int) -> AgentBrain:
     sensed = None
     if spec.sensing.mode == sensing.SENSOR:
         sensed = sensing.prior(agent_id, ((a, zv[0]) for a, zv in initial.items()),
-                               spec.sensing.range)
+                               spec.sensing.range_of(agent_id))
+    # its own law: in a heterogeneous team, the run's with the values it has of its own
     return AgentBrain(agent_id, spec.hears(agent_id), spec.neighbours_of(agent_id),
-                      spec.control, initial, sensed)
+                      spec.control_of(agent_id), initial, sensed)

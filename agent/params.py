@@ -1,4 +1,9 @@
-"""Parameters of the control law, as one frozen value shared by every agent of a run."""
+"""Parameters of the control law: one frozen value per agent.
+
+A run has one ``ControlParams`` (its scenario's ``[controller]``); an agent of a
+heterogeneous team may set its own values of ``OWN_KEYS`` (its bounds, gains and sensing
+distance), and its law is the run's with those replaced (``agent.spec.RunSpec.control_of``).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +11,9 @@ from dataclasses import asdict, dataclass
 
 METHODS = ("rvf", "rpa", "none")
 SWITCHES = ("step", "smooth")
+# What an agent may set for itself (docs/heterogeneous.md): every other value of the law is
+# the run's. Nothing here is another agent's: agent i's term needs only its own values.
+OWN_KEYS = ("M1", "M2", "a_max", "eta", "epsilon", "D")
 
 
 @dataclass(frozen=True)

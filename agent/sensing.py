@@ -36,6 +36,16 @@ class Sensing:
     mode: str = SENSOR
     range: float = 1.0  # [m]; the scenario loader defaults it to the controller's D
     noise: float = 0.0  # [m], half-width of the uniform measurement error per coordinate
+    # (id, range) of the agents whose sensor reaches elsewhere (an agent with a D of its own
+    # and no sensing.range in the scenario senses to its own D), sorted by id
+    ranges: tuple[tuple[int, float], ...] = ()
+
+    def range_of(self, agent: int) -> float:
+        """How far agent ``agent``'s range sensor reaches."""
+        for a, r in self.ranges:
+            if a == agent:
+                return r
+        return self.range
 
 
 def within(zi: Vec, zj: Vec, rng: float) -> bool:

@@ -8,10 +8,11 @@ name, description and the paper's warnings added. Its wire form (JSON) is in
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import cached_property
 
 from agent.latency import LatencyModel
-from agent.params import ControlParams
+from agent.params import OWN_KEYS, ControlParams
 from agent.sensing import SENSOR, Sensing
 
 Vec = tuple[float, float]
@@ -20,11 +21,19 @@ Vec = tuple[float, float]
 @dataclass(frozen=True)
 class AgentStart:
     """An agent's id and initial state (common knowledge, as in the paper); it starts at
-    rest unless a velocity is given."""
+    rest unless a velocity is given. ``law``: the values of ``agent.params.OWN_KEYS`` it has
+    of its own, (key, value) sorted by key (a heterogeneous team); empty, the run's."""
 
     id: int
     position: Vec
     velocity: Vec = (0.0, 0.0)
+    law: tuple[tuple[str, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        for key, _ in self.law:
+            if key not in OWN_KEYS:
+                raise ValueError(f"agent {self.id}: {key!r} is not a value an agent sets for "
+                                 f"itself ({', '.join(OWN_KEYS)})")
 
 
 @dataclass(frozen=True)
@@ -49,6 +58,25 @@ class RunSpec:
     @property
     def n(self) -> int:
         return len(self.agents)
+
+    @cached_property
+    def _laws(self) -> dict[int, ControlParams]:
+        # one ControlParams per agent with values of its own; the others share the run's
+        return {a.id: replace(self.control, **dict(a.law)) for a in self.agents if a.law}
+
+    def control_of(self, agent_id: int) -> ControlParams:
+        """Agent i's law: the run's, with the values it has of its own."""
+        return self._laws.get(agent_id, self.control)
+
+    @property
+    def laws(self) -> tuple[ControlParams, ...]:
+        """Every agent's law, in the order of ``ids``."""
+        return tuple(self.control_of(a) for a in self.ids)
+
+    @property
+    def heterogeneous(self) -> bool:
+        """Some agent has a value of the law that is not the run's."""
+        return any(p != self.control for p in self._laws.values())
 
     @property
     def ids(self) -> tuple[int, ...]:

@@ -116,17 +116,30 @@ def switches(active: np.ndarray) -> int:
     return int(np.count_nonzero(padded[1:] != padded[:-1]))
 
 
+def switch_distances(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """(P,) each pair's smaller and larger D (pairs of ``pairs(n)``): where the repulsion
+    of one of the two, then of both, switches on (equal unless the team is heterogeneous)."""
+    D = np.array([p.D for p in scenario.laws], dtype=float)
+    i, j = np.triu_indices(len(D), k=1)
+    return np.minimum(D[i], D[j]), np.maximum(D[i], D[j])
+
+
 def delta_series(z: np.ndarray, scenario: Scenario) -> np.ndarray:
-    """delta_ij over time for every pair, (K+1, P), from the true positions, with the
-    scenario's switch (eq. 13's step or the smooth one)."""
+    """delta over time for every pair, (K+1, P + P2), from the true positions, with the
+    scenario's switch (eq. 13's step or the smooth one): at each pair's smaller D, then at
+    the larger D of the P2 pairs whose agents' D differ (a heterogeneous team)."""
     from agent.avoidance import smooth_delta
 
     p = scenario.control
     dist = pairwise_distances(z)
+    lo, hi = switch_distances(scenario)
+    two = lo != hi
+    if two.any():
+        dist, lo = np.concatenate((dist, dist[:, two]), axis=1), np.concatenate((lo, hi[two]))
     if p.switch == "smooth":
-        return np.vectorize(lambda x: smooth_delta(x, p.D, p.switch_band))(dist) \
+        return np.vectorize(lambda x, D: smooth_delta(x, D, p.switch_band))(dist, lo) \
             if dist.size else dist
-    return (dist <= p.D).astype(float)
+    return (dist <= lo).astype(float)
 
 
 def jumps(delta: np.ndarray) -> int:
@@ -151,8 +164,9 @@ def shape_error(z_final: np.ndarray, scenario: Scenario) -> float:
     return float(np.max(np.abs((z_final - z_final.mean(axis=0)) - target)))
 
 
-def _closest(traj: Trajectory, d: float, t: np.ndarray) -> dict[str, Any]:
-    """The closest approach (its first occurrence) and every pair that came within d."""
+def _closest(traj: Trajectory, d: np.ndarray, t: np.ndarray) -> dict[str, Any]:
+    """The closest approach (its first occurrence) and every pair that came within its own
+    safety distance d_ab (``d``, (P,): the paper's d for every pair of a team without radii)."""
     ids = traj.ids
     dist = pairwise_distances(traj.z)
     prs = pairs(len(ids))
@@ -164,7 +178,7 @@ def _closest(traj: Trajectory, d: float, t: np.ndarray) -> dict[str, Any]:
     closest = dist.min(axis=0)
     for q2 in np.flatnonzero(closest <= d):  # only the pairs that came within d (2M for 2000)
         a, b = prs[q2]
-        inside = np.flatnonzero(dist[:, q2] <= d)
+        inside = np.flatnonzero(dist[:, q2] <= d[q2])
         collisions.append({"pair": [ids[a], ids[b]], "first_time": float(t[inside[0]]),
                            "min_distance": float(closest[q2])})
     return {"min_distance": float(dist[k, q]), "min_distance_time": float(t[k]),
@@ -202,7 +216,7 @@ def summarize(traj: Trajectory, scenario: Scenario) -> dict[str, Any]:
         "duration": traj.steps * dt,
         "epsilon": p.epsilon,
     }
-    out.update(_closest(traj, p.d, t))
+    out.update(_closest(traj, scenario.pair_safety(), t))
     err = formation_error(traj, scenario)
     conv = convergence_time(err, scenario.convergence_tol, dt)
     out["converged"] = conv is not None
@@ -224,5 +238,5 @@ def summarize(traj: Trajectory, scenario: Scenario) -> dict[str, Any]:
     if traj.stats:
         out["messages_lost"] = dict(traj.stats.get("lost", {}))
     out["warnings"] = list(scenario.warnings)
-    out["audit"] = audit(traj, scenario, out["min_distance"])
+    out["audit"] = audit(traj, scenario, out["min_distance"], kept=not out["collisions"])
     return out

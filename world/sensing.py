@@ -22,9 +22,10 @@ DENSE = 32  # up to this many agents, all pairs are compared (faster than the gr
 _OFFSETS = [(dx, dy) for dx in (-1.0, 0.0, 1.0) for dy in (-1.0, 0.0, 1.0)]
 
 
-def near_pairs(z: np.ndarray, rng: float) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs (i, j), i != j, with z_j within ``rng`` of z_i, sorted by i then j.
-    Agents whose position is not finite are in no pair."""
+def near_pairs(z: np.ndarray, rng: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j), i != j, with z_j within ``rng`` of z_i (``rng[i]`` when it is an
+    array, one range per agent), sorted by i then j. Agents whose position is not finite are
+    in no pair."""
     ok = np.flatnonzero(np.isfinite(z).all(axis=1))
     if ok.size < 2:
         empty = np.zeros(0, dtype=np.int64)
@@ -32,8 +33,9 @@ def near_pairs(z: np.ndarray, rng: float) -> tuple[np.ndarray, np.ndarray]:
     if ok.size <= DENSE:  # few agents: every pair at once is cheaper than the grid's sorting
         i, j = np.meshgrid(ok, ok, indexing="ij")
         return _accept(z, i.ravel(), j.ravel(), rng)
+    cell = float(np.max(rng))  # the grid's cells hold the longest range
     with np.errstate(over="ignore", invalid="ignore"):
-        cells = np.floor(z[ok] / rng)
+        cells = np.floor(z[ok] / cell)
         lo = cells.min(axis=0) - 1.0
         width = cells.max(axis=0) - lo + 2.0
     # one exact float key per cell, while the cells fit in 2^52 (a run that has flown apart
@@ -60,14 +62,15 @@ def near_pairs(z: np.ndarray, rng: float) -> tuple[np.ndarray, np.ndarray]:
     return _accept(z, ok[i], ok[j], rng)
 
 
-def _accept(z: np.ndarray, i: np.ndarray, j: np.ndarray, rng: float
+def _accept(z: np.ndarray, i: np.ndarray, j: np.ndarray, rng: float | np.ndarray
             ) -> tuple[np.ndarray, np.ndarray]:
     keep = i != j
     i, j = i[keep], j[keep]
+    reach = rng[i] if isinstance(rng, np.ndarray) else rng  # agent i's own sensor
     with np.errstate(over="ignore", invalid="ignore"):  # inf - inf: such pairs fail below
         p = z[j, 0] - z[i, 0]
         q = z[j, 1] - z[i, 1]
-        inside = np.sqrt(p * p + q * q) <= rng  # agent.sensing.within, element by element
+        inside = np.sqrt(p * p + q * q) <= reach  # agent.sensing.within, element by element
     i, j = i[inside], j[inside]
     order = np.lexsort((j, i))
     return i[order], j[order]
@@ -81,6 +84,10 @@ class RangeSensor:
         self.sensing = spec.sensing
         self.seed = spec.latency.seed
         self.on = spec.sensing.mode == sensing.SENSOR
+        # one range for all, or each agent's own (a heterogeneous team)
+        self.range: float | np.ndarray = spec.sensing.range
+        if spec.sensing.ranges:
+            self.range = np.array([spec.sensing.range_of(a) for a in self.ids], dtype=float)
 
     def read(self, k: int, z: np.ndarray, zl: list) -> list[Reading]:
         """Per agent (in the order of ``ids``): the agents within range at step k, with the
@@ -91,7 +98,7 @@ class RangeSensor:
             return [()] * n
         out: list[list] = [[] for _ in range(n)]
         amp, seed, ids = self.sensing.noise, self.seed, self.ids
-        for a, b in zip(*near_pairs(z, self.sensing.range), strict=True):
+        for a, b in zip(*near_pairs(z, self.range), strict=True):
             a, b = int(a), int(b)
             out[a].append((ids[b], sensing.measured(tuple(zl[b]), seed, ids[a], ids[b], k,
                                                     amp)))

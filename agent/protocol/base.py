@@ -9,7 +9,7 @@ from typing import Any
 
 from agent.errors import FormationError
 
-VERSION = 2
+VERSION = 3  # 3: the params reply's spec carries each agent's own law (docs/protocol.md)
 MAGIC = b"FL"
 ROOT = "formation"
 HEADER = struct.Struct("<2sBB")

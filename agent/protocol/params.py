@@ -10,7 +10,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from agent.latency import CHANNELS, LatencyModel, LinkModel
-from agent.params import METHODS, SWITCHES, ControlParams
+from agent.params import METHODS, OWN_KEYS, SWITCHES, ControlParams
 from agent.protocol.base import VERSION, ProtocolError
 from agent.saturation import KINDS
 from agent.sensing import MODES, Sensing
@@ -48,12 +48,14 @@ def spec_to_json(spec: RunSpec) -> dict[str, Any]:
     return {
         "dt": spec.dt, "duration": spec.duration,
         "control": {f.name: getattr(spec.control, f.name) for f in fields(ControlParams)},
-        "agents": [{"id": a.id, "position": list(a.position), "velocity": list(a.velocity)}
-                   for a in spec.agents],
+        # "law": the values an agent has of its own (a heterogeneous team), for that agent
+        "agents": [{"id": a.id, "position": list(a.position), "velocity": list(a.velocity),
+                    "law": dict(a.law)} for a in spec.agents],
         "edges": [{"from": e.src, "to": e.dst, "c": list(e.c)} for e in spec.edges],
         "latency": spec.latency.to_dict(),
         "sensing": {"mode": spec.sensing.mode, "range": spec.sensing.range,
-                    "noise": spec.sensing.noise},
+                    "noise": spec.sensing.noise,
+                    "ranges": [{"id": a, "range": r} for a, r in spec.sensing.ranges]},
     }
 
 
@@ -70,8 +72,8 @@ def spec_from_json(d: dict[str, Any]) -> RunSpec:
         if ctl[key] not in allowed:
             raise ProtocolError(f"params: control.{key} {ctl[key]!r} is not one of {allowed}")
     agents = tuple(sorted((AgentStart(_uint(a["id"], "agent id"), _vec(a["position"]),
-                                      _vec(a["velocity"])) for a in d["agents"]),
-                          key=lambda a: a.id))
+                                      _vec(a["velocity"]), _law(a["law"]))
+                           for a in d["agents"]), key=lambda a: a.id))
     edges = tuple(Edge(_uint(e["from"], "edge"), _uint(e["to"], "edge"), _vec(e["c"]))
                   for e in d["edges"])
     return RunSpec(_finite(d["dt"], "dt"), _finite(d["duration"], "duration"),
@@ -79,12 +81,26 @@ def spec_from_json(d: dict[str, Any]) -> RunSpec:
                    _sensing(d["sensing"]))
 
 
+def _law(d: dict[str, Any]) -> tuple[tuple[str, float], ...]:
+    """An agent's own values of the law: keys of OWN_KEYS, each a number > 0."""
+    if not isinstance(d, dict):
+        raise ProtocolError(f"params: an agent's law must be an object, got {d!r}")
+    for key, x in d.items():
+        if key not in OWN_KEYS:
+            raise ProtocolError(f"params: agent law key {key!r} is not one of {OWN_KEYS}")
+        if _finite(x, f"law.{key}") <= 0:
+            raise ProtocolError(f"params: law.{key} must be > 0, got {x!r}")
+    return tuple(sorted((k, float(x)) for k, x in d.items()))
+
+
 def _sensing(d: dict[str, Any]) -> Sensing:
     mode = _str(d["mode"], "sensing.mode")
     if mode not in MODES:
         raise ProtocolError(f"params: sensing.mode {mode!r} is not one of {MODES}")
+    ranges = tuple(sorted((_uint(r["id"], "sensing range id"),
+                           _finite(r["range"], "sensing range")) for r in d["ranges"]))
     return Sensing(mode, _finite(d["range"], "sensing.range"),
-                   _finite(d["noise"], "sensing.noise"))
+                   _finite(d["noise"], "sensing.noise"), ranges)
 
 
 def _latency(d: dict[str, Any]) -> LatencyModel:

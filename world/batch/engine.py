@@ -83,7 +83,8 @@ class Engine:
         own = np.arange(B)[:, None] * N + np.arange(N)[None, :]  # (B, N): run b's agent i
         # own views (sense channel): own state, and in sensor mode the readings with it
         self.own_z, self.own_v = self.z.copy(), self.v.copy()
-        self.seen = law.sensed(self.dpair, plan.range, self.square) & plan.sensor[:, None, None]
+        self.seen = law.sensed(self.dpair, plan.range, self.square, plan.range_uniform) \
+            & plan.sensor[:, None, None]
         self.seen_z = np.broadcast_to(self.z[:, None, :, :], (B, N, N, 2)).copy()
         self.sense = _Link(plan.sense, (B, N), own, N, 2)
         w = plan.sense.window
@@ -127,7 +128,7 @@ class Engine:
         pos = np.broadcast_to(self.z[:, None, :, :], shape + (2,))
         if not p.sensor.any():
             return np.zeros(shape, dtype=bool), pos
-        seen = law.sensed(self.dpair, p.range, self.square)
+        seen = law.sensed(self.dpair, p.range, self.square, p.range_uniform)
         if self.any_beacons:
             seen &= p.sensor[:, None, None]
         if p.noise_hash is None and p.sense.zero:

@@ -140,14 +140,14 @@ def repulsion(z: np.ndarray, others: Positions, candidates: np.ndarray, law: Law
     p = zj[:, 0] - zi[:, 0]
     q = zj[:, 1] - zi[:, 1]
     dist = np.sqrt(p * p + q * q)
-    D = law.D.reshape(-1)[b]
+    D = law.D.reshape(-1)[row]  # agent i's own D
     on = dist <= D
     band = law.band.reshape(-1)[b]
     smooth = law.rvf[b] & (band > 0.0)
     w = np.ones_like(dist)
     if smooth.any():  # agent.avoidance.smooth_delta
         s = (D - dist) / np.where(smooth, band, 1.0)
-        ws = np.where(dist >= D, 0.0, np.where(dist <= law.D_minus_band.reshape(-1)[b], 1.0,
+        ws = np.where(dist >= D, 0.0, np.where(dist <= law.D_minus_band.reshape(-1)[row], 1.0,
                                                s * s * (3.0 - 2.0 * s)))
         w = np.where(smooth, ws, w)
         on = np.where(smooth, ws > 0.0, on)
@@ -161,7 +161,7 @@ def repulsion(z: np.ndarray, others: Positions, candidates: np.ndarray, law: Law
         tx = np.where(rvf, tx, np.where(push, s * -p, 0.0))
         ty = np.where(rvf, ty, np.where(push, s * -q, 0.0))
     bx, by = pair_sum(row, tx, (B, N)), pair_sum(row, ty, (B, N))
-    eps = law.epsilon[..., 0]
+    eps = law.epsilon[..., 0]  # (B, N): each agent's own
     rows = law.rvf[:, None]
     beta = np.stack((np.where(rows, -eps * bx, bx), np.where(rows, -eps * by, by)), axis=-1)
     return beta, Active(f, np.bincount(row, minlength=B * N).reshape(B, N))
@@ -200,9 +200,15 @@ def pair_distances(z: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         return np.sqrt(d[..., 0] + d[..., 1])
 
 
-def sensed(dpair: np.ndarray, rng: np.ndarray, square: np.ndarray) -> np.ndarray:
+def sensed(dpair: np.ndarray, rng: np.ndarray, square: np.ndarray, uniform: bool = True
+           ) -> np.ndarray:
     """(B, N, N): z_j within range of z_i (``agent.sensing.within``), i != j, from the (B, P)
-    pair distances; ``square[i, j]`` is the pair of (i, j), P (never within) on the diagonal."""
+    pair distances; ``square[i, j]`` is the pair of (i, j), P (never within) on the diagonal.
+    ``rng`` (B, N, 1): agent i's range at [b, i]; ``uniform``: one range per run."""
+    if not uniform:  # each agent its own range: compare d_ij with agent i's
+        dist = np.full((dpair.shape[0], dpair.shape[1] + 1), np.inf)
+        dist[:, :-1] = dpair
+        return np.take(dist, square, axis=1) <= rng
     within = np.zeros((dpair.shape[0], dpair.shape[1] + 1), dtype=bool)
-    within[:, :-1] = dpair <= rng[:, :, 0]
+    within[:, :-1] = dpair <= rng[:, :1, 0]
     return np.take(within, square, axis=1)

@@ -20,6 +20,7 @@ from world import audit as audit_mod
 from world import metrics
 from world.batch.law import Active
 from world.batch.plan import Plan
+from world.scenario import team
 
 CHUNK = 64  # steps kept before the metrics are brought up to date: one op per chunk, not per
 # step (at a few hundred runs, numpy's cost per call, not the arithmetic, is what counts)
@@ -109,12 +110,14 @@ class Streams:
         P = len(self.pairs)
         self.parts = metrics.error_parts(scs[0])
         # per-run values shaped to broadcast against a chunk's (T, B, ...) arrays
-        self.d = np.array([s.control.d for s in scs])[:, None]
+        self.d = np.array([s.pair_safety() for s in scs]).reshape(B, P)  # each pair's d_ab
         self.tol = np.array([s.convergence_tol for s in scs])
-        self.M1bar = np.array([s.control.M1bar for s in scs])[:, None]
-        self.D = plan.law.D[:, :, 0]  # (B, 1)
+        self.M1bar = np.array([audit_mod.m1bar(s) for s in scs])  # (B, N): each agent's own
+        # each pair's smaller and larger D (metrics.delta_series), (B, P)
+        lo, hi = zip(*(metrics.switch_distances(s) for s in scs), strict=True)
+        self.D, self.D_hi = np.array(lo).reshape(B, P), np.array(hi).reshape(B, P)
+        self.two = self.D != self.D_hi  # pairs of agents whose D differ
         self.band = plan.law.band[:, :, 0]
-        self.D_minus_band = plan.law.D_minus_band[:, :, 0]
         self.smooth = (self.band > 0.0).reshape(-1)
         self.best = np.full(B, np.inf)
         self.best_k = np.zeros(B, dtype=np.int64)
@@ -141,7 +144,9 @@ class Streams:
         self.z_final = None
         xy = ((N, 2), float)
         self.states = _Buffer(B, {"z": xy, "v": xy, "dpair": ((P,), float)})
-        self.steps = _Buffer(B, {"u": xy, "rho": ((N,), np.int64), "amax": ((N,), bool)})
+        self.steps = _Buffer(B, {"u": xy, "rho": ((N,), np.int64), "amax": ((N,), bool),
+                                 **({"below": ((N,), bool), "partner": ((N,), np.int64)}
+                                    if self.r_pass is not None else {})})
 
     def _audit_tables(self, plan: Plan) -> None:
         """For the RVF runs: at which rho epsilon is not above Theorem 3's bound."""
@@ -155,7 +160,19 @@ class Streams:
                 self.bad_rho[b, r] = p.epsilon <= bounds.theorem3(p.D, p.d, p.M1, p.M2, r,
                                                                   p.alpha)
         self.any_rvf = bool(plan.law.rvf.any())
+        # runs of a heterogeneous team: each pair its own bound (audit._below3_pairs):
+        # pair (i, j) on fails while rho_i < r_pass[b, i, j]
+        self.team = np.array([sc.heterogeneous and sc.control.method == "rvf"
+                              for sc in plan.scenarios])
+        self.r_pass = None
+        if self.team.any():
+            r_pass = np.full((B, N, N), N, dtype=np.int64)
+            for b in np.flatnonzero(self.team).tolist():
+                r_pass[b] = team.rho_pass(plan.scenarios[b])
+            self.r_pass = r_pass.reshape(-1)
         self.below3 = _First(B)
+        self.below3_partner = np.full(B, -1, dtype=np.int64)
+        self.single_partner = np.full(B, -1, dtype=np.int64)
         self.rho_met = np.zeros((B, N + 1), dtype=bool)
         self.below3_rho = np.zeros(B, dtype=np.int64)
         self.single = _First(B)
@@ -176,8 +193,23 @@ class Streams:
         changed = np.setxor1d(self.prev_on, active.flat, assume_unique=True)
         self.switches += np.bincount(changed // self.nn, minlength=self.plan.b)
         self.prev_on = active.flat
-        if self.steps.put(k, u=u, rho=active.rho, amax=amax):
+        extra = self._pairs_below(active) if self.r_pass is not None else {}
+        if self.steps.put(k, u=u, rho=active.rho, amax=amax, **extra):
             self._steps(*self.steps.take())
+
+    def _pairs_below(self, active: Active) -> dict[str, np.ndarray]:
+        """``audit._below3_pairs`` of one step: (B, N) some pair on was not above its own
+        Theorem 3 bound, and the first such partner (-1: none)."""
+        B, N = active.rho.shape
+        f = active.flat  # sorted by (b, i, j)
+        row = f // N
+        fail = active.rho.reshape(-1)[row] < self.r_pass[f]
+        below = np.zeros(B * N, dtype=bool)
+        below[row[fail]] = True
+        partner = np.full(B * N, -1, dtype=np.int64)
+        rows, first = np.unique(row[fail], return_index=True)
+        partner[rows] = (f[fail] % N)[first]
+        return {"below": below.reshape(B, N), "partner": partner.reshape(B, N)}
 
     def _states(self, ks: np.ndarray, a: dict[str, np.ndarray]) -> None:
         z, v, dpair = a["z"], a["v"], a["dpair"]  # (T, B, N, 2), (T, B, N, 2), (T, B, P)
@@ -218,23 +250,32 @@ class Streams:
 
     def _jumps(self, dist: np.ndarray) -> None:
         """``metrics.jumps(metrics.delta_series(...))``: changes of the step switch's 0/1 and,
-        for the smooth switch's runs, of ``agent.avoidance.smooth_delta`` by 1/2 or more."""
+        for the smooth switch's runs, of ``agent.avoidance.smooth_delta`` by 1/2 or more; at
+        each pair's smaller D, and at the larger one where the two agents' D differ."""
         inside = dist <= self.D
+        if self.two.any():  # the pairs' larger D, where it is another (the rest: never on)
+            inside = np.concatenate((inside, (dist <= self.D_hi) & self.two), axis=2)
         if self.prev_inside is not None:
             inside = np.concatenate((self.prev_inside, inside))
         self.prev_inside = inside[-1:].copy()
         flips = (inside[1:] != inside[:-1]).sum(axis=0).sum(axis=1)
         if self.smooth.any():
             runs = np.flatnonzero(self.smooth)
-            d, D = dist[:, runs], self.D[runs]
-            s = (D - d) / self.band[runs]
-            ws = np.where(d >= D, 0.0, np.where(d <= self.D_minus_band[runs], 1.0,
-                                                s * s * (3.0 - 2.0 * s)))
+            ws = self._smooth(dist[:, runs], self.D[runs], self.band[runs])
+            if self.two[runs].any():
+                hi = self._smooth(dist[:, runs], self.D_hi[runs], self.band[runs])
+                ws = np.concatenate((ws, np.where(self.two[runs], hi, 0.0)), axis=2)
             if self.prev_ws is not None:
                 ws = np.concatenate((self.prev_ws, ws))
             self.prev_ws = ws[-1:].copy()
             flips[runs] = (np.abs(np.diff(ws, axis=0)) >= 0.5).sum(axis=0).sum(axis=1)
         self.jumps += flips
+
+    @staticmethod
+    def _smooth(d: np.ndarray, D: np.ndarray, band: np.ndarray) -> np.ndarray:
+        """``agent.avoidance.smooth_delta`` element by element (its operations, its order)."""
+        s = (D - d) / band
+        return np.where(d >= D, 0.0, np.where(d <= D - band, 1.0, s * s * (3.0 - 2.0 * s)))
 
     def _steps(self, ks: np.ndarray, a: dict[str, np.ndarray]) -> None:
         u, rho, amax = a["u"], a["rho"], a["amax"]  # (T, B, N, 2), (T, B, N), (T, B, N)
@@ -250,19 +291,26 @@ class Streams:
         self.amax_steps += _any_last(amax).sum(axis=0)
         self.amax_agent_steps += amax.sum(axis=0).sum(axis=1)
         if self.any_rvf:
-            self._rho(ks, rho, amax)
+            self._rho(ks, rho, amax, a.get("below"), a.get("partner"))
 
-    def _rho(self, ks: np.ndarray, rho: np.ndarray, amax: np.ndarray) -> None:
+    def _rho(self, ks: np.ndarray, rho: np.ndarray, amax: np.ndarray, pairs_below, partner
+             ) -> None:
         """What the audit's RVF checks read: rho (T, B, N), the agents whose delta_ij was on
-        in each agent's view."""
+        in each agent's view (and, for a heterogeneous team, whether a pair failed)."""
         T, B, N = rho.shape
         runs = np.arange(B)
         below = self.bad_rho.reshape(-1)[runs[:, None] * (N + 1) + rho]
+        if pairs_below is not None:
+            below = np.where(self.team[None, :, None], pairs_below, below)
         new, t, i = self.below3.update(ks, below)
         self.below3_rho[new] = rho[t[new], runs[new], i[new]]
+        if partner is not None:
+            self.below3_partner[new] = partner[t[new], runs[new], i[new]]
         tt, b, ii = np.nonzero(below)
         self.rho_met[b, rho[tt, b, ii]] = True
-        self.single.update(ks, rho == 1)
+        new, t, i = self.single.update(ks, below & (rho == 1))
+        if partner is not None:
+            self.single_partner[new] = partner[t[new], runs[new], i[new]]
         self.amax_rvf.update(ks, amax & (rho > 0))
 
     def summaries(self, lost: dict[str, np.ndarray]) -> list[dict[str, Any]]:
@@ -307,7 +355,8 @@ class Streams:
         out["amax_active_agent_time"] = float(int(self.amax_agent_steps[b]) * dt)
         out["messages_lost"] = {ch: int(lost[ch][b]) for ch in ("sense", "peer", "actuate")}
         out["warnings"] = list(sc.warnings)
-        out["audit"] = audit_mod.audit_from(self._facts(b), sc, t, out["min_distance"])
+        out["audit"] = audit_mod.audit_from(self._facts(b), sc, t, out["min_distance"],
+                                            kept=not out["collisions"])
         return out
 
     def _facts(self, b: int) -> audit_mod.Facts:
@@ -315,6 +364,8 @@ class Streams:
         below3 = self.below3.hit(b) if rvf else None
         return audit_mod.Facts(
             below3=below3, below3_rho=int(self.below3_rho[b]) if below3 else 0,
+            below3_partner=int(self.below3_partner[b]) if below3 and self.team[b] else -1,
+            single_partner=int(self.single_partner[b]) if rvf and self.team[b] else -1,
             rho_met=tuple(np.flatnonzero(self.rho_met[b]).tolist()) if rvf else (),
             single=self.single.hit(b) if rvf else None,
             amax_rvf=self.amax_rvf.hit(b) if rvf else None,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -25,22 +26,28 @@ def _col(values: Sequence, dims: int = 3, dtype=float) -> np.ndarray:
     return np.array(values, dtype=dtype).reshape((-1,) + (1,) * (dims - 1))
 
 
+def _agents(scs: Sequence[Scenario], value) -> np.ndarray:
+    """(B, N, 1): ``value(law)`` of every agent's own law (a heterogeneous team)."""
+    return np.array([[value(p) for p in s.laws] for s in scs], dtype=float)[..., None]
+
+
 @dataclass
 class Law:
-    """The control law's values, one per run, shaped (B, 1, 1)."""
+    """The control law's values: per agent, shaped (B, N, 1) (an agent of a heterogeneous
+    team has values of its own), or per run, shaped (B, 1, 1)."""
 
-    eta: np.ndarray
-    M1: np.ndarray
-    M2: np.ndarray
-    lin1: np.ndarray  # L = fraction x M of the smooth saturation
-    lin2: np.ndarray
+    eta: np.ndarray  # (B, N, 1)
+    M1: np.ndarray  # (B, N, 1)
+    M2: np.ndarray  # (B, N, 1)
+    lin1: np.ndarray  # (B, N, 1), L = fraction x M of the smooth saturation
+    lin2: np.ndarray  # (B, N, 1)
     smooth_sat: np.ndarray  # (B,) bool: the smooth saturation (else the hard clip)
-    epsilon: np.ndarray
-    D: np.ndarray
-    band: np.ndarray  # the smooth switch's band (0: eq. 13's step)
-    D_minus_band: np.ndarray
-    rpa_gain: np.ndarray
-    a_max: np.ndarray  # (B, 1)
+    epsilon: np.ndarray  # (B, N, 1)
+    D: np.ndarray  # (B, N, 1)
+    band: np.ndarray  # (B, 1, 1), the smooth switch's band (0: eq. 13's step)
+    D_minus_band: np.ndarray  # (B, N, 1)
+    rpa_gain: np.ndarray  # (B, 1, 1)
+    a_max: np.ndarray  # (B, N)
     a_max_on: np.ndarray  # (B, 1) bool
     rvf: np.ndarray  # (B,) bool
     rpa: np.ndarray  # (B,) bool
@@ -48,20 +55,21 @@ class Law:
     @classmethod
     def of(cls, scs: Sequence[Scenario]) -> Law:
         ps = [s.control for s in scs]
-        frac = [p.saturation_linear_fraction for p in ps]
         band = [p.switch_band if p.switch == "smooth" else 0.0 for p in ps]
+        cut = {id(s): b for s, b in zip(scs, band, strict=True)}
         return cls(
-            eta=_col([p.eta for p in ps]), M1=_col([p.M1 for p in ps]),
-            M2=_col([p.M2 for p in ps]),
-            lin1=_col([f * p.M1 for f, p in zip(frac, ps, strict=True)]),
-            lin2=_col([f * p.M2 for f, p in zip(frac, ps, strict=True)]),
+            eta=_agents(scs, lambda p: p.eta), M1=_agents(scs, lambda p: p.M1),
+            M2=_agents(scs, lambda p: p.M2),
+            lin1=_agents(scs, lambda p: p.saturation_linear_fraction * p.M1),
+            lin2=_agents(scs, lambda p: p.saturation_linear_fraction * p.M2),
             smooth_sat=np.array([p.saturation != HARD and p.saturation_linear_fraction < 1.0
                                  for p in ps]),
-            epsilon=_col([p.epsilon for p in ps]), D=_col([p.D for p in ps]),
-            band=_col(band), D_minus_band=_col([p.D - b for p, b in zip(ps, band, strict=True)]),
+            epsilon=_agents(scs, lambda p: p.epsilon), D=_agents(scs, lambda p: p.D),
+            band=_col(band),
+            D_minus_band=np.array([[p.D - cut[id(s)] for p in s.laws] for s in scs])[..., None],
             rpa_gain=_col([p.rpa_gain for p in ps]),
-            a_max=_col([p.a_max for p in ps], 2), a_max_on=_col([p.a_max_enabled for p in ps], 2,
-                                                                bool),
+            a_max=_agents(scs, lambda p: p.a_max)[..., 0],
+            a_max_on=_col([p.a_max_enabled for p in ps], 2, bool),
             rvf=np.array([p.method == "rvf" for p in ps]),
             rpa=np.array([p.method == "rpa" for p in ps]))
 
@@ -94,7 +102,7 @@ class Plan:
     src: np.ndarray  # (L,) the sender's index of each peer link
     others: np.ndarray  # (N, N): the peer link (j -> i) at [i, j] (0 where i = j)
     sensor: np.ndarray  # (B,) bool: sensor mode (else beacons)
-    range: np.ndarray  # (B, 1, 1)
+    range: np.ndarray  # (B, N, 1): each agent's sensor
     noise: np.ndarray  # (B, 1, 1)
     noise_hash: np.ndarray | None  # (B, N, N) uint64 of the sensor noise's links (j -> i)
     sense: Channel
@@ -104,6 +112,11 @@ class Plan:
     @property
     def b(self) -> int:
         return len(self.scenarios)
+
+    @cached_property
+    def range_uniform(self) -> bool:
+        """Every agent of a run has the run's sensor range (no heterogeneous sensing)."""
+        return bool((self.range == self.range[:, :1]).all())
 
     @property
     def n(self) -> int:
@@ -164,7 +177,8 @@ def make_plan(scs: Sequence[Scenario]) -> Plan:
         law=Law.of(scs), graph=_graph(first, index), links=links,
         src=np.array([pos[a] for a, _ in links], dtype=np.int64), others=others,
         sensor=np.array([s.sensing.mode == SENSOR for s in scs]),
-        range=_col([s.sensing.range for s in scs]), noise=_col(noise), noise_hash=noise_hash,
+        range=np.array([[s.sensing.range_of(a) for a in ids] for s in scs])[..., None],
+        noise=_col(noise), noise_hash=noise_hash,
         sense=Channel("sense", lats, [(WORLD, a) for a in ids], every, dt),
         peer=Channel("peer", lats, links, exists, dt),
         actuate=Channel("actuate", lats, [(a, WORLD) for a in ids], every, dt))

@@ -12,12 +12,14 @@ from dataclasses import fields as dataclass_fields
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from agent import bounds
 from agent.latency import CHANNELS, LatencyModel, LinkModel
 from agent.params import ControlParams
 from agent.sensing import Sensing
-from agent.spec import AgentStart, Edge, RunSpec
-from world.scenario import assumptions
+from agent.spec import Edge, RunSpec
+from world.scenario import assumptions, team
 from world.scenario.overrides import apply_overrides, table
 from world.scenario.schema import (
     AGENT_KEYS,
@@ -25,6 +27,7 @@ from world.scenario.schema import (
     LATENCY_KEYS,
     LINK_KEYS,
     MAX_STEPS,
+    OWN_AGENT_KEYS,
     PEER_LINK_KEYS,
     SECTIONS,
     TOP_LEVEL,
@@ -34,7 +37,6 @@ from world.scenario.schema import (
     clip,
     integer,
     shown,
-    vec2,
 )
 
 # --------------------------------------------------------------------------------------------
@@ -55,6 +57,32 @@ class Scenario(RunSpec):
     convergence_tol: float
     resolved: Mapping[str, Any] = field(repr=False)  # every key with its value, as TOML data
     warnings: tuple[str, ...] = ()
+    radii: tuple[float, ...] = ()  # each agent's safety radius, in id order; (): all d / 2
+
+    @property
+    def radius(self) -> tuple[float, ...]:
+        """Every agent's safety radius (id order): a pair keeps d_ab = r_a + r_b."""
+        return self.radii or (0.5 * self.control.d,) * self.n
+
+    def safety(self) -> np.ndarray:
+        """(n, n): d_ab of every pair (the diagonal is 2 r_a, not a pair)."""
+        r = np.array(self.radius, dtype=float)
+        return r[:, None] + r[None, :]
+
+    def pair_safety(self) -> np.ndarray:
+        """(P,): d_ab of the pairs i < j in ``world.metrics.pairs`` order (the paper's d
+        itself for a team without radii)."""
+        i, j = np.triu_indices(self.n, k=1)
+        if not self.radii:
+            return np.full(len(i), self.control.d)
+        r = np.array(self.radii, dtype=float)
+        return r[i] + r[j]
+
+    @property
+    def heterogeneous(self) -> bool:
+        """Some agent has a value of its own: of its law, its radius or its sensor."""
+        return RunSpec.heterogeneous.fget(self) or bool(self.radii) or \
+            bool(self.sensing.ranges)
 
 
 # --------------------------------------------------------------------------------------------
@@ -130,29 +158,33 @@ def from_dict(data: Mapping[str, Any], *, where: str = "<scenario>",
            for name, fields in SECTIONS.items()}
     s, c = sec["scenario"], sec["controller"]
     _check_consistency(s, c, where)
-    agents = _check_agents(data.get("agents"), where)
+    tables = _check_agents(data.get("agents"), where)
+    control = _control_params(s, c, where)
+    crew = team.resolve(tables, c, control, sec["sensing"]["range"] is not None, where)
+    agents = crew.agents
     ids = {a.id for a in agents}
     edges = _check_edges(data.get("edges", []), where, ids)
     latency = check_latency(data.get("latency", {}), where, ids)
-    sensing = _sensing(sec["sensing"], c)
+    sensing = replace(_sensing(sec["sensing"], c), ranges=crew.ranges)
     name = s["name"] or default_name
     resolved = {
         "scenario": {**s, "name": name},
         "controller": dict(c),
         "metrics": dict(sec["metrics"]),
         "sensing": {"mode": sensing.mode, "range": sensing.range, "noise": sensing.noise},
-        "agents": [{"id": a.id, "position": list(a.position), "velocity": list(a.velocity)}
-                   for a in agents],
+        "agents": [_resolved_agent(t) for t in sorted(tables, key=lambda t: t["id"])],
         "edges": [{"from": e.src, "to": e.dst, "c": list(e.c)} for e in edges],
         "latency": latency.to_dict(),
     }
+    if crew.ranges:  # each agent's sensor reaches its own D: no range of the run's to write
+        del resolved["sensing"]["range"]
     scenario = Scenario(
-        dt=s["dt"], duration=s["duration"], control=_control_params(s, c, where),
+        dt=s["dt"], duration=s["duration"], control=control,
         agents=agents, edges=edges, latency=latency, sensing=sensing,
         name=name, path=where, description=s["description"], seed=s["seed"],
         agent_radius=s["agent_radius"], epsilon_setting=c["epsilon"],
         epsilon_margin=c["epsilon_margin"], convergence_tol=sec["metrics"]["convergence_tol"],
-        resolved=resolved)
+        resolved=resolved, radii=crew.radii)
     if checked is not None:
         checked(scenario)
     return _with_warnings(scenario)
@@ -187,22 +219,34 @@ def _check_consistency(s: dict, c: dict, where: str) -> None:
             "duration)")
 
 
-def _check_agents(agents_raw: Any, where: str) -> tuple[AgentStart, ...]:
+def _check_agents(agents_raw: Any, where: str) -> list[dict]:
+    """The [[agents]] tables, each checked (in file order)."""
     if agents_raw is None:
         raise ScenarioError(f"{where}: agents: missing; add [[agents]] tables with id and "
                             "position")
     if not isinstance(agents_raw, list) or not agents_raw:
         raise ScenarioError(f"{where}: agents: must be a non-empty array of [[agents]] tables")
-    agents = []
+    tables = []
     seen: set[int] = set()
     for k, raw in enumerate(agents_raw):
-        a = check_table(raw, AGENT_KEYS, where, f"agents[{k}]")
+        ident = raw.get("id") if isinstance(raw, dict) else None
+        who = f" (agent {ident})" if isinstance(ident, int) and not isinstance(ident, bool) \
+            else ""
+        a = check_table(raw, AGENT_KEYS, where, f"agents[{k}]", who)
         if a["id"] in seen:
             raise ScenarioError(
                 f"{where}: agents[{k}].id: agent id {a['id']} is used twice; ids must be unique")
         seen.add(a["id"])
-        agents.append(AgentStart(a["id"], a["position"], vec2(list(a["velocity"]))))
-    return tuple(sorted(agents, key=lambda a: a.id))
+        tables.append(a)
+    return tables
+
+
+def _resolved_agent(t: dict) -> dict:
+    """An agent's table as the resolved scenario writes it: its keys of its own only when it
+    has them (a team that has none reads as it always did)."""
+    out = {"id": t["id"], "position": list(t["position"]), "velocity": list(t["velocity"])}
+    out.update({k: t[k] for k in OWN_AGENT_KEYS if t[k] is not None})
+    return out
 
 
 def _check_edges(edges_raw: Any, where: str, ids: set[int]) -> tuple[Edge, ...]:

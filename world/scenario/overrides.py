@@ -86,8 +86,9 @@ def _set_key(data: dict, parts: list[str], value: Any, where: str, source: str) 
     if head == "agents":
         if len(parts) != 3 or parts[2] not in AGENT_KEYS or parts[2] == "id":
             raise ScenarioError(
-                f"{where}: unknown key '{key}'; agents are set as agents.ID.position or "
-                "agents.ID.velocity, ID being an agent's id")
+                f"{where}: unknown key '{key}'; agents are set as agents.ID.KEY, ID being an "
+                "agent's id and KEY one of "
+                + ", ".join(k for k in AGENT_KEYS if k != "id"))
         agents = data.get("agents", [])
         if not isinstance(agents, list):
             raise ScenarioError(f"{where}: agents in {source} is {shown(agents, 30)}, not an "

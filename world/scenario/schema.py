@@ -203,7 +203,17 @@ AGENT_KEYS: dict[str, Field] = {
     "id": Field(_agent_id),
     "position": Field(vec2),
     "velocity": Field(vec2, [0.0, 0.0]),
+    # A heterogeneous team (docs/heterogeneous.md): what an agent sets for itself; a key it
+    # leaves out is the [controller]'s (the radius: half the controller's d).
+    "M1": Field(_positive, None, "its bound of sigma_1"),
+    "M2": Field(_positive, None, "its bound of sigma_2"),
+    "a_max": Field(_positive, None, "its norm bound of u [m/s^2]"),
+    "eta": Field(_positive, None, "its eta [1/s], eq. (10)"),
+    "epsilon": Field(_epsilon, None, 'its RVF gain, a number or "auto"'),
+    "D": Field(_positive, None, "its sensing distance [m]"),
+    "radius": Field(_positive, None, "its safety radius [m]: d_ab = r_a + r_b"),
 }
+OWN_AGENT_KEYS = ("M1", "M2", "a_max", "eta", "epsilon", "D", "radius")
 
 
 EDGE_KEYS: dict[str, Field] = {
@@ -251,7 +261,10 @@ def clip(text: str, limit: int = 60) -> str:
     return shown if len(shown) <= limit else shown[:limit - 3] + "..."
 
 
-def check_table(table: Any, fields: Mapping[str, Field], where: str, name: str) -> dict:
+def check_table(table: Any, fields: Mapping[str, Field], where: str, name: str,
+                who: str = "") -> dict:
+    """``table`` checked against ``fields``: every key known, each value valid, defaults
+    filled in; a mistake is one line naming ``name.key`` (and ``who``, e.g. " (agent 3)")."""
     if not isinstance(table, dict):
         raise ScenarioError(f"{where}: {name}: must be a table")
     for key in table:
@@ -271,5 +284,5 @@ def check_table(table: Any, fields: Mapping[str, Field], where: str, name: str) 
             out[key] = f.check(table[key])
         except Bad as bad:
             raise ScenarioError(
-                f"{where}: {name}.{key}: {bad}, got {shown(table[key])}") from None
+                f"{where}: {name}.{key}{who}: {bad}, got {shown(table[key])}") from None
     return out
