@@ -84,5 +84,6 @@ def stop_distance(M1bar_a, M1bar_b, a_max_a, a_max_b):
     Proposition 1 by component) travels before the a_max bounds can stop it: (M1bar_a +
     M1bar_b)^2 / (2 (a_max_a + a_max_b)). Whatever the epsilons, a pair needs D_ab - d_ab
     above it (docs/heterogeneous.md, the a_max remark)."""
-    v = M1bar_a + M1bar_b
-    return v * v / (2.0 * (a_max_a + a_max_b))
+    with np.errstate(over="ignore"):  # bounds near the float limit: inf, compared as such
+        v = M1bar_a + M1bar_b
+        return v * v / (2.0 * (a_max_a + a_max_b))

@@ -77,7 +77,8 @@ def _pair_lines(s, a: team.Arrays, eps: np.ndarray) -> list[str]:
     P = s.n * (s.n - 1) // 2
     if p.method == "rvf":
         t2 = team.pair_theorem2(a)
-        mean = (eps[:, None] + eps[None, :]) / 2.0
+        with np.errstate(over="ignore"):  # two epsilons near the float limit: inf is above
+            mean = (eps[:, None] + eps[None, :]) / 2.0
         bad = mean <= t2
         if np.triu(bad, k=1).any():
             count, i, j = _worst(bad, t2 / mean)

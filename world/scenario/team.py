@@ -84,7 +84,7 @@ def resolve(tables: Sequence[dict], c: dict, control: ControlParams, range_given
         if not range_given and law["D"] != c["D"]:
             ranges.append((m.id, law["D"]))
     radii = tuple(float(m.value("radius", c)) for m in members)
-    if all(m.table["radius"] is None for m in members):
+    if all(r == 0.5 * c["d"] for r in radii):  # the paper's single d: no radii of their own
         radii = ()
     return Team(tuple(agents), radii, tuple(ranges))
 
