@@ -188,6 +188,28 @@ def test_params_carry_the_run_spec_exactly():
     assert got.spec.control.epsilon == sc.control.epsilon  # "auto" crosses as its number
 
 
+def test_params_carry_each_agents_own_law_and_sensor_range():
+    from world import scenario
+
+    from .conftest import TEN
+
+    sc = scenario.load(TEN, ["agents.3.M2=1.2", "agents.3.M1=0.5", "agents.3.a_max=1.5",
+                             "agents.3.D=1.4", "agents.3.radius=0.4", "agents.7.epsilon=12",
+                             "agents.7.eta=1.5"])
+    wire = json.loads(protocol.encode_params(sc.run_spec(), sc.resolved, {}))
+    laws = {a["id"]: a["law"] for a in wire["spec"]["agents"]}
+    assert laws[3] == {"D": 1.4, "M1": 0.5, "M2": 1.2, "a_max": 1.5}  # no radius: not the law
+    assert laws[7] == {"epsilon": 12.0, "eta": 1.5} and laws[1] == {}
+    assert wire["spec"]["sensing"]["ranges"] == [{"id": 3, "range": 1.4}]
+    got = protocol.decode_params(json.dumps(wire).encode()).spec
+    assert got == sc.run_spec() and got.control_of(3) == sc.control_of(3)
+    for law in ({"radius": 0.4}, {"M2": -1.0}, {"M2": "big"}, [1.0], {"D": float("nan")}):
+        d = json.loads(json.dumps(wire))
+        d["spec"]["agents"][2]["law"] = law
+        with pytest.raises(ProtocolError):
+            protocol.decode_params(json.dumps(d).encode())
+
+
 def test_params_that_are_not_a_run_are_refused():
     from world import scenario
 
