@@ -23,7 +23,10 @@ TEN = CONFIGS / "paper_ten_agents.toml"
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
-FAST_TIMEOUT = 30  # [s] for a test of the quick lane (pytest -m "not slow")
+# [s] for a test of the quick lane (pytest -m "not slow"): a net for a hang, not a speed
+# check (bench/ does those). A quick test takes a few seconds alone, but on a two-core machine
+# at load average 25-30 several of them took over 30 s and failed for nothing but the load.
+FAST_TIMEOUT = 180
 
 
 def pytest_collection_modifyitems(items):
