@@ -82,8 +82,8 @@ def sweep(config: Path, folder: Path, varies: tuple[str, ...], sets: list[str], 
     t0 = time.monotonic()
     r = subprocess.run([sys.executable, "-m", "tools", *cmd[1:]], capture_output=True, text=True,
                        cwd=ROOT)
-    if r.returncode not in (0, 1):
-        raise SystemExit(f"{' '.join(cmd)}: status {r.returncode}: {r.stderr.strip()[-400:]}")
+    if r.returncode != 0:  # 1: some runs failed (sweep says which), 2: a bad argument
+        raise SystemExit(f"{' '.join(cmd)}: status {r.returncode}: {r.stderr.strip()[-600:]}")
     print(f"  {time.monotonic() - t0:.0f} s: {' '.join(cmd)}", file=sys.stderr, flush=True)
     return cmd
 
