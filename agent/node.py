@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from agent import lifeline, protocol
+from agent import lifeline
 from agent.brain import AgentBrain, Beacon, Known, make_brain
 from agent.bus import Bus, Event
 from agent.delays import DelayBook, now_ns
@@ -37,6 +37,7 @@ from agent.protocol import (
     Report,
     Sense,
     Status,
+    Window,
 )
 from agent.sensing import SENSOR
 from agent.spec import RunSpec
@@ -93,11 +94,7 @@ class AgentNode:
         self.missing: set[int] = set()  # lockstep: peers whose beacon for it is awaited
         self.malformed = 0
         self.world_alive = False
-        self.others = set(spec.ids) - {agent_id}
-        # the largest SENSE this run can send (every other agent within range): anything
-        # bigger is not one, and is refused before it is decoded
-        self.max_sense = Sense(0, 0, 0.0, 0, (0.0, 0.0), (0.0, 0.0),
-                               tuple((0, (0.0, 0.0)) for _ in self.others)).encode().__len__()
+        self.window = Window.of(spec, keys.run)  # what a message of this run may say
 
     def declare(self) -> None:
         k, bus = self.keys, self.bus
@@ -214,9 +211,7 @@ class AgentNode:
                 raise AgentError(self._gone())
         elif event.tag == "status":
             try:
-                st = Status.decode(event.data)
-                if not 0 <= st.step <= self.spec.steps:
-                    raise ProtocolError(f"status of step {st.step}, outside the run")
+                st = self._receive(event.key, event.data, Status)
             except ProtocolError:
                 self._malformed(event.key, "status")
                 return None
@@ -241,6 +236,13 @@ class AgentNode:
             self.next_report = now + self.timing.report_period
             self.report_pub.put(self.report(final=False).encode())
 
+    def _receive(self, key: str, data: bytes, kind: type):
+        """``Window.receive``, for a message of ``kind`` (the key of each channel says)."""
+        msg = self.window.receive(key, data)
+        if not isinstance(msg, kind):
+            raise ProtocolError(f"a {msg.NAME} where a {kind.NAME} goes", "key")
+        return msg
+
     def _malformed(self, key: str, what: str) -> None:
         self.malformed += 1
         if self.malformed <= 5:
@@ -250,9 +252,7 @@ class AgentNode:
 
     def on_hello(self, key: str, data: bytes) -> None:
         try:
-            sender = protocol.agent_of(key)
-            if Hello.decode(data).agent != sender:
-                raise ProtocolError("hello from another agent's key")
+            sender = self._receive(key, data, Hello).agent
         except ProtocolError:
             self._malformed(key, "hello")
             return
@@ -261,12 +261,8 @@ class AgentNode:
 
     def on_beacon(self, key: str, data: bytes) -> None:
         try:
-            sender = protocol.agent_of(key)
-            msg = BeaconMsg.decode(data)
-            if msg.agent != sender:
-                raise ProtocolError("beacon does not match its key")
-            if not (0 <= msg.step < self.spec.steps and -1 <= msg.sensed_step <= msg.step):
-                raise ProtocolError(f"beacon of step {msg.step}, outside the run")
+            msg = self._receive(key, data, BeaconMsg)
+            sender = msg.agent
         except ProtocolError:
             self._malformed(key, "beacon")
             return
@@ -293,16 +289,7 @@ class AgentNode:
 
     def on_sense(self, data: bytes) -> None:
         try:
-            if len(data) > self.max_sense:
-                raise ProtocolError(f"sense of {len(data)} bytes")
-            msg = Sense.decode(data)
-            if msg.agent != self.id:
-                raise ProtocolError("sense for another agent")
-            if not 0 <= msg.step < self.spec.steps:
-                raise ProtocolError(f"sense of step {msg.step}, outside the run")
-            seen = [j for j, _ in msg.sensed]
-            if any(j not in self.others for j in seen) or seen != sorted(set(seen)):
-                raise ProtocolError("sense: readings of agents the run does not have")
+            msg = self._receive(self.keys.sense(self.id), data, Sense)
         except ProtocolError:
             self._malformed(self.keys.sense(self.id), "sense")
             return
@@ -349,15 +336,18 @@ class AgentNode:
     def _stale(self, data: bytes) -> None:
         """A sense passed over for a newer one: it arrived too late to be acted on."""
         try:
-            msg = Sense.decode(data)
+            msg = self._receive(self.keys.sense(self.id), data, Sense)
         except ProtocolError:
             return
         self.senses_received += 1
         self.delays.arrived("sense", WORLD, msg.sent_ns, late=True)
 
     def _sense_step(self, data: bytes) -> int | None:
-        step = _sense_step(data)
-        return step if step is not None and 0 <= step < self.spec.steps else None
+        """The step of a sense of this run; None for what is not one."""
+        try:
+            return self._receive(self.keys.sense(self.id), data, Sense).step
+        except ProtocolError:
+            return None
 
     def _try_finish(self) -> None:
         k = self.waiting
@@ -375,11 +365,3 @@ class AgentNode:
                                     brain.own.stamp, heard).encode())
         self.computed += 1
         self.waiting = None
-
-
-def _sense_step(data: bytes) -> int | None:
-    try:
-        return Sense.decode(data).step
-    except ProtocolError:
-        return None
-

@@ -29,8 +29,8 @@ MAX_MODULE_LINES = 500
 ROOMS: dict[str, set[str]] = {
     # agent: the wire protocol stands on the law's values and the run's spec; the loops, the
     # buses and the command line of an agent stand on the protocol.
-    "agent.protocol": {"agent.errors", "agent.latency", "agent.params", "agent.saturation",
-                       "agent.sensing", "agent.spec"},
+    "agent.protocol": {"agent.delays", "agent.errors", "agent.latency", "agent.params",
+                       "agent.saturation", "agent.sensing", "agent.spec"},
     "agent": {"agent.protocol"},
     # world: the scenario (loading and validating it) at the bottom, the reference simulator
     # and the world process on it, the batched engine above both (it reproduces the reference).

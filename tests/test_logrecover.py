@@ -395,9 +395,11 @@ def _with_scenario(src, dst, change) -> None:
         w.start()
         for m in r.iter_metadata():
             md = dict(m.metadata)
-            d = json.loads(md["scenario"])
-            change(d)
-            w.add_metadata(m.name, {**md, "scenario": json.dumps(d)})
+            if m.name == "formation-lab":
+                d = json.loads(md["scenario"])
+                change(d)
+                md["scenario"] = json.dumps(d)
+            w.add_metadata(m.name, md)
         sids = {i: w.register_schema(s.name, s.encoding, s.data)
                 for i, s in summary.schemas.items()}
         cids = {i: w.register_channel(c.topic, c.message_encoding, sids[c.schema_id])

@@ -87,9 +87,9 @@ def test_lockstep_applies_each_command_over_its_step_and_reports_the_state():
 def test_actuate_latency_delivers_a_command_at_its_due_step():
     w = World(["latency.actuate.delay=0.02"])  # two steps
     w.join_all()
-    w.play(5, u=lambda a, k: (float(k + 1), 0.0))
+    w.play(5, u=lambda a, k: (0.25 * (k + 1), 0.0))  # within the run's a_max (2)
     traj = w.loop.join()
-    assert traj.u[:, 0, 0].tolist() == [0.0, 0.0, 1.0, 2.0, 3.0]  # held at zero until due
+    assert traj.u[:, 0, 0].tolist() == [0.0, 0.0, 0.25, 0.5, 0.75]  # held at zero until due
 
 
 def test_a_lockstep_run_waits_for_every_command_and_names_who_is_missing():

@@ -18,7 +18,6 @@ from __future__ import annotations
 import socket
 import sys
 import time
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -29,7 +28,18 @@ from agent.delays import DelayBook, by_channel, now_ns
 from agent.delivery import Contiguous
 from agent.errors import FormationError
 from agent.lifeline import signals_deferred
-from agent.protocol import CommandMsg, Keys, ProtocolError, Report, Sense, Status, world_state
+from agent.protocol import (
+    CommandMsg,
+    Keys,
+    ProtocolError,
+    Report,
+    Sense,
+    Status,
+    Window,
+    world_state,
+)
+from agent.protocol.reports import ERROR_TEXT
+from agent.protocol.window import Rejections
 from world import metrics
 from world.delay_summary import channel_stats, summarize_delays
 from world.scenario import Scenario
@@ -69,8 +79,8 @@ class WorldNode:
         self.recorder_ready = False
         self.alive: set[int] = set()
         self.gone: set[int] = set()  # agents whose liveliness token disappeared
-        self.malformed = 0
-        self.malformed_by_key: Counter[str] = Counter()
+        self.window = Window.of(sc, keys.run)  # what a message of this run may say
+        self.rejected = Rejections()  # what did not, by key and reason
         self.current_step = 0
         self.traj = Trajectory.empty(self.ids, sc.steps, sc.dt)
         self.act = WorldStep(sc, self.traj)
@@ -82,10 +92,6 @@ class WorldNode:
         self.clock = clock
         self.delays = DelayBook(clock)  # the real delays of the commands (agent/delays.py)
         self.senses_sent = 0
-        self.others = {a: set(self.ids) - {a} for a in self.ids}
-        n = sc.n - 1  # the largest command this run can send: every other agent, twice
-        self.max_command = len(CommandMsg(0, 0, 0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), False,
-                                          (0,) * n, 0, ((0, 0),) * n).encode())
         self.idle: list[int] = []  # realtime: indices of the agents that left
 
     def declare(self) -> None:
@@ -106,9 +112,15 @@ class WorldNode:
         self.state_pub = bus.publisher(k.state)  # for listeners: no agent subscribes to it
         bus.token(k.world_alive)
 
+    @property
+    def malformed(self) -> int:
+        return self.rejected.total
+
     def publish_status(self, state: str, step: int, info: dict[str, Any]) -> None:
         # a value not known (None) is left out: the logs' JSON Schemas have no null type
         info = {k: v for k, v in info.items() if v is not None}
+        if len(info.get("error", "")) > ERROR_TEXT:  # what the receivers accept of it
+            info["error"] = info["error"][:ERROR_TEXT - 3] + "..."
         self.status_pub.put(Status(state, step, info).encode())
 
     # --- what arrives ---------------------------------------------------------------------
@@ -129,20 +141,21 @@ class WorldNode:
                 self.report({"event": "recorder_ready"})
             self.recorder_ready = bool(event.data)
             return
+        if event.tag == "report":
+            try:
+                report = self.window.receive(event.key, event.data)
+            except ProtocolError as exc:
+                self._malformed(event.key, "report", exc)
+                return
+            assert isinstance(report, Report)
+            a = report.agent
+            if report.final or a not in self.reports or not self.reports[a].final:
+                self.reports[a] = report
+            return
         a = self._agent(event.key)
         if a is None:
             return
-        if event.tag == "report":
-            try:
-                report = Report.decode(event.data)
-                if report.agent != a:
-                    raise ProtocolError("report from another agent's key")
-            except ProtocolError:
-                self._malformed(event.key, "report")
-                return
-            if report.final or a not in self.reports or not self.reports[a].final:
-                self.reports[a] = report
-        elif event.tag == "ready":
+        if event.tag == "ready":
             before = len(self.ready)
             (self.ready.add if event.data else self.ready.discard)(a)
             if len(self.ready) != before:
@@ -157,20 +170,12 @@ class WorldNode:
     def on_command(self, key: str, data: bytes) -> None:
         if self.delays.closed:
             return  # the run is over (a realtime agent's last commands): nothing to apply
-        a = self._agent(key)
         try:
-            if len(data) > self.max_command:
-                raise ProtocolError(f"command of {len(data)} bytes")
-            msg = CommandMsg.decode(data)
-            if a is None or msg.agent != a:
-                raise ProtocolError("command does not match its key")
-            if not 0 <= msg.step < self.sc.steps or not -1 <= msg.sense_stamp <= msg.step:
-                raise ProtocolError(f"command of step {msg.step}, outside the run")
-            if not set(msg.active) <= self.others[a] or \
-                    not {j for j, _ in msg.heard} <= self.others[a]:
-                raise ProtocolError("command names agents the run does not have")
-        except ProtocolError:
-            self._malformed(key, "command")
+            msg = self.window.receive(key, data)
+            if not isinstance(msg, CommandMsg):
+                raise ProtocolError(f"a {msg.NAME} on the command channel", "key")
+        except ProtocolError as exc:
+            self._malformed(key, "command", exc)
             return
         self.commands_received += 1
         self.delays.arrived("actuate", msg.agent, msg.sent_ns, late=msg.step < self.current_step)
@@ -185,11 +190,10 @@ class WorldNode:
             self._record(i, self.current_step, msg)
         self.act.command(msg.agent, msg.step, msg.u)
 
-    def _malformed(self, key: str, what: str) -> None:
-        self.malformed += 1
-        self.malformed_by_key[key] += 1
-        if self.malformed <= 5:
-            print(f"world: ignored a malformed {what} on {key}", file=sys.stderr)
+    def _malformed(self, key: str, what: str, exc: ProtocolError) -> None:
+        if self.rejected.add(key, exc.reason) <= 5:
+            print(f"world: ignored a malformed {what} on {_shown(key)} ({exc.reason}: "
+                  f"{_shown(str(exc), 200)})", file=sys.stderr)
 
     def _record(self, i: int, k: int, msg: CommandMsg) -> None:
         self.traj.record_command(k, i, msg.gamma, msg.beta, msg.amax, msg.active)
@@ -395,7 +399,8 @@ class WorldNode:
                            "start_up": self.start_up,
                            "malformed_messages": self.malformed}
         if self.malformed:
-            self.traj.stats["malformed_by_key"] = dict(self.malformed_by_key.most_common(20))
+            self.traj.stats["malformed_by_key"] = self.rejected.per_key()
+            self.traj.stats["malformed_by_reason"] = self.rejected.reasons()
         if self.mode == "realtime":
             rt = self.rt
             self.traj.stats["realtime"] = {
@@ -423,7 +428,8 @@ def serve_run(node: WorldNode, report: Callable[[dict], None],
     summary = metrics.summarize(traj, sc)
     summary["mode"] = node.mode
     summary["run"] = node.keys.run
-    for key in ("wall_time", "start_up", "malformed_messages", "malformed_by_key", "realtime"):
+    for key in ("wall_time", "start_up", "malformed_messages", "malformed_by_key",
+                "malformed_by_reason", "realtime"):
         if key in traj.stats:
             summary[key] = traj.stats[key]
     if save:
@@ -444,3 +450,9 @@ def serve_run(node: WorldNode, report: Callable[[dict], None],
         summary["malformed_at_agents"] = at_agents
     report({"event": "done", "summary": summary})
     return 0, summary
+
+
+def _shown(text: str, limit: int = 80) -> str:
+    """What an outsider sent (a key, a reason), printable on one short line."""
+    text = text.encode("unicode_escape").decode("ascii")
+    return text if len(text) <= limit else text[:limit - 3] + "..."

@@ -9,7 +9,12 @@ its forms. This package is the one place that owns them; everyone imports from h
   message turns back into the very bytes that were sent;
 - ``params``: the reply to the params query, which carries the ``RunSpec``.
 
-A payload that does not decode raises ``ProtocolError``: receivers count it and carry on.
+- ``window``: what a message of one run may say (``Window``), and ``Window.receive``, the one
+  validation every receiver makes of what comes off the wire (``Window.logged`` of what a log
+  holds).
+
+A payload that does not decode, or does not fit the run, raises ``ProtocolError`` with a
+``reason``: receivers count it and carry on.
 docs/protocol.md documents all of it for programs outside the project.
 """
 
@@ -18,6 +23,7 @@ from agent.protocol.base import (
     COMMAND,
     HELLO,
     MAGIC,
+    REASONS,
     REPORT,
     ROOT,
     SENSE,
@@ -41,16 +47,19 @@ from agent.protocol.messages import (
     Sense,
     Status,
     WorldState,
+    by_name,
     decode,
     from_json,
     world_state,
 )
 from agent.protocol.params import Params, decode_params, encode_params, spec_from_json, spec_to_json
+from agent.protocol.window import MAX_ABS, Window
 
 __all__ = [
-    "BEACON", "COMMAND", "HELLO", "MAGIC", "REPORT", "ROOT", "SENSE", "STATE", "STATUS",
-    "VERSION", "ProtocolError", "dumps", "kind_of", "Keys", "agent_of", "check_run", "run_id_for",
+    "BEACON", "COMMAND", "HELLO", "MAGIC", "MAX_ABS", "REASONS", "REPORT", "ROOT", "SENSE",
+    "STATE", "STATUS", "VERSION", "ProtocolError", "dumps", "kind_of", "Keys", "agent_of",
+    "check_run", "run_id_for",
     "MESSAGES", "SCHEMAS", "AgentState", "BeaconMsg", "CommandMsg", "Hello", "Message",
-    "Report", "Sense", "Status", "WorldState", "decode", "from_json", "world_state", "Params",
-    "decode_params", "encode_params", "spec_from_json", "spec_to_json",
+    "Report", "Sense", "Status", "WorldState", "by_name", "decode", "from_json", "world_state",
+    "Params", "decode_params", "encode_params", "spec_from_json", "spec_to_json", "Window",
 ]

@@ -16,8 +16,17 @@ HEADER = struct.Struct("<2sBB")
 SENSE, HELLO, BEACON, COMMAND, STATUS, STATE, REPORT = 1, 2, 3, 4, 5, 6, 7
 
 
+# Why a receiver refused a payload, in a word it counts by (docs/protocol.md, "Validation").
+REASONS = ("key", "size", "header", "form", "nonfinite", "range", "agent", "step")
+
+
 class ProtocolError(FormationError, ValueError):
-    """A payload or key that is not a message of this protocol."""
+    """A payload or key that is not a message of this protocol (or not one of the run's);
+    ``reason`` is one of ``REASONS``."""
+
+    def __init__(self, message: str, reason: str = "form") -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 def pack(kind: int, body: bytes) -> bytes:
@@ -27,20 +36,21 @@ def pack(kind: int, body: bytes) -> bytes:
 def unpack(payload: bytes, kind: int) -> bytes:
     """The body of a message of ``kind``; ProtocolError if the header says otherwise."""
     if len(payload) < HEADER.size:
-        raise ProtocolError(f"payload of {len(payload)} bytes is shorter than the header")
+        raise ProtocolError(f"payload of {len(payload)} bytes is shorter than the header",
+                            "header")
     magic, version, got = HEADER.unpack_from(payload)
     if magic != MAGIC:
-        raise ProtocolError("payload does not start with b'FL'")
+        raise ProtocolError("payload does not start with b'FL'", "header")
     if version != VERSION:
-        raise ProtocolError(f"protocol version {version}, expected {VERSION}")
+        raise ProtocolError(f"protocol version {version}, expected {VERSION}", "header")
     if got != kind:
-        raise ProtocolError(f"message kind {got}, expected {kind}")
+        raise ProtocolError(f"message kind {got}, expected {kind}", "header")
     return payload[HEADER.size:]
 
 
 def kind_of(payload: bytes) -> int:
     if len(payload) < HEADER.size or payload[:2] != MAGIC:
-        raise ProtocolError("not a formation-lab message")
+        raise ProtocolError("not a formation-lab message", "header")
     return payload[3]
 
 
@@ -48,7 +58,7 @@ def finite(values, what: str) -> None:
     """Every float of a message must be finite: a NaN or an infinity is never applied."""
     for x in values:
         if not math.isfinite(x):
-            raise ProtocolError(f"{what}: a non-finite value ({x!r})")
+            raise ProtocolError(f"{what}: a non-finite value ({x!r})", "nonfinite")
 
 
 def head(s: struct.Struct, body: bytes, what: str) -> tuple[tuple, bytes]:

@@ -7,11 +7,11 @@ docs/protocol.md): receivers measure real delays with it, nothing else depends o
 
 from __future__ import annotations
 
-import json
 import struct
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from agent.protocol import fields as F
 from agent.protocol.base import (
     BEACON,
     BOOL,
@@ -19,10 +19,8 @@ from agent.protocol.base import (
     HELLO,
     INT,
     NUM,
-    REPORT,
     SENSE,
     STATE,
-    STATUS,
     VEC,
     ProtocolError,
     array,
@@ -35,12 +33,17 @@ from agent.protocol.base import (
     record,
     schema,
     unpack,
-    unvec,
     vec,
 )
+from agent.protocol.reports import Report, Status
 
 Vec = tuple[float, float]
 _R = float.__repr__  # what json.dumps writes for a float (of any float subclass)
+_U32 = F.U32
+
+
+def _id(x: Any, what: str) -> int:
+    return F.integer(x, what, *_U32)
 
 
 def _vj(p: Vec) -> str:
@@ -99,11 +102,19 @@ class Sense:
 
     @classmethod
     def from_json(cls, d: dict) -> Sense:
-        msg = cls(d["agent"], d["step"], float(d["t"]), d["sent_ns"], unvec(d["position"]),
-                  unvec(d["velocity"]),
-                  tuple((s["id"], unvec(s["position"])) for s in d["sensed"]))
-        finite((msg.t, *msg.z, *msg.v, *(c for _, z in msg.sensed for c in z)), "sense")
-        return msg
+        d = F.record(d, ("agent", "step", "t", "sent_ns", "position", "velocity", "sensed"),
+                     what="sense")
+        readings = [F.record(s, ("id", "position"), what="sense.sensed[]")
+                    for s in F.array(d["sensed"], "sense.sensed")]
+        if len(readings) > 0xFFFF:
+            raise ProtocolError("sense: more readings than its u16 count holds", "size")
+        return cls(_id(d["agent"], "sense.agent"), F.integer(d["step"], "sense.step"),
+                   F.number(d["t"], "sense.t"), F.integer(d["sent_ns"], "sense.sent_ns"),
+                   F.vector(d["position"], "sense.position"),
+                   F.vector(d["velocity"], "sense.velocity"),
+                   tuple((_id(s["id"], "sense.sensed[].id"),
+                          F.vector(s["position"], "sense.sensed[].position"))
+                         for s in readings))
 
 
 @dataclass(frozen=True)
@@ -124,7 +135,7 @@ class Hello:
     def decode(cls, payload: bytes) -> Hello:
         body = unpack(payload, HELLO)
         if len(body) != cls._S.size:
-            raise ProtocolError(f"hello of {len(body)} bytes, expected {cls._S.size}")
+            raise ProtocolError(f"hello of {len(body)} bytes, expected {cls._S.size}", "size")
         return cls(*cls._S.unpack(body))
 
     def to_json(self) -> dict:
@@ -135,7 +146,7 @@ class Hello:
 
     @classmethod
     def from_json(cls, d: dict) -> Hello:
-        return cls(d["agent"])
+        return cls(_id(F.record(d, ("agent",), what="hello")["agent"], "hello.agent"))
 
 
 @dataclass(frozen=True)
@@ -165,7 +176,7 @@ class BeaconMsg:
     def decode(cls, payload: bytes) -> BeaconMsg:
         body = unpack(payload, BEACON)
         if len(body) != cls._S.size:
-            raise ProtocolError(f"beacon of {len(body)} bytes, expected {cls._S.size}")
+            raise ProtocolError(f"beacon of {len(body)} bytes, expected {cls._S.size}", "size")
         a, k, s, sent, zx, zy, vx, vy = cls._S.unpack(body)
         finite((zx, zy, vx, vy), "beacon")
         return cls(a, k, s, sent, (zx, zy), (vx, vy))
@@ -182,10 +193,13 @@ class BeaconMsg:
 
     @classmethod
     def from_json(cls, d: dict) -> BeaconMsg:
-        msg = cls(d["agent"], d["step"], d["sensed_step"], d["sent_ns"],
-                  unvec(d["position"]), unvec(d["velocity"]))
-        finite((*msg.z, *msg.v), "beacon")
-        return msg
+        d = F.record(d, ("agent", "step", "sensed_step", "sent_ns", "position", "velocity"),
+                     what="beacon")
+        return cls(_id(d["agent"], "beacon.agent"), F.integer(d["step"], "beacon.step"),
+                   F.integer(d["sensed_step"], "beacon.sensed_step"),
+                   F.integer(d["sent_ns"], "beacon.sent_ns"),
+                   F.vector(d["position"], "beacon.position"),
+                   F.vector(d["velocity"], "beacon.velocity"))
 
 
 @dataclass(frozen=True)
@@ -231,7 +245,7 @@ class CommandMsg:
         (a, k, sent, ux, uy, gx, gy, bx, by, amax, stamp, n, m), rest = head(
             cls._HEAD, unpack(payload, COMMAND), "command")
         if amax > 1 or len(rest) < 4 * n:
-            raise ProtocolError("command: malformed flag or list of active agents")
+            raise ProtocolError("command: malformed flag or list of active agents", "form")
         finite((ux, uy, gx, gy, bx, by), "command")
         active = struct.unpack(f"<{n}I", rest[:4 * n])
         heard = tuple(items(cls._HEARD, rest[4 * n:], m, "command"))
@@ -254,106 +268,21 @@ class CommandMsg:
 
     @classmethod
     def from_json(cls, d: dict) -> CommandMsg:
-        msg = cls(d["agent"], d["step"], d["sent_ns"], unvec(d["u"]), unvec(d["gamma"]),
-                  unvec(d["beta"]), bool(d["amax"]), tuple(d["active"]), d["sense_stamp"],
-                  tuple((h["id"], h["step"]) for h in d["heard"]))
-        finite((*msg.u, *msg.gamma, *msg.beta), "command")
-        return msg
-
-
-class _JsonMessage:
-    """A message whose body is its JSON form (rare messages: clarity over bytes)."""
-
-    KIND: ClassVar[int]
-    NAME: ClassVar[str]
-
-    def encode(self) -> bytes:
-        return pack(self.KIND, json.dumps(self.to_json()).encode())
-
-    def json_bytes(self) -> bytes:
-        return dumps(self.to_json())
-
-    @classmethod
-    def decode(cls, payload: bytes):
-        try:
-            return cls.from_json(json.loads(unpack(payload, cls.KIND).decode()))
-        except (ValueError, KeyError, TypeError, AttributeError) as exc:
-            if isinstance(exc, ProtocolError):
-                raise
-            raise ProtocolError(f"{cls.NAME}: {exc!r}") from exc
-
-
-# The delays measured on one link (agent/delays.py): milliseconds, and the histogram on the
-# fixed logarithmic bins, as {bin, count} records.
-DELAY_STATS = {"type": "object", "properties": {
-    "channel": {"type": "string"}, "from": INT, "count": INT, "late": INT, "p50": NUM,
-    "p95": NUM, "p99": NUM, "max": NUM, "hist": array(record({"bin": INT, "count": INT}))}}
-
-
-@dataclass(frozen=True)
-class Status(_JsonMessage):
-    """World -> everyone: progress while running, then "done" or "error" (with a reason)."""
-
-    state: str  # "running", "done", "error"
-    step: int
-    info: dict[str, Any]
-
-    STATES: ClassVar[tuple[str, ...]] = ("running", "done", "error")
-    KIND: ClassVar[int] = STATUS
-    NAME: ClassVar[str] = "formation.Status"
-    # ``info`` holds what the state reports (docs/protocol.md): progress, the closest approach,
-    # or the error's reason; every key is optional.
-    SCHEMA: ClassVar[dict] = schema(NAME, {
-        "state": {"type": "string", "enum": list(STATES)}, "step": INT,
-        "info": {"type": "object", "properties": {
-            "step": INT, "steps": INT, "t": NUM, "rtf": NUM, "min_distance": NUM,
-            "missed_deadline": INT, "late_agents": INT, "error": {"type": "string"},
-            "delays": array(DELAY_STATS)}}})
-
-    def to_json(self) -> dict:
-        return {"state": self.state, "step": self.step, "info": self.info}
-
-    @classmethod
-    def from_json(cls, d: dict) -> Status:
-        if d["state"] not in cls.STATES or not isinstance(d["step"], int):
-            raise ProtocolError("status: unknown state")
-        return cls(d["state"], d["step"], dict(d["info"]))
-
-
-@dataclass(frozen=True)
-class Report(_JsonMessage):
-    """Agent -> world: what it received, counted where it received it (``beacons``: (sender,
-    count) by sender), what it sent (commands = ``steps``, ``beacons_sent``), what it dropped
-    as malformed, and the real delays it measured (``delays``, per channel and sender). Sent
-    once when its part is over (``final``) and, in realtime runs, every second before."""
-
-    agent: int
-    steps: int
-    senses: int
-    beacons: tuple[tuple[int, int], ...]
-    malformed: int
-    delays: tuple[dict[str, Any], ...] = ()
-    beacons_sent: int = 0
-    final: bool = True
-
-    KIND: ClassVar[int] = REPORT
-    NAME: ClassVar[str] = "formation.Report"
-    SCHEMA: ClassVar[dict] = schema(NAME, {
-        "agent": INT, "steps": INT, "senses": INT,
-        "beacons": array(record({"from": INT, "count": INT})), "malformed": INT,
-        "delays": array(DELAY_STATS), "beacons_sent": INT, "final": BOOL})
-
-    def to_json(self) -> dict:
-        return {"agent": self.agent, "steps": self.steps, "senses": self.senses,
-                "beacons": [{"from": j, "count": n} for j, n in self.beacons],
-                "malformed": self.malformed, "delays": list(self.delays),
-                "beacons_sent": self.beacons_sent, "final": self.final}
-
-    @classmethod
-    def from_json(cls, d: dict) -> Report:
-        return cls(d["agent"], d["steps"], d["senses"],
-                   tuple((b["from"], b["count"]) for b in d["beacons"]), d["malformed"],
-                   tuple(dict(x) for x in d["delays"]), d["beacons_sent"], bool(d["final"]))
+        d = F.record(d, ("agent", "step", "sent_ns", "u", "gamma", "beta", "amax", "active",
+                         "sense_stamp", "heard"), what="command")
+        active = tuple(_id(j, "command.active[]") for j in F.array(d["active"],
+                                                                   "command.active"))
+        heard = tuple((_id(h["id"], "command.heard[].id"),
+                       F.integer(h["step"], "command.heard[].step"))
+                      for h in (F.record(x, ("id", "step"), what="command.heard[]")
+                                for x in F.array(d["heard"], "command.heard")))
+        if max(len(active), len(heard)) > 0xFFFF:
+            raise ProtocolError("command: a list longer than its u16 count holds", "size")
+        return cls(_id(d["agent"], "command.agent"), F.integer(d["step"], "command.step"),
+                   F.integer(d["sent_ns"], "command.sent_ns"), F.vector(d["u"], "command.u"),
+                   F.vector(d["gamma"], "command.gamma"), F.vector(d["beta"], "command.beta"),
+                   F.flag(d["amax"], "command.amax"), active,
+                   F.integer(d["sense_stamp"], "command.sense_stamp"), heard)
 
 
 @dataclass(frozen=True)
@@ -409,9 +338,17 @@ class WorldState:
 
     @classmethod
     def from_json(cls, d: dict) -> WorldState:
-        return cls(d["step"], float(d["t"]), tuple(
-            AgentState(a["id"], unvec(a["position"]), unvec(a["velocity"]), unvec(a["u"]),
-                       a["held"]) for a in d["agents"]))
+        d = F.record(d, ("step", "t", "agents"), what="state")
+        agents = [F.record(a, ("id", "position", "velocity", "u", "held"),
+                           what="state.agents[]") for a in F.array(d["agents"], "state.agents")]
+        if len(agents) > 0xFFFF:
+            raise ProtocolError("state: more agents than its u16 count holds", "size")
+        return cls(F.integer(d["step"], "state.step"), F.number(d["t"], "state.t"), tuple(
+            AgentState(_id(a["id"], "state.agents[].id"),
+                       F.vector(a["position"], "state.agents[].position"),
+                       F.vector(a["velocity"], "state.agents[].velocity"),
+                       F.vector(a["u"], "state.agents[].u"),
+                       F.integer(a["held"], "state.agents[].held")) for a in agents))
 
 
 def world_state(step: int, t: float, ids, z, v, u, held=None) -> WorldState:
@@ -433,18 +370,20 @@ def decode(payload: bytes) -> Message:
     """Any wire payload as its message; ProtocolError if it is not one."""
     cls = _BY_KIND.get(kind_of(payload))
     if cls is None:
-        raise ProtocolError(f"unknown message kind {payload[3]}")
+        raise ProtocolError(f"unknown message kind {payload[3]}", "header")
     return cls.decode(payload)
 
 
 def from_json(name: str, d: dict) -> Message:
-    """The message of schema ``name`` from its JSON form (the inverse of ``to_json``)."""
+    """The message of schema ``name`` from its JSON form (the inverse of ``to_json``): every
+    field checked for its type (agent/protocol/fields.py), so ProtocolError, never a KeyError
+    or a TypeError, for what is not one."""
     cls = _BY_NAME.get(name)
     if cls is None:
-        raise ProtocolError(f"no wire message for schema {name}")
-    try:
-        return cls.from_json(d)
-    except (KeyError, TypeError, ValueError) as exc:
-        if isinstance(exc, ProtocolError):
-            raise
-        raise ProtocolError(f"{name}: {exc!r} in its JSON form") from exc
+        raise ProtocolError(f"no wire message for schema {F.shown(name)}", "form")
+    return cls.from_json(d)
+
+
+def by_name(name: str) -> type | None:
+    """The message class of a log's schema name (None for a schema that is not a message)."""
+    return _BY_NAME.get(name)

@@ -37,11 +37,28 @@ def decode_params(payload: bytes) -> Params:
             raise ProtocolError(f"params: protocol version {got}, expected {VERSION}")
         if not isinstance(d["scenario"], dict) or not isinstance(d["run"], dict):
             raise ProtocolError("params: scenario and run must be objects")
-        return Params(spec_from_json(d["spec"]), d["scenario"], d["run"])
+        return Params(spec_from_json(d["spec"]), d["scenario"], _run(d["run"]))
+    except RecursionError:
+        raise ProtocolError("params: JSON nested too deeply") from None
     except (ValueError, KeyError, TypeError, AttributeError) as exc:
         if isinstance(exc, ProtocolError):
             raise
         raise ProtocolError(f"params: {exc!r}") from exc
+
+
+# The run's settings every reader takes as they are: each of the right type when present.
+ORIGIN_MAX = 2**62  # [ns] since the epoch: log time = origin + sim time stays in 64 bits
+
+
+def _run(run: dict[str, Any]) -> dict[str, Any]:
+    for key in ("mode", "clock", "host", "log"):
+        if key in run:
+            _str(run[key], f"run.{key}")
+    if "time_origin_ns" in run and not 0 <= _int(run["time_origin_ns"], "time origin") \
+            <= ORIGIN_MAX:
+        raise ProtocolError(f"params: run.time_origin_ns {run['time_origin_ns']} is not a "
+                            "time since the epoch")
+    return run
 
 
 def spec_to_json(spec: RunSpec) -> dict[str, Any]:

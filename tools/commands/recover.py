@@ -18,11 +18,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from tools.log import reader as logread
     from tools.log import recover as logrecover
 
     try:
+        try:  # the run's window, to count only the world states that are messages of the run
+            log = logread.open_log(args.log)
+            window, rec = log.window, log.recovery
+        except logread.LogError:  # no usable metadata: what can be read is rewritten all the same
+            window, rec = None, None
         print(logrecover.recover_command(args.log, args.out, overwrite=args.overwrite,
-                                         as_json=args.json))
+                                         as_json=args.json, window=window, rec=rec))
     except logrecover.LogError as exc:
         raise UsageError(str(exc)) from exc
     return 0

@@ -1,8 +1,10 @@
 """``formation replay``: a recorded run back on Zenoh, at its recorded pace.
 
 Every wire message of the log (tools.log.reader.wire_messages: the exact bytes that were on the
-wire, in log-time order) is published again on its own key, one publisher per key (declared
-when the key first appears, congestion control BLOCK, so nothing is dropped). Message n goes
+wire, in log-time order; only messages of the run, as every receiver of the run took them:
+what the recorder refused, on ``/rejected``, is not replayed) is published again on its own
+key, one publisher per key (declared when the key first appears, congestion control BLOCK, so
+nothing is dropped). Message n goes
 out at ``start + (log_time_n - log_time_0) / speed`` on the monotonic clock, so the pace
 follows sim time and does not drift however long the log is; a replay that cannot keep up
 publishes as fast as it can and catches up.
@@ -29,7 +31,6 @@ from agent.errors import FormationError
 from agent.protocol import Keys, ProtocolError, encode_params
 from agent.zenoh_bus import ZenohBus
 from tools.log import reader as logread
-from tools.log.recorder import UNDECODED_PREFIX
 
 WAIT_SUBSCRIBER = 30.0  # [s] --wait-subscriber gives up after this long
 
@@ -130,7 +131,7 @@ def run_replay(path: str | Path, conf: zenoh.Config, *, speed: float = 1.0, loop
     from tools.progress import bar
 
     log = logread.open_log(path)  # a bad file is reported before any session is opened
-    if not log.recovery.topic_count(("formation/", UNDECODED_PREFIX)):
+    if not log.recovery.topic_count(("formation/",)):
         raise logread.LogError(f"{path}: not one wire message could be read; the file is "
                                f"{log.recovery.describe()}")
     for w in logread.warnings(log):

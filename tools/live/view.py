@@ -15,8 +15,8 @@ world answers in a live run and ``formation replay`` answers for a replayed one.
 Which run: the one given with ``--run``, else the first one heard; when that one has ended
 (status done or error) or has been silent for a while, a message of another run switches to it.
 When sim time jumps back (``formation replay --loop`` starting over), the view starts afresh
-and tells the connected clients to reset (a new session id). Payloads that are not protocol
-messages are counted, not shown.
+and tells the connected clients to reset (a new session id). Payloads that are not messages of
+the run (agent/protocol/window.py) are counted and shown on ``/rejected`` only, as in a log.
 """
 
 from __future__ import annotations
@@ -30,7 +30,6 @@ import foxglove
 import zenoh
 from foxglove.websocket import Capability
 
-from agent import protocol
 from agent.bus import Bus, BusError
 from agent.discovery import fetch_params
 from agent.errors import FormationError
@@ -193,8 +192,8 @@ class Viewer:
                 return
         self.last_heard = now
         assert self.tr is not None and self.sc is not None
-        try:
-            msg = protocol.decode(payload)
+        try:  # the Transcriber checks it again, with the window of the run it then follows
+            msg = self.tr.window.receive(key, payload)
         except ProtocolError:
             msg = None
         if msg is not None:

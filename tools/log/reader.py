@@ -2,7 +2,10 @@
 
 Every read goes through tools/log/recover.py, so a log that is not whole (a recorder killed
 outright, a file cut or damaged) gives what it holds: its complete chunks, and a trajectory
-cut to the steps it has without a gap (``Log.partial``).
+cut to the steps it has without a gap (``Log.partial``). Every logged message goes through
+the run's ``Window`` (agent/protocol/window.py), as every receiver of the live run did: one
+that is not a message of the run (a log written before the recorder checked them, a file
+edited) is skipped and counted (``Log.rejected``, and a warning), never used.
 """
 
 from __future__ import annotations
@@ -16,8 +19,10 @@ import numpy as np
 
 from agent import protocol
 from agent.latency import lost_counts
+from agent.protocol import ProtocolError, Window
+from agent.protocol.window import Rejections
 from tools.log import recover as logrecover
-from tools.log.recorder import META_NAME, UNDECODED_PREFIX
+from tools.log.recorder import META_NAME
 from tools.log.recover import LogError
 from world.scenario import Scenario, ScenarioError, from_dict
 from world.trajectory import Trajectory
@@ -31,6 +36,30 @@ class Log:
     recovery: logrecover.Recovery | None = None  # what the file holds (logrecover.scan)
     partial: dict | None = None  # {"steps": K, "of": M}: the log has the first K steps only
     steps_read: bool = field(default=False, repr=False)  # partial is known
+    rejected: Rejections = field(default_factory=Rejections)  # logged, not of the run
+
+    @property
+    def window(self) -> Window:
+        return Window.of(self.scenario)
+
+    def messages(self, names: tuple[str, ...] | None = None, log_time_order: bool = False
+                 ) -> Iterator[tuple[str, protocol.Message, int]]:
+        """(topic, message, log time) of every logged wire message (of the schemas ``names``, if
+        given) that is a message of the run; the others are counted in ``rejected``."""
+        window = self.window
+        only = None if names is None else set().union(
+            *(self.recovery.channel_ids(n) for n in names))
+        with self.recovery.reading() as reading:
+            for schema, channel, m in reading.iter_messages(log_time_order, only):
+                if schema is None or not channel.topic.startswith("formation/") \
+                        or protocol.by_name(schema.name) is None:
+                    continue
+                try:
+                    msg = window.logged(channel.topic, schema.name, m.data)
+                except ProtocolError as exc:
+                    self.rejected.add(channel.topic, exc.reason)
+                    continue
+                yield channel.topic, msg, m.log_time
 
 
 def open_log(path: str | Path) -> Log:
@@ -44,14 +73,25 @@ def open_log(path: str | Path) -> Log:
                        f"formation-lab log; the file is {rec.describe()}")
     try:
         sc = from_dict(json.loads(meta["scenario"]), where=f"{path} (metadata)")
-    except (ScenarioError, KeyError, ValueError) as exc:
+    except (ScenarioError, KeyError, ValueError, RecursionError) as exc:
         raise LogError(f"{path}: the scenario in its metadata is unusable: {exc}") from None
     return Log(path, meta, sc, rec)
 
 
 def warnings(log: Log) -> list[str]:
-    """One line each on what the log lacks (nothing for a whole log)."""
-    return logrecover.warnings(log.recovery, partial(log))
+    """One line each on what the log lacks (nothing for a whole log) and on the logged
+    messages that were skipped (once they have been read)."""
+    out = logrecover.warnings(log.recovery, partial(log))
+    if log.rejected.total:
+        out.append(f"{log.path}: {log.rejected.total} logged messages are not messages of "
+                   f"the run and were skipped ({_reasons(log.rejected)})")
+    return out
+
+
+def _reasons(rejected: Rejections) -> str:
+    """The first keys refused and why, in a few words."""
+    return "; ".join(f"{k}: {', '.join(f'{r} {n}' for r, n in v.items())}"
+                     for k, v in rejected.reasons(3).items())
 
 
 def summary_fields(log: Log) -> dict:
@@ -63,7 +103,7 @@ def partial(log: Log) -> dict | None:
     """{"steps": K, "of": M} when the log holds the run's first K steps of M, without a gap,
     and not the rest (None when it holds them all)."""
     if not log.steps_read:
-        seen = logrecover.state_steps(log.recovery)
+        seen = logrecover.state_steps(log.recovery, log.window)
         k = logrecover.contiguous(i in seen for i in range(log.scenario.steps + 1))
         if k < log.scenario.steps:
             log.partial = {"steps": max(k, 0), "of": log.scenario.steps}
@@ -80,18 +120,13 @@ def time_origin_ns(meta: dict[str, str] | None) -> int:
 
 
 def wire_messages(log: Log | str | Path) -> Iterator[tuple[str, bytes, int]]:
-    """(key, payload, sim time ns) of every logged wire message, in log-time order, as the
-    bytes that were on the wire (raw ones included)."""
-    rec = log.recovery if isinstance(log, Log) else logrecover.scan(log)
-    origin = time_origin_ns(rec.meta(META_NAME))
-    with rec.reading() as reading:
-        for schema, channel, message in reading.iter_messages(log_time_order=True):
-            topic = channel.topic
-            if topic.startswith(UNDECODED_PREFIX):
-                yield topic[len(UNDECODED_PREFIX):], message.data, message.log_time - origin
-            elif topic.startswith("formation/") and schema is not None:
-                msg = protocol.from_json(schema.name, json.loads(message.data))
-                yield topic, msg.encode(), message.log_time - origin
+    """(key, payload, sim time ns) of every logged wire message of the run, in log-time
+    order, as the bytes that were on the wire (what was refused, on ``/rejected``, was not a
+    message of the run: it is not among them)."""
+    log = log if isinstance(log, Log) else open_log(log)
+    origin = time_origin_ns(log.meta)
+    for topic, msg, log_time in log.messages(log_time_order=True):
+        yield topic, msg.encode(), log_time - origin
 
 
 def measured_delays(log: Log) -> dict | None:
@@ -102,22 +137,16 @@ def measured_delays(log: Log) -> dict | None:
 
     reports: dict[int, protocol.Report] = {}
     world = DelayBook()
-    senses = 0
-    with log.recovery.reading() as reading:
-        for schema, _channel, message in reading.iter_messages():
-            if schema is None:
-                continue
-            if schema.name == "formation.Sense":
-                senses += 1
-            elif schema.name == "formation.Report":
-                r = protocol.Report.from_json(json.loads(message.data))
-                if r.final or r.agent not in reports:
-                    reports[r.agent] = r
-            elif schema.name == "formation.Status":
-                st = protocol.Status.from_json(json.loads(message.data))
-                if st.state == "done":
-                    for e in st.info.get("delays", []):
-                        world.links[(e["channel"], e["from"])] = LinkDelays.from_json(e)
+    # (a sense counts without being read: its channel's count is the number that arrived)
+    senses = sum(log.recovery.channel_counts.get(cid, 0)
+                 for cid in log.recovery.channel_ids("formation.Sense"))
+    for _topic, msg, _t in log.messages(("formation.Report", "formation.Status")):
+        if isinstance(msg, protocol.Report):
+            if msg.final or msg.agent not in reports:
+                reports[msg.agent] = msg
+        elif isinstance(msg, protocol.Status) and msg.state == "done":
+            for e in msg.info.get("delays", []):
+                world.links[(e["channel"], e["from"])] = LinkDelays.from_json(e)
     if not reports and not world.links:
         return None
     return summarize_delays(log.scenario, world, reports, senses)
@@ -131,32 +160,28 @@ def trajectory(log: Log) -> Trajectory:
     rows = logrecover.rows(log.recovery, steps)  # not more than its states: the metadata may lie
     traj = Trajectory.empty(ids, rows, sc.dt)
     seen = np.zeros(rows + 1, dtype=bool)
-    with log.recovery.reading() as reading, logrecover.misfits(log.path):
-        for schema, _channel, message in reading.iter_messages():
-            if schema is None:
-                continue
-            if schema.name == "formation.WorldState":
-                d = json.loads(message.data)
-                k = d["step"]
-                if not 0 <= k <= rows:
+    with logrecover.misfits(log.path):
+        for _topic, msg, _t in log.messages(("formation.WorldState", "formation.Command"),
+                                            log_time_order=True):
+            if isinstance(msg, protocol.WorldState):
+                k = msg.step  # the window holds it to the run's steps and agents
+                if k > rows:
                     continue
                 seen[k] = True
-                for a in d["agents"]:
-                    i = index[a["id"]]
-                    traj.z[k, i] = (a["position"]["x"], a["position"]["y"])
-                    traj.v[k, i] = (a["velocity"]["x"], a["velocity"]["y"])
+                for i, a in enumerate(msg.agents):
+                    traj.z[k, i], traj.v[k, i] = a.z, a.v
                     if k < rows:
-                        traj.u[k, i] = (a["u"]["x"], a["u"]["y"])
-            elif schema.name == "formation.Command":
-                cmd = protocol.CommandMsg.from_json(json.loads(message.data))
-                i = index.get(cmd.agent)
-                if i is None or not 0 <= cmd.step < rows:
-                    continue
-                traj.record_command(cmd.step, i, cmd.gamma, cmd.beta, cmd.amax, cmd.active)
+                        traj.u[k, i] = a.u
+            elif isinstance(msg, protocol.CommandMsg) and msg.step < rows:
+                traj.record_command(msg.step, index[msg.agent], msg.gamma, msg.beta,
+                                    msg.amax, msg.active)
     k = logrecover.contiguous(seen)  # the trajectory ends before the first state missing
     if k < 1:
+        skipped = (f"; a logged message that does not fit the scenario in the log's metadata "
+                   f"is skipped, and {log.rejected.total} were ({_reasons(log.rejected)})"
+                   if log.rejected.total else "")
         raise LogError(f"{log.path}: not one whole step of the run could be read (the world's "
-                       f"state of step {k + 1} is missing); the file is "
+                       f"state of step {k + 1} is missing){skipped}; the file is "
                        f"{log.recovery.describe()}")
     traj.stats = {"lost": lost_counts(sc.latency, ids, k, sc.dt, sc.beacon_links())}
     log.partial, log.steps_read = ({"steps": k, "of": steps} if k < steps else None), True

@@ -13,7 +13,7 @@ from agent.bus import Bus
 from agent.discovery import NoWorld, fetch_params
 from agent.errors import FormationError
 from agent.lifeline import signals_deferred
-from agent.protocol import Keys, ProtocolError, Report, Status
+from agent.protocol import Keys, Report, Status, WorldState
 from tools.log.recorder import LogWriter
 
 
@@ -73,7 +73,6 @@ class _Recording:
         self.done_at: float | None = None
         self.final_seen = False
         self.reports: set[str] = set()
-        self.report_prefix = keys.report("")
         self.most_behind = 0  # the largest backlog, in messages
 
     def run(self) -> None:
@@ -110,24 +109,16 @@ class _Recording:
                 self.done_at = time.monotonic()
 
     def write(self, key: str, payload: bytes) -> None:
-        writer, keys = self.writer, self.keys
-        writer.wire(key, payload)
-        if key == keys.status:
-            try:
-                st = Status.decode(payload)
-            except ProtocolError:
-                return
-            if st.state in ("done", "error") and self.done_at is None:
+        writer = self.writer
+        msg = writer.wire(key, payload)  # None: not a message of the run (logged apart)
+        if isinstance(msg, Status):
+            if msg.state in ("done", "error") and self.done_at is None:
                 self.done_at = time.monotonic()
-        elif key == keys.state and writer.pending is not None \
+        elif isinstance(msg, WorldState) and writer.pending is not None \
                 and writer.pending.step >= self.steps:
             self.final_seen = True
-        elif key.startswith(self.report_prefix):
-            try:
-                if Report.decode(payload).final:  # realtime agents report every second too
-                    self.reports.add(key)
-            except ProtocolError:
-                return
+        elif isinstance(msg, Report) and msg.final:  # realtime agents report every second too
+            self.reports.add(key)
 
 
 def main_line(stats: dict) -> None:

@@ -16,9 +16,13 @@ Channels:
 - ``/diagnostics``: formation.Diagnostics (JSON, tools/log/diagnostics.py), every step;
 - ``/delays``: formation.Delays (JSON), the real delays measured per channel, from every
   agent's reports (each second of a realtime run, and at its end) and the world's progress;
-- ``_undecoded/<key>``: a payload that is not a message of the protocol: its first
-  ``UNDECODED_BYTES`` bytes, for the first ``UNDECODED_KEEP`` such payloads of a key (a
-  flood of garbage cannot grow the log); all of them are counted.
+- ``/rejected``: formation.Rejected (JSON), a payload that is not a message of the run
+  (``Window.receive`` refused it: agent/protocol/window.py): its key, the reason, its size and
+  its first ``REJECTED_BYTES`` bytes, for the first ``REJECTED_KEEP`` such payloads of a key
+  and ``REJECTED_TOTAL`` in all (a flood of garbage cannot grow the log), at the sim time of
+  the run's newest message; all of them are counted, by key and reason, in the log's
+  ``formation-lab-rejected`` metadata. A rejected message is never written on the run's own
+  channels, and the log's time span is the run's.
 
 Safety: the file is opened in exclusive mode unless overwriting was asked for; a chunk is
 closed and flushed to disk at least every second of sim time, so a recorder killed outright
@@ -38,7 +42,8 @@ from mcap.writer import CompressionType, Writer
 
 from agent import delays, protocol
 from agent.errors import FormationError
-from agent.protocol import CommandMsg, ProtocolError, Report, Status, WorldState
+from agent.protocol import CommandMsg, ProtocolError, Report, Status, Window, WorldState
+from agent.protocol.window import Rejections
 from tools.log import diagnostics
 from tools.log import scene as scene_mod
 from tools.log import schema as log_schema
@@ -49,10 +54,13 @@ SCENE_TOPIC = "/scene"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 DELAYS_TOPIC = "/delays"
 TF_TOPIC = "/tf"
-UNDECODED_PREFIX = "_undecoded/"
-UNDECODED_BYTES = 64  # of an undecodable payload kept in the log
-UNDECODED_KEEP = 100  # undecodable payloads kept per key
+REJECTED_TOPIC = "/rejected"
+REJECTED_BYTES = 64  # of a rejected payload kept in the log
+REJECTED_KEEP = 100  # rejected payloads kept per key
+REJECTED_TOTAL = 1000  # rejected payloads kept in all
+UNDECODED_PREFIX = "_undecoded/"  # where logs before /rejected kept the payloads they refused
 META_NAME = "formation-lab"
+REJECTED_META = "formation-lab-rejected"  # at the end: what was refused, by key and reason
 CHUNK_SIM_SECONDS = 1.0
 
 
@@ -86,8 +94,8 @@ class Transcriber:
         self.origin = time_origin_ns  # log_time = origin + sim time
         self.sink = sink
         self.counts: dict[str, int] = {}
-        self.undecoded = 0
-        self.undecoded_by_key: dict[str, int] = {}
+        self.window = Window.of(scenario)  # what a message of the run may say
+        self.rejected = Rejections()
         self.now = 0.0  # sim time of the newest message with one
         self.last_flush = 0.0
         self.scene = SceneBuilder(scenario, time_origin_ns)
@@ -101,18 +109,16 @@ class Transcriber:
         self.sink.write(topic, schema, encoding, data, self.origin + ns(t), recv_ns)
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
-    def wire(self, key: str, payload: bytes, recv_ns: int | None = None) -> None:
-        """One message as it came off Zenoh on ``key``."""
+    def wire(self, key: str, payload: bytes,
+             recv_ns: int | None = None) -> protocol.Message | None:
+        """One message as it came off Zenoh on ``key``; the message, or None when it was not
+        one of the run's."""
         recv_ns = time.time_ns() if recv_ns is None else recv_ns
         try:
-            msg = protocol.decode(payload)
-        except ProtocolError:
-            self.undecoded += 1
-            seen = self.undecoded_by_key[key] = self.undecoded_by_key.get(key, 0) + 1
-            if seen <= UNDECODED_KEEP:
-                self._write(UNDECODED_PREFIX + key, None, "application/octet-stream",
-                            payload[:UNDECODED_BYTES], self.now, recv_ns)
-            return
+            msg = self.window.receive(key, payload)
+        except ProtocolError as exc:
+            self._reject(key, payload, exc, recv_ns)
+            return None
         t = sim_time(msg, self.sc.dt)
         if t is not None:
             self.now = max(self.now, t)
@@ -130,6 +136,25 @@ class Transcriber:
         if self.now - self.last_flush >= CHUNK_SIM_SECONDS:
             self.sink.flush()
             self.last_flush = self.now
+        return msg
+
+    @property
+    def undecoded(self) -> int:
+        """How many payloads were refused (the name of the count in logs of old)."""
+        return self.rejected.total
+
+    def _reject(self, key: str, payload: bytes, exc: ProtocolError, recv_ns: int) -> None:
+        """A payload that is not a message of the run: counted, and the first ones kept on
+        ``/rejected``, never on the run's channels."""
+        self.rejected.add(key, exc.reason)
+        kept = self.counts.get(REJECTED_TOPIC, 0)
+        of_key = self.rejected.by_key.get(key)
+        if kept >= REJECTED_TOTAL or of_key is None or sum(of_key.values()) > REJECTED_KEEP:
+            return
+        self._write(REJECTED_TOPIC, "formation.Rejected", "json", protocol.dumps({
+            "key": _clip(key), "reason": exc.reason, "error": _clip(str(exc)),
+            "bytes": len(payload), "head": payload[:REJECTED_BYTES].hex()}),
+            self.now, recv_ns)
 
     def finish(self) -> None:
         """Emit what waits for a next world state that will not come."""
@@ -167,6 +192,10 @@ class Transcriber:
             self._write(TF_TOPIC, "foxglove.FrameTransform", "protobuf", tf, st.t, recv_ns)
             scene = self.scene.update(st.t, z.tolist(), pairs).encode()
             self._write(SCENE_TOPIC, "foxglove.SceneUpdate", "protobuf", scene, st.t, recv_ns)
+
+
+def _clip(text: str, limit: int = 200) -> str:
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def sim_time(msg: protocol.Message, dt: float) -> float | None:
@@ -297,15 +326,21 @@ class LogWriter(Transcriber):
         return self.mcap.closed
 
     def close(self) -> dict[str, Any]:
-        """Write what is pending, the summary and the index; returns the counts."""
+        """Write what is pending, what was refused, the summary and the index; returns the
+        counts."""
         if not self.closed:
             self.finish()
+            self.mcap.writer.add_metadata(REJECTED_META, {
+                "total": str(self.rejected.total),
+                "by_key": json.dumps(self.rejected.per_key(100)),
+                "by_reason": json.dumps(self.rejected.reasons(100))})
             self.mcap.close()
         return self.stats()
 
     def stats(self) -> dict[str, Any]:
         return {"path": str(self.path), "messages": sum(self.counts.values()),
-                "undecoded": self.undecoded, "bytes": self.mcap.size()}
+                "undecoded": self.undecoded, "rejected": self.rejected.reasons(),
+                "bytes": self.mcap.size()}
 
 
 def default_log_path(scenario_name: str, directory: str | Path = "runs") -> Path:

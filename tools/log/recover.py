@@ -154,13 +154,20 @@ def _put_in_place(tmp: Path, out: Path, overwrite: bool) -> None:
 STATE_SCHEMA = "formation.WorldState"
 
 
-def state_steps(rec: Recovery) -> set[int]:
-    """The steps whose world state the log holds."""
+def state_steps(rec: Recovery, window=None) -> set[int]:
+    """The steps whose world state the log holds: with the run's ``window``
+    (agent/protocol/window.py), of the states that are messages of the run; without one (a
+    log whose scenario cannot be read), of those whose step can be read."""
     steps = set()
-    for _, _, m in rec.iter_messages(False, only=rec.channel_ids(STATE_SCHEMA)):
+    for _, ch, m in rec.iter_messages(False, only=rec.channel_ids(STATE_SCHEMA)):
         try:
-            steps.add(int(json.loads(m.data)["step"]))
-        except (ValueError, KeyError, TypeError):
+            if window is not None:
+                steps.add(window.logged(ch.topic, STATE_SCHEMA, m.data).step)
+            else:
+                step = json.loads(m.data)["step"]
+                if isinstance(step, int):
+                    steps.add(step)
+        except (ValueError, KeyError, TypeError, RecursionError):  # ProtocolError is one
             continue
     return steps
 
@@ -221,11 +228,13 @@ def fields(rec: Recovery, partial: dict | None) -> dict[str, Any]:
 
 
 def recover_command(log: str | Path, out: str | Path, *, overwrite: bool = False,
-                    as_json: bool = False) -> str:
-    """``formation recover``: rewrite a log whole; returns what to print. LogError."""
-    rec = scan(log)
+                    as_json: bool = False, window=None, rec: Recovery | None = None) -> str:
+    """``formation recover``: rewrite a log whole; returns what to print. LogError.
+    ``window``: the run's, to count only the world states that are messages of the run;
+    ``rec``: the log, scanned already."""
+    rec = scan(log) if rec is None else rec
+    steps = sorted(state_steps(rec, window))  # before: ``out`` may be the log itself
     stats = rewrite(rec, out, overwrite=overwrite)
-    steps = sorted(state_steps(rec))
     stats["source"] = rec.as_dict()
     stats["states"] = len(steps)
     if as_json:

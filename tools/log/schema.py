@@ -12,5 +12,10 @@ DELAYS = schema("formation.Delays", {
     "t": NUM, "source": {"type": "string"}, "agent": INT, "channel": {"type": "string"},
     "count": INT, "late": INT, "p50": NUM, "p95": NUM, "p99": NUM, "max": NUM})
 
+# /rejected: a payload that was not a message of the run (tools/log/recorder.py)
+REJECTED = schema("formation.Rejected", {
+    "key": {"type": "string"}, "reason": {"type": "string"}, "error": {"type": "string"},
+    "bytes": INT, "head": {"type": "string"}})
+
 SCHEMAS: dict[str, dict] = {**WIRE_SCHEMAS, "formation.Diagnostics": diagnostics.SCHEMA,
-                            "formation.Delays": DELAYS}
+                            "formation.Delays": DELAYS, "formation.Rejected": REJECTED}
