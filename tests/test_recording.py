@@ -60,7 +60,7 @@ def test_one_message_per_agent_per_step_on_each_channel(ten_log):
     assert counts[f"formation/{run}/state"] == steps + 1
     assert counts["/diagnostics"] == steps + 1
     assert counts["/scene"] >= steps // 10
-    assert not any(t.startswith("_undecoded/") for t in counts)
+    assert "/rejected" not in counts
     # the summary section agrees with what is in the file
     assert summary.statistics.message_count == len(messages)
     assert launch["summary"]["log"]["messages"] == len(messages)
@@ -248,8 +248,11 @@ def test_sigkill_of_the_recorder_keeps_all_but_the_last_chunk(tmp_path):
     assert (max(states) - min(states)) / 1e9 >= reached * 0.01 - 2.0  # step 0 is in
 
 
-def test_undecodable_messages_are_written_raw_and_counted(tmp_path):
-    from agent.protocol import Keys
+def test_rejected_messages_go_to_their_own_channel_with_their_reason(tmp_path):
+    """What is not a message of the run is never written on the run's channels: on
+    /rejected, with its key, reason and first bytes, and counted by key and reason in the
+    log's metadata; each /rejected record matches its own embedded schema."""
+    from agent.protocol import CommandMsg, Keys
     from tools.log.recorder import LogWriter
     from world import scenario
 
@@ -257,30 +260,47 @@ def test_undecodable_messages_are_written_raw_and_counted(tmp_path):
     w = LogWriter(tmp_path / "raw.mcap", sc, run="r", mode="test")
     keys = Keys("r")
     w.wire(keys.beacon(1), b"garbage")
-    w.wire(keys.cmd(2), b"FL\x01\x04short")
+    w.wire(keys.cmd(2), b"FL\x01\x04short")  # another protocol version
+    far = CommandMsg(2, 10**15, 0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), False, ()).encode()
+    w.wire(keys.cmd(2), far)
     stats = w.close()
-    assert stats["undecoded"] == 2
-    _, messages, _, _ = read_all(tmp_path / "raw.mcap")
-    raw = [(ch.topic, m.data) for _, ch, m in messages]
-    assert raw == [("_undecoded/formation/r/beacon/1", b"garbage"),
-                   ("_undecoded/formation/r/cmd/2", b"FL\x01\x04short")]
+    assert stats["undecoded"] == 3
+    _, messages, meta, _ = read_all(tmp_path / "raw.mcap")
+    assert {ch.topic for _, ch, _ in messages} == {"/rejected"}
+    got = []
+    for schema, _, m in messages:
+        d = json.loads(m.data)
+        jsonschema.validate(d, json.loads(schema.data))
+        got.append((d["key"], d["reason"], bytes.fromhex(d["head"])[:7]))
+    assert got == [(keys.beacon(1), "header", b"garbage"),
+                   (keys.cmd(2), "header", b"FL\x01\x04sho"), (keys.cmd(2), "step", far[:7])]
+    rej = meta["formation-lab-rejected"]
+    assert rej["total"] == "3"
+    assert json.loads(rej["by_reason"]) == {keys.cmd(2): {"header": 1, "step": 1},
+                                            keys.beacon(1): {"header": 1}}
+    assert all(m.log_time == messages[0][2].log_time for _, _, m in messages)  # run's t = 0
 
 
 def test_a_flood_of_garbage_is_counted_but_cannot_grow_the_log(tmp_path):
     from agent.protocol import Keys
-    from tools.log.recorder import UNDECODED_BYTES, UNDECODED_KEEP, LogWriter
+    from tools.log.recorder import REJECTED_BYTES, REJECTED_KEEP, REJECTED_TOTAL, LogWriter
     from world import scenario
 
     sc = scenario.load(TWO, ["scenario.duration=1"])
     w = LogWriter(tmp_path / "flood.mcap", sc, run="r", mode="test")
-    for _ in range(10 * UNDECODED_KEEP):
+    for _ in range(10 * REJECTED_KEEP):
         w.wire(Keys("r").cmd(1), b"x" * 100_000)
+    for i in range(20):  # on many keys: the total bound holds too
+        for _ in range(REJECTED_KEEP):
+            w.wire(f"formation/r/junk/{i}", b"y" * 1000)
     stats = w.close()
-    assert stats["undecoded"] == 10 * UNDECODED_KEEP
+    assert stats["undecoded"] == 10 * REJECTED_KEEP + 20 * REJECTED_KEEP
     _, messages, _, _ = read_all(tmp_path / "flood.mcap")
-    assert len(messages) == UNDECODED_KEEP
-    assert all(m.data == b"x" * UNDECODED_BYTES for _, _, m in messages)
-    assert stats["bytes"] < 100_000  # a hundred megabytes of garbage: a few kilobytes kept
+    assert len(messages) == REJECTED_TOTAL
+    first = [json.loads(m.data) for _, _, m in messages[:REJECTED_KEEP]]
+    assert all(d["head"] == ("x" * REJECTED_BYTES).encode().hex() and d["bytes"] == 100_000
+               for d in first)
+    assert stats["bytes"] < 1_000_000  # 102 megabytes of garbage: a few hundred KB kept
 
 
 def test_report_on_a_bad_file_is_one_line(tmp_path, formation):

@@ -127,9 +127,7 @@ def independent_wire(path) -> list:
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         for schema, ch, m in reader.iter_messages(log_time_order=True):
-            if ch.topic.startswith("_undecoded/"):
-                out.append((ch.topic[len("_undecoded/"):], m.data))
-            elif ch.topic.startswith("formation/"):
+            if ch.topic.startswith("formation/"):
                 d = json.loads(m.data)
                 if schema.name in ("formation.Status", "formation.Report"):
                     out.append((ch.topic, ("json", d)))

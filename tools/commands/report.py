@@ -32,9 +32,9 @@ def run(args: argparse.Namespace) -> int:
     summary["log"] = {"path": str(log.path), "mode": log.meta.get("mode"),
                       "run": log.meta.get("run"), "software_version":
                       log.meta.get("software_version"), **logread.summary_fields(log)}
-    for w in logread.warnings(log):
-        print(f"formation: warning: {w}", file=sys.stderr)
     measured = logread.measured_delays(log)
+    for w in logread.warnings(log):  # after every read: what was skipped is counted then
+        print(f"formation: warning: {w}", file=sys.stderr)
     if measured is not None:
         summary["delays"] = measured
     if args.out:
