@@ -638,7 +638,8 @@ def plausible_spoofs(keys, victim: int, other: int, k: int, n: int = 200) -> dic
 
     steps = range(k, k + n)
     return {
-        keys.cmd(victim): [CommandMsg(victim, s, 0, (40.0, -40.0), (40.0, -40.0), (0.0, 0.0),
+        # (||u|| = 1.98: within the a_max = 2 the law bounds u by, as an honest command is)
+        keys.cmd(victim): [CommandMsg(victim, s, 0, (1.4, -1.4), (1.4, -1.4), (0.0, 0.0),
                                       False, ()).encode() for s in steps],
         keys.beacon(victim): [BeaconMsg(victim, s, s, 0, (52.9, 51.1), (0.0, 0.0)).encode()
                               for s in steps],
