@@ -85,8 +85,10 @@ def _report_json(a: int):
         d = json.loads(json.dumps(d))
         for k, v in zip(keys, values, strict=False):
             d[k] = v
-        if inner is not None:
-            d["delays"][0][inner[0]] = inner[1]
+        delays = d.get("delays")
+        if inner is not None and isinstance(delays, list) and delays \
+                and isinstance(delays[0], dict):
+            delays[0][inner[0]] = inner[1]
         return d
 
     return st.builds(change, st.just(base), st.lists(st.sampled_from(sorted(base)), max_size=3),

@@ -134,6 +134,10 @@ def _check_grid(args: argparse.Namespace):
         if m not in METHODS:
             raise UsageError(f"--methods {args.methods}: unknown method {m!r}; choose from "
                              + ", ".join(METHODS))
+    n = grid.grid_size(varies, methods, args.seeds)
+    if n > grid.MAX_POINTS:  # before the scenario is read or a point built
+        raise UsageError(f"sweep: the grid has {n:.3g} points (runs); at most "
+                         f"{grid.MAX_POINTS}: fewer --vary values, methods or --seeds")
     return varies, methods
 
 

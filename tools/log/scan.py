@@ -9,6 +9,7 @@ and where to go on after damage (tools/log/resync.py).
 from __future__ import annotations
 
 import os
+import stat
 import zlib
 from pathlib import Path
 from typing import BinaryIO
@@ -294,10 +295,16 @@ def scan(path: str | Path) -> Recovery:
     """Read what a log holds (see tools/log/recover.py). LogError if the file cannot be
     opened or is not MCAP."""
     path = Path(path)
-    try:
-        f = open(path, "rb")  # noqa: SIM115
+    try:  # without blocking: a FIFO must not hang the open (then it is refused below)
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
     except OSError as exc:
         raise LogError(f"{path}: cannot open: {exc.strerror}") from None
+    kind = os.fstat(fd).st_mode
+    if not stat.S_ISREG(kind):
+        os.close(fd)
+        what = "a directory" if stat.S_ISDIR(kind) else "a device, a FIFO or a socket"
+        raise LogError(f"{path}: not a regular file ({what}); a log is an MCAP file")
+    f = os.fdopen(fd, "rb")
     with f:
         try:
             size = os.fstat(f.fileno()).st_size

@@ -59,7 +59,10 @@ def parse_vary(text: str) -> Vary:
     if stop < start:
         raise SweepError(f"--vary {text}: empty range: STOP {parts[1]} is below START "
                          f"{parts[0]}")
-    n = int(math.floor((stop - start) / step + 1e-9)) + 1
+    n = math.floor((stop - start) / step + 1e-9) + 1
+    if n > MAX_VALUES:  # counted before a value is built: 1:1e12:1e-3 would be 10^15 of them
+        raise SweepError(f"--vary {text}: {n:.3g} values; a --vary has at most {MAX_VALUES} "
+                         "(a larger STEP, or a smaller range)")
     values = tuple(round(start + k * step, 12) for k in range(n))
     return Vary(key, values)
 
@@ -93,7 +96,19 @@ def _fmt(x: float) -> str:
     return repr(float(x))
 
 
+MAX_VALUES = 10_000  # of one --vary
+MAX_POINTS = 1_000_000  # of a whole grid (each one a run)
+
+
+def grid_size(varies: Sequence[Vary], methods: Sequence[str], seeds: int) -> int:
+    return math.prod(len(v.values) for v in varies) * len(methods) * seeds
+
+
 def grid(varies: Sequence[Vary], methods: Sequence[str], seeds: int) -> list[Point]:
+    n = grid_size(varies, methods, seeds)
+    if n > MAX_POINTS:  # counted before a point is built
+        raise SweepError(f"the sweep's grid has {n:.3g} points (runs); at most {MAX_POINTS}: "
+                         "fewer --vary values, methods or --seeds")
     return [Point(tuple(vals), m, s)
             for vals in itertools.product(*(v.values for v in varies))
             for m in methods for s in range(seeds)]

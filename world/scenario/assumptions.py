@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from agent import bounds
 from agent.spec import RunSpec
 from world.scenario.graph import has_spanning_tree, target_shape
@@ -14,18 +12,27 @@ from world.scenario.graph import has_spanning_tree, target_shape
 
 def _close_pairs(s: RunSpec, dist: float) -> list[tuple[int, int, float]]:
     """(i, j, |z_i - z_j|) of the agents that start within ``dist`` of each other, in the
-    order of ``s.agents``: numpy finds the candidates a row at a time (quick for thousands),
-    math.dist decides, as it always did."""
-    pos = np.array([a.position for a in s.agents], dtype=float).reshape(-1, 2)
-    out = []
-    with np.errstate(over="ignore", invalid="ignore"):  # far-off agents: inf is "not close"
-        for k in range(len(pos) - 1):
-            d = np.hypot(*(pos[k + 1:] - pos[k]).T)
-            for m in np.flatnonzero(d <= dist * (1 + 1e-9)):
-                a, b = s.agents[k], s.agents[k + 1 + int(m)]
-                if (exact := math.dist(a.position, b.position)) <= dist:
-                    out.append((a.id, b.id, exact))
-    return out
+    order of ``s.agents``. The candidates come from a grid of cells ``dist`` wide (an agent
+    is compared with those of its cell and the eight around it: linear time for a swarm that
+    is spread out), math.dist decides, as it always did."""
+    agents = s.agents
+    if not dist > 0 or not math.isfinite(dist):
+        return []
+    cells: dict[tuple[int, int], list[int]] = {}
+    for k, a in enumerate(agents):
+        x, y = a.position
+        cells.setdefault((math.floor(x / dist), math.floor(y / dist)), []).append(k)
+    found = []
+    for (cx, cy), members in cells.items():
+        near = [m for dx in (-1, 0, 1) for dy in (-1, 0, 1)
+                for m in cells.get((cx + dx, cy + dy), ())]
+        for k in members:
+            for m in near:
+                if m > k and (exact := math.dist(agents[k].position,
+                                                 agents[m].position)) <= dist:
+                    found.append((k, m, exact))
+    found.sort()
+    return [(agents[k].id, agents[m].id, exact) for k, m, exact in found]
 
 
 def warnings_of(s: RunSpec) -> tuple[str, ...]:

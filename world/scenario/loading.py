@@ -5,6 +5,8 @@ warnings."""
 from __future__ import annotations
 
 import math
+import os
+import stat
 import tomllib
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
@@ -77,17 +79,50 @@ def read(path: str | Path) -> tuple[dict, str]:
     path = Path(path)
     where = clip(str(path), 4096)  # a file name may hold a newline too
     try:
-        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark (Notepad's) is no key
-    except FileNotFoundError:
-        raise ScenarioError(f"{where}: no such file") from None
-    except IsADirectoryError:
-        raise ScenarioError(f"{where}: is a directory, not a scenario file (TOML)") from None
+        text = _bounded(path, where).decode("utf-8-sig")  # a byte-order mark is no key
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"{where}: not a text file (TOML is UTF-8): byte {exc.start} "
                             "is not UTF-8") from None
+    return _toml(text, where), where
+
+
+# The largest scenario file read: about 70 000 agents as `formation ring` writes them (some
+# 230 bytes an agent with its two edges). Checked before it is read: /dev/zero is endless.
+MAX_BYTES = 16 << 20
+
+
+def _bounded(path: Path, where: str) -> bytes:
+    """The bytes of a regular file of at most MAX_BYTES; a ScenarioError (one line) for
+    anything else: a device, a FIFO (opened without blocking, so it cannot hang), a socket,
+    a directory, a file too large."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    except FileNotFoundError:
+        raise ScenarioError(f"{where}: no such file") from None
     except OSError as exc:
         raise ScenarioError(f"{where}: cannot read: {exc.strerror or exc}") from None
-    return _toml(text, where), where
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise ScenarioError(f"{where}: is a directory, not a scenario file (TOML)")
+        if not stat.S_ISREG(st.st_mode):
+            raise ScenarioError(f"{where}: not a regular file (a device, a FIFO or a socket); "
+                                "a scenario is a TOML file")
+        if st.st_size > MAX_BYTES:
+            raise ScenarioError(f"{where}: {st.st_size} bytes; a scenario file is at most "
+                                f"{MAX_BYTES} bytes")
+        chunks, n = [], 0
+        while chunk := os.read(fd, 1 << 20):
+            chunks.append(chunk)
+            n += len(chunk)
+            if n > MAX_BYTES:  # it grew while read
+                raise ScenarioError(f"{where}: more than {MAX_BYTES} bytes; a scenario file is "
+                                    f"at most {MAX_BYTES} bytes")
+    except OSError as exc:
+        raise ScenarioError(f"{where}: cannot read: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+    return b"".join(chunks)
 
 
 def from_data(data: dict, overrides: Iterable[str] = (), method: str | None = None, *,
