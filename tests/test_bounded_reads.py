@@ -71,13 +71,13 @@ def test_a_generated_swarm_loads_in_linear_time(tmp_path):
     are linear in the agents: 10 000 agents take about the work of 5 x 2 000 (counted, not
     timed: the number of pairs compared and the solver's path)."""
     from world import scenario
-    from world.scenario import assumptions, graph
+    from world.scenario import graph, pairs
 
     path = tmp_path / "ring.toml"
     r = run_formation("ring", "--n", "10000", "--out", path, timeout=GUARD)
     assert r.returncode == 0, r.stderr
     calls = {"dense": 0, "pairs": 0}
-    dense, dist = graph._centred_least_squares, assumptions.math.dist
+    dense, dist = graph._centred_least_squares, pairs.math.dist
 
     def counting_dense(*a):
         calls["dense"] += 1
@@ -88,12 +88,12 @@ def test_a_generated_swarm_loads_in_linear_time(tmp_path):
         return dist(*a)
 
     graph._centred_least_squares = counting_dense
-    assumptions.math.dist = counting_dist
+    pairs.math.dist = counting_dist
     try:
         sc = scenario.load(path)
     finally:
         graph._centred_least_squares = dense
-        assumptions.math.dist = dist
+        pairs.math.dist = dist
     assert sc.n == 10000 and calls["dense"] == 0  # no n x n solve
     assert calls["pairs"] <= 9 * 10000  # neighbours in nearby cells only, not n^2 / 2
     z, residual = graph.target_shape(sc)

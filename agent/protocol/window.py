@@ -53,20 +53,24 @@ class Window:
     ids: tuple[int, ...]  # sorted, as a scenario's
     steps: int
     dt: float
-    a_max: float | None = None  # the law's norm bound of u, when it applies one
+    # (agent, the norm bound of its u) for each agent whose law applies one (its own law:
+    # a heterogeneous team's agents may each have their a_max)
+    a_max: tuple[tuple[int, float], ...] = ()
     run: str | None = None  # keys must be under formation/<run>/ (None: any run's)
     index: frozenset[int] = field(init=False, repr=False, compare=False)
     _keys: dict = field(init=False, repr=False, compare=False)  # the run's keys, once parsed
+    _a_max: dict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "index", frozenset(self.ids))
         object.__setattr__(self, "_keys", {})
+        object.__setattr__(self, "_a_max", dict(self.a_max))
 
     @classmethod
     def of(cls, spec: RunSpec, run: str | None = None) -> Window:
-        c = spec.control
+        laws = ((a, spec.control_of(a)) for a in spec.ids)
         return cls(tuple(spec.ids), spec.steps, spec.dt,
-                   c.a_max if c.a_max_enabled else None, run)
+                   tuple((a, c.a_max) for a, c in laws if c.a_max_enabled), run)
 
     # --- sizes ----------------------------------------------------------------------------
 
@@ -202,9 +206,10 @@ class Window:
         for _, s in m.heard:
             self._stamp(s, m.step, "command.heard")
         _small((*m.u, *m.gamma, *m.beta), "command")
-        if self.a_max is not None and math.sqrt(m.u[0] * m.u[0] + m.u[1] * m.u[1]) > self.a_max:
+        bound = self._a_max.get(m.agent)
+        if bound is not None and math.sqrt(m.u[0] * m.u[0] + m.u[1] * m.u[1]) > bound:
             # the norm as agent/control.py bounds it: an honest command is never above
-            raise ProtocolError(f"command: ||u|| above the run's a_max = {self.a_max:g}",
+            raise ProtocolError(f"command: ||u|| above agent {m.agent}'s a_max = {bound:g}",
                                 "range")
 
     def _state(self, m: WorldState) -> None:
