@@ -108,6 +108,7 @@ def _when_orphaned(parent: int, directory: str | None) -> None:
 _PDEATHSIG = signal.SIGUSR1
 
 
+_signalled = False  # _unwind ran once: what ends the process now is the interruption
 _deferring = 0  # > 0: inside signals_deferred (or leaving): _unwind notes, does not raise
 _deferred = False  # a signal came meanwhile
 
@@ -116,7 +117,8 @@ def _unwind(signum, frame) -> None:
     """The handler of SIGINT in every entry point, of SIGTERM in the launcher and its
     children, and (through _parent_died) of the parent-death signal: Ctrl-C's
     KeyboardInterrupt, unless signals are deferred."""
-    global _deferred
+    global _deferred, _signalled
+    _signalled = True
     _deferred = bool(_deferring)
     if not _deferring:
         raise KeyboardInterrupt
@@ -198,6 +200,28 @@ def enter(module: str) -> NoReturn:
     """The body of an entry point (``python -m agent|world|tools``): import ``module`` and exit
     with what its ``main()`` returns."""
     run_and_leave(lambda: importlib.import_module(module).main())
+
+
+def enter_command(main: Callable[[], int | None], name: str) -> NoReturn:
+    """``run_and_leave`` for a command a user starts (``formation``): SIGINT and SIGTERM
+    unwind it from the first moment (a shell may have left SIGINT ignored, and SIGTERM's
+    default ends a process silently), and one that lands before the command handles it
+    (while it imports, parses its options, makes its temporary directory) ends it with one
+    line, ``NAME: interrupted``, and status 130, as Ctrl-C later does."""
+    unwind_on_signals()
+
+    def guarded() -> int | None:
+        try:
+            return main()
+        except (KeyboardInterrupt, Exception) as exc:
+            # (a KeyboardInterrupt inside an import can come out as another error: numpy's
+            # C extension turns it into an ImportError; after a signal, it is the signal's)
+            if not isinstance(exc, KeyboardInterrupt) and not _signalled:
+                raise
+            print(f"{name}: interrupted", file=sys.stderr, flush=True)
+            return 130
+
+    run_and_leave(guarded)
 
 
 def run_and_leave(main: Callable[[], int | None]) -> NoReturn:

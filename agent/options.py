@@ -103,6 +103,29 @@ def endpoint(text: str) -> str:
     return text
 
 
+def check_listen(option: str, endpoint: str) -> None:
+    """A UsageError unless this machine can listen on ``endpoint`` (tcp, tls, udp or quic:
+    HOST:PORT bound and released at once): an address that is not this machine's, or a port
+    in use, is one line before any process starts, not the world's failure after."""
+    import socket
+
+    proto, _, addr = endpoint.partition("/")
+    if proto not in IP_PROTOCOLS:
+        return
+    host, _, port = addr.partition("#")[0].rpartition(":")
+    host = host[1:-1] if host.startswith("[") else host
+    kind = socket.SOCK_DGRAM if proto in ("udp", "quic") else socket.SOCK_STREAM
+    try:
+        infos = socket.getaddrinfo(host, int(port), type=kind)
+        family, _, _, _, sockaddr = infos[0]
+        with socket.socket(family, kind) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind(sockaddr)
+    except (OSError, ValueError) as exc:
+        why = getattr(exc, "strerror", None) or str(exc)
+        raise UsageError(f"{option} {endpoint}: cannot listen there: {why}") from None
+
+
 def check_output(option: str, path: str | Path, *, directory: bool = False) -> None:
     """A UsageError unless a file (or, with ``directory``, a directory) can be written at
     ``path``: checked before a run, which would otherwise end by losing what it made. The

@@ -33,9 +33,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 def entry() -> None:
     """The ``formation`` console script: ``main``, ended as every entry point ends
     (agent/lifeline.py: the interpreter's teardown skipped)."""
-    from agent.lifeline import run_and_leave
+    from agent.lifeline import enter_command
 
-    run_and_leave(main)
+    enter_command(main, "formation")
 
 
 if __name__ == "__main__":

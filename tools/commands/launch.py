@@ -11,6 +11,7 @@ from agent.options import (
     EXIT_FAILED,
     UsageError,
     add_json_flag,
+    check_listen,
     check_output,
     endpoint,
     non_negative_float,
@@ -75,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
     for option, path in (("--record", record), ("--save", save)):
         if path is not None:
             check_output(option, path)
+    if args.listen:
+        check_listen("--listen", args.listen)
     before = {p: _stamp(p) for p in (record, save)}  # what a path held before this run
     try:
         summary = launch(args.config, sc=sc, overrides=args.overrides, method=args.method,

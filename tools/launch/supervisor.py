@@ -97,6 +97,7 @@ class Launch:
     children: list[Child] = field(default_factory=list)
     tmpdir: Path | None = None
     secret: str | None = None  # the directory of the run's credentials
+    janitor: subprocess.Popen | None = None  # it removes tmpdir when we end (janitor.py)
 
     def _spawn(self, name: str, args: list[str], stdout=None, agent: int | None = None) -> Child:
         assert self.tmpdir is not None
@@ -114,7 +115,7 @@ class Launch:
 
     def prepare(self, sc) -> str:
         """The run's id, its temporary directory, its credentials; the world's endpoint."""
-        self.tmpdir = Path(tempfile.mkdtemp(prefix="formation-launch-"))  # 0700
+        self.tmpdir = self._make_tmpdir()
         if self.credentials:
             from tools.launch.security import run_info
 
@@ -198,11 +199,36 @@ class Launch:
             if c.proc.stdout is not None:
                 c.proc.stdout.close()
 
+    def _make_tmpdir(self) -> Path:
+        """The run's temporary directory (0700), made by a janitor process that removes it
+        when this process ends, however it ends (tools/launch/janitor.py); made here only
+        if the janitor could not start."""
+        with signals_deferred():  # a Ctrl-C now waits until the janitor is ours to close
+            try:
+                self.janitor = subprocess.Popen(
+                    [sys.executable, "-m", "tools.launch.janitor"], stdin=subprocess.PIPE,
+                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True)
+            except OSError:
+                self.janitor = None
+        line = self.janitor.stdout.readline().decode().strip() if self.janitor else ""
+        if self.janitor is not None:
+            self.janitor.stdout.close()
+        if line and Path(line).is_dir():
+            return Path(line)
+        return Path(tempfile.mkdtemp(prefix="formation-launch-"))
+
     def close(self) -> None:
         with signals_deferred():  # a second Ctrl-C does not leave children behind
             self.stop_all()
             if self.tmpdir is not None:
                 shutil.rmtree(self.tmpdir, ignore_errors=True)
+            if self.janitor is not None:  # its stdin's end: it removes what is left, exits
+                self.janitor.stdin.close()
+                try:
+                    self.janitor.wait(timeout=STOP_GRACE)
+                except subprocess.TimeoutExpired:
+                    _signal(self.janitor, signal.SIGKILL)
+                    self.janitor.wait()
 
 
 def _dead_agents(children: Sequence[Child]) -> list[Child]:

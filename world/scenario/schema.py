@@ -128,7 +128,14 @@ def vec2(x: Any) -> Vec:
         or not all(math.isfinite(e) for e in x)
     ):
         raise Bad("must be a list of two numbers, e.g. [1.0, 0.0]")
+    if not all(abs(e) <= VEC_MAX for e in x):
+        raise Bad(f"must be within +-{VEC_MAX:g} (a million kilometres, or m/s: beyond, "
+                  "distances and their squares are not finite)")
     return (float(x[0]), float(x[1]))
+
+
+VEC_MAX = 1e9  # of a position, a velocity or an offset c_ji
+
 
 
 def _epsilon(x: Any) -> float | str:
