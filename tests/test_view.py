@@ -203,3 +203,37 @@ def test_viewer_follows_restarts_and_switches_runs(sim_log, monkeypatch):
     assert server.statuses == []
     assert not any(t.startswith(f"formation/{RUN}/") for t in v.sink.channels)
     v.close()
+
+
+def test_the_viewer_keeps_garbage_apart_and_its_clock_the_runs(sim_log, monkeypatch):
+    """Issue 24: every garbage of tests/garbage.py on the run's keys, between the log's
+    messages: the viewer neither ends nor shows it on the run's channels (only on
+    /rejected, counted by key and reason), and its clock stays within the run."""
+    import foxglove
+
+    from agent.protocol import Keys, Params
+    from tools.live import view
+    from tools.log import reader as logread
+
+    from .test_insider import _every
+
+    log = logread.open_log(sim_log)
+    scenario = json.loads(log.meta["scenario"])
+    origin = 1_700_000_000 * 10**9
+    monkeypatch.setattr(view, "fetch_params", lambda bus, keys, wait: Params(
+        log.scenario.run_spec(), scenario, {"mode": "simulate", "time_origin_ns": origin}))
+    server = FakeServer()
+    v = view.Viewer(None, server, foxglove.Context(), log=lambda line: None)
+    wire = [(k, p) for k, p, _ in logread.wire_messages(sim_log)]
+    garbage = [(k, p) for k, _, p in _every(Keys(RUN), steps=log.scenario.steps)]
+    v.handle(*wire[0], 0)
+    for i, (k, p) in enumerate(wire[1:]):
+        v.handle(k, p, 0)
+        if i < len(garbage):
+            v.handle(*garbage[i], 0)
+    assert v.tr.rejected.total == len(garbage)
+    assert v.tr.counts["/rejected"] == len(garbage)
+    assert v.tr.counts[f"formation/{RUN}/state"] == log.scenario.steps + 1
+    assert server.times == sorted(server.times)
+    assert server.times[-1] <= origin + round(3.0 * 1e9)
+    v.close()
