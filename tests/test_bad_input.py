@@ -590,14 +590,13 @@ def test_save_into_a_directory_is_refused(tmp_path, cli):
     check_one_line_error(cli("simulate", TWO, "--save", tmp_path), "is a directory")
 
 
-def test_an_overflowing_state_is_a_failed_run(cli):
-    """Valid keys whose dynamics leave the floats (a start at 1e308 m moving at 1e308 m/s):
-    the run failed, in one line, exit status 1, and no summary."""
+def test_a_start_that_would_overflow_is_refused_before_the_run(cli):
+    """Valid types whose dynamics would leave the floats (a start at 1e308 m moving at 1e308
+    m/s): refused in one line before the run, naming the key (a trajectory that is not
+    finite all the same is still reported as an error: world/metrics.py)."""
     r = cli("simulate", TWO, "--set", "agents.1.position=[1e308,0]", "--set",
             "agents.1.velocity=[1e308,0]", "--set", "scenario.duration=1")
-    assert r.returncode == 1 and r.stdout == ""
-    (line,) = r.stderr.strip().splitlines()
-    assert line.startswith("formation: error: the run failed:") and "not finite" in line
+    check_one_line_error(r, "position", "1e+09")
 
 
 WRONG = ["x", True, [], [1.0, 2.0], {"a": 1}, float("nan"), float("inf"), -1, 0, 10**30, 1e308,

@@ -66,6 +66,7 @@ def test_a_log_that_is_not_a_regular_file_is_one_line(command, source, fifo, tmp
         assert ("not a regular file" in r.stderr or "is a directory" in r.stderr), r.stderr
 
 
+@pytest.mark.slow  # 10 000 agents: seconds, more on a busy machine
 def test_a_generated_swarm_loads_in_linear_time(tmp_path):
     """`formation ring --n 10000`: the scenario's checks (the target shape, the close pairs)
     are linear in the agents: 10 000 agents take about the work of 5 x 2 000 (counted, not
