@@ -1,10 +1,14 @@
 """``python -m tools COMMAND``: the ``formation`` command (the launcher starts its recorder
 so)."""
 
-from agent.lifeline import bind_to_parent, enter_command, unwind_on_signals
+import os
 
-unwind_on_signals()  # first: a signal during the imports below ends us with one line
-bind_to_parent()  # before the heavy imports: a launcher that dies meanwhile takes us along
+from agent.lifeline import ENV, bind_to_parent, enter, enter_command, unwind_on_signals
+
+if os.environ.get(ENV):  # a child of a launcher: its lifeline says how it ends
+    bind_to_parent()  # before the heavy imports: a launcher that dies meanwhile takes us along
+    enter("tools.cli")
+unwind_on_signals()  # a user's command: a signal during the imports ends it with one line
 
 
 def _main() -> int:
