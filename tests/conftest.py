@@ -47,15 +47,30 @@ def formation():
 @pytest.fixture(scope="session")
 def ten_launch(tmp_path_factory):
     """One recorded lockstep launch of the ten-agent scenario, shared by the tests that check
-    its trajectory and its log (a full run takes about a minute on two cores)."""
+    its trajectory and its log (a full run takes about a minute on two cores). Under
+    pytest-xdist a session fixture is made once in each worker: the workers share this one
+    through their common temporary directory, the first to need it launching under a file
+    lock while the others wait for its result (two launches at once cost the suite a minute)."""
+    import fcntl
     import json
+    import shutil
 
-    d = tmp_path_factory.mktemp("ten-launch")
-    r = run_formation("launch", TEN, "--save", d / "traj.npz", "--record", d / "run.mcap",
-                      "--json", timeout=900)
-    assert r.returncode == 0, r.stderr
-    return {"summary": json.loads(r.stdout), "npz": d / "traj.npz", "mcap": d / "run.mcap",
-            "dir": d}
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # every worker's base directory is below the run's own
+    d = root / "ten-launch"
+    with open(root / "ten-launch.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, also on a failure
+        done = d / "summary.json"
+        if not done.exists():  # nobody launched it yet, or the launch failed: launch again
+            shutil.rmtree(d, ignore_errors=True)
+            d.mkdir()
+            r = run_formation("launch", TEN, "--save", d / "traj.npz", "--record",
+                              d / "run.mcap", "--json", timeout=900)
+            assert r.returncode == 0, r.stderr
+            done.write_text(r.stdout)
+    return {"summary": json.loads(done.read_text()), "npz": d / "traj.npz",
+            "mcap": d / "run.mcap", "dir": d}
 
 
 @pytest.fixture(scope="session")

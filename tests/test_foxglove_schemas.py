@@ -4,9 +4,10 @@ Their schema parser (parseJsonSchema in both code bases) accepts only a subset o
 one type per field (a type list such as ["number", "null"] is "Unsupported type" and the whole
 channel is dropped), no "null" type, an "enum" only with a "type", an object only with its
 "properties", array items of a scalar or object type (no arrays of arrays). The rules are
-walked over every schema of logs written by the real commands, and every message of those
-logs is validated against its channel's schema with jsonschema; the schemas the issue found
-broken are checked to fail the same rules, so the rules can fail.
+walked over every schema of logs written by the real commands, and the messages of those
+logs are validated against their channel's schema with jsonschema (all of a short log; of a
+long one, the first message of each shape and a sample: ``to_validate``); the schemas the issue
+found broken are checked to fail the same rules, so the rules can fail.
 """
 
 from __future__ import annotations
@@ -85,7 +86,41 @@ def channels_and_messages(path):
     return json_channels, messages
 
 
+ALL_OF = 500  # a topic of at most this many messages has every one validated
+EVERY = 25  # of a longer one: the first message of each shape, every 25th and the last
+
+
+def shape(value):
+    """What a JSON value is made of, its values left out: the keys of an object and the JSON
+    type of each member, recursively (an array: the set of its items' shapes)."""
+    if isinstance(value, dict):
+        return tuple(sorted((k, shape(v)) for k, v in value.items()))
+    if isinstance(value, list):
+        return frozenset(shape(v) for v in value)
+    return type(value).__name__
+
+
+def to_validate(messages) -> list[int]:
+    """The indexes of the messages to check against their schema. Validating all 190,000
+    messages of a ten-agent launch took 75 s and more; what a schema rejects is nearly always
+    a shape (a null, a field left out or added, a number where an object was), so every shape
+    seen on a topic is validated once, and a sample of the rest (every EVERY-th on the topic
+    and its last message) for what only a value breaks (an enum, a bound)."""
+    on_topic = Counter(topic for topic, _ in messages)
+    seen, index, chosen = set(), Counter(), []
+    for i, (topic, d) in enumerate(messages):
+        index[topic] += 1
+        key = (topic, shape(d))
+        if (on_topic[topic] <= ALL_OF or key not in seen or index[topic] % EVERY == 0
+                or index[topic] == on_topic[topic]):
+            chosen.append(i)
+        seen.add(key)
+    return chosen
+
+
 def check_log(path) -> Counter:
+    """How many messages of each schema the log holds, once its JSON schemas keep to what
+    Studio parses and its messages (``to_validate``) to their schema."""
     channels, messages = channels_and_messages(path)
     assert channels
     for topic, (name, schema) in channels.items():
@@ -93,12 +128,11 @@ def check_log(path) -> Counter:
     validators = {t: jsonschema.Draft202012Validator(s) for t, (_, s) in channels.items()}
     for v in validators.values():
         jsonschema.Draft202012Validator.check_schema(v.schema)
-    seen = Counter()
-    for topic, d in messages:
+    for i in to_validate(messages):
+        topic, d = messages[i]
         errors = [e.message for e in validators[topic].iter_errors(d)]
         assert errors == [], (topic, d, errors)
-        seen[channels[topic][0]] += 1
-    return seen
+    return Counter(channels[topic][0] for topic, _ in messages)
 
 
 def test_the_rules_catch_the_schemas_studio_dropped():
@@ -125,6 +159,43 @@ def test_every_schema_a_log_can_carry(name):
     keeps to what Studio 1.48 and Lichtblick parse; and it is a valid JSON Schema."""
     assert studio_problems(SCHEMAS[name]) == [], name
     jsonschema.Draft202012Validator.check_schema(SCHEMAS[name])
+
+
+LONG = 1990  # messages: the last is not one of the every-25th
+
+
+def long_log(path, bad_at: int, bad) -> None:
+    """A log of one JSON topic of LONG messages {"x": <number>}, message ``bad_at`` ``bad``."""
+    from mcap.writer import Writer
+
+    schema = {"type": "object", "properties": {"x": {"type": "number", "minimum": 0}},
+              "additionalProperties": False}
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("probe", "jsonschema", json.dumps(schema).encode())
+        cid = w.register_channel("/probe", "json", sid)
+        for i in range(LONG):
+            d = bad if i == bad_at else {"x": i / 7}
+            w.add_message(cid, log_time=i, publish_time=i, data=json.dumps(d).encode())
+        w.finish()
+
+
+@pytest.mark.parametrize(("bad_at", "bad"), [(1234, {"x": None}), (1234, {"x": {"v": 1}}),
+                                             (1234, {"x": 1, "y": 2}), (LONG - 1, {"x": -1.0}),
+                                             (0, {"x": -1.0})])
+def test_the_sample_of_a_long_log_still_finds_a_message_out_of_its_schema(tmp_path, bad_at,
+                                                                            bad):
+    """A message of a new shape anywhere (a null, an object for a number, a field too many),
+    far from the every-25th sample, or one whose value breaks a bound as the first or last
+    message of its topic, fails the check, though most messages are not validated."""
+    path = tmp_path / "long.mcap"
+    long_log(path, bad_at, bad)
+    assert len(to_validate(channels_and_messages(path)[1])) < LONG // EVERY + 5
+    with pytest.raises(AssertionError, match="/probe"):
+        check_log(path)
+    long_log(path, -1, None)
+    assert check_log(path) == {"probe": LONG}
 
 
 def test_every_channel_of_a_simulated_log(sim_log):
