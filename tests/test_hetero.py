@@ -6,6 +6,7 @@ The slow tests run the paper scenarios at full length and real processes over Ze
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -220,3 +221,27 @@ def test_lockstep_launch_of_a_mixed_team_is_the_reference_and_the_batched_engine
     (batched,), _ = simulate_and_summarize([scenario.load(TEN, ov)])
     assert_same(batched, ref, "batched engine")
     assert ref.active.any()
+
+
+def test_formation_bound_config_prints_the_pair_table_and_each_agents_epsilon(formation):
+    r = formation("bound", TEN, "--set", "agents.3.radius=0.45", "--set", "agents.3.D=1.5",
+                  "--set", "agents.3.M1=0.5", "--set", "agents.3.M2=1.2", "--set",
+                  "agents.3.a_max=1.5")
+    assert r.returncode == 0, r.stderr
+    rows = re.findall(r"^\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)x\s+(yes|NO)"
+                      r"\s+(\d+): (.*)$", r.stdout, re.M)
+    # two kinds of pair: small-small (the paper's 28.59 against the scenario's 5) and
+    # small-large (d_ab = 0.7, D_ab = 1), the tighter one first
+    assert [(x[0], x[1], x[6]) for x in rows] == [("0.5", "1", "36"), ("0.7", "1", "9")]
+    assert rows[0][2] == "28.59" and rows[0][3] == "5" and rows[0][4] == "0.175"
+    want = bounds.pair_theorem2(1.0, 1.0, 0.7, 0.9, 0.5, 2.0, 1.2)
+    assert rows[1][2] == f"{want:.4g}" and rows[1][7].startswith("1-3, 2-3, 3-4, 3-5")
+    assert "45 of 45 pairs not above their bound" in r.stdout
+    assert f"epsilon > {want:.4g} (set 5): agent 3" in r.stdout
+    out = json.loads(formation("bound", TEN, "--set", "agents.3.radius=0.45", "--json").stdout)
+    assert len(out["pairs"]) == 45 and {p["kept"] for p in out["pairs"]} == {False}
+    assert {p["required"] for p in out["pairs"] if 3 not in (p["a"], p["b"])} == {
+        bounds.theorem2(1.0, 0.5, 0.9, 2.0)}
+    for bad in (["--D", "1"], ["--set", "agents.3.M2=0"]):
+        r = formation("bound", TEN, *bad)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
