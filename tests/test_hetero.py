@@ -245,3 +245,33 @@ def test_formation_bound_config_prints_the_pair_table_and_each_agents_epsilon(fo
     for bad in (["--D", "1"], ["--set", "agents.3.M2=0"]):
         r = formation("bound", TEN, *bad)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def _first_scene(path):
+    """The first /scene message of a log, decoded by mcap's reader and mcap-protobuf-support."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        for schema, _, m in make_reader(f).iter_messages(topics=["/scene"]):
+            return DecoderFactory().decoder_for("protobuf", schema)(m.data)
+    raise AssertionError("no /scene message")
+
+
+def test_the_foxglove_scene_draws_each_agents_own_body_d_and_D(tmp_path):
+    sets = ["agents.3.radius=0.45", "agents.3.D=1.5", "agents.5.D=1.2"]
+    r = run_formation("simulate", TEN, "--set", "scenario.duration=0.05", "--record",
+                      tmp_path / "mixed.mcap", *(x for o in sets for x in ("--set", o)))
+    assert r.returncode == 0, r.stderr
+    by_id = {e.id: e for e in _first_scene(tmp_path / "mixed.mcap").entities}
+
+    def radius_of(line):  # a circle's points about its centre
+        pts = np.array([(p.x, p.y) for p in line.points])
+        return float(np.hypot(*(pts - pts.mean(axis=0)).T).mean())
+
+    for a, body, D, d in ((3, 0.45, 1.5, 0.9), (5, 0.25, 1.2, 0.5), (1, 0.25, 1.0, 0.5)):
+        e = by_id[f"agent/{a}"]
+        assert e.cylinders[0].size.x == pytest.approx(2 * body)
+        assert radius_of(e.lines[0]) == pytest.approx(D, rel=1e-3)
+        assert radius_of(e.lines[1]) == pytest.approx(d, rel=1e-3)
+    # (a team without radii keeps the scenario's agent_radius: test_foxglove_scene.py)

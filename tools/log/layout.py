@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from tools.log.recorder import DIAGNOSTICS_TOPIC, SCENE_TOPIC
-from tools.log.scene import FOLLOW_FRAME, FRAME, SWARM, agent_hex
+from tools.log.scene import FOLLOW_FRAME, FRAME, SWARM, agent_hex, largest_D
 from tools.log.scene import view_height as view_height_of
 from world.scenario import Scenario
 
@@ -75,7 +75,7 @@ def facts(sc: Scenario, z: np.ndarray) -> RunFacts:
     target_spread = float(np.max(np.linalg.norm(targets - centre, axis=2)))
     both = np.concatenate([z, targets], axis=1).reshape(-1, 2)
     lo, hi = both.min(axis=0), both.max(axis=0)
-    return RunFacts(ids=tuple(sc.ids), D=sc.control.D, spread=spread,
+    return RunFacts(ids=tuple(sc.ids), D=largest_D(sc), spread=spread,
                     bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
                     name=sc.name, target_spread=target_spread)
 

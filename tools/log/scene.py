@@ -1,6 +1,8 @@
 """The 3D scene of a run in Foxglove's own schemas (foxglove.SceneUpdate, foxglove.FrameTransform).
 
-Per agent: a disc of its radius, its sensing circle D and safety circle d, its trail, its
+Per agent: a disc of its radius, its sensing circle D and safety circle d (in a heterogeneous
+team, docs/heterogeneous.md: its body of its own safety radius r_i, its own D, and the d_ab
+= 2 r_i it keeps from an agent of its own size), its trail, its
 formation target z_i* (eq. 5) and its id beside the disc; the formation graph's edges; the
 pairs whose repulsion is active, in metres. The frame "formation" sits at the agents' centroid,
 unrotated, in the frame "world" (a foxglove.FrameTransform on /tf at the scene's times): a 3D
@@ -197,7 +199,12 @@ def metres_per_px(sc: Scenario) -> float:
         spread = max(spread, math.hypot(z[k][0] - cx, z[k][1] - cy))
         if (t := target(sc.neighbours_of(a.id), index, z)) is not None:
             target_spread = max(target_spread, math.hypot(t[0] - cx, t[1] - cy))
-    return view_height(spread, target_spread, sc.control.D, len(z)) / PANEL_PX
+    return view_height(spread, target_spread, largest_D(sc), len(z)) / PANEL_PX
+
+
+def largest_D(sc: Scenario) -> float:
+    """The largest sensing distance of the team (each agent's own, in a heterogeneous one)."""
+    return max(p.D for p in sc.laws)
 
 
 def target(nb, index: dict[int, int], z) -> tuple[float, float] | None:
@@ -228,11 +235,18 @@ class SceneBuilder:
         # enough from its disc's for its box (label_px high, a digit about 0.6 of that wide)
         # to keep 2 px clear of the disc
         mpp = metres_per_px(scenario)
-        self.radius = max(scenario.agent_radius, DISC_PX / 2 * mpp)
+        # each agent's D and safety circle; its body: its own safety radius in a team that
+        # has radii, else the scenario's agent_radius (for pictures only)
+        self.D = {a: scenario.control_of(a).D for a in self.ids}
+        half = dict(zip(self.ids, scenario.radius, strict=True))
+        self.d = {a: 2 * half[a] for a in self.ids}
+        self.body = {a: max(half[a] if scenario.radii else scenario.agent_radius,
+                            DISC_PX / 2 * mpp) for a in self.ids}
+        self.radius = min(self.body.values())  # the smallest disc drawn
         self.label_px = LABEL_PX if len(self.ids) <= SWARM else LABEL_PX_SWARM
         digits = max(len(str(a)) for a in self.ids)
         half_box = math.hypot(0.3 * digits, 0.5) * self.label_px
-        self.label_distance = self.radius + (2 + half_box) * mpp
+        self.label_distance = max(self.body.values()) + (2 + half_box) * mpp
 
     def _stamp(self, t: float) -> Timestamp:
         return timestamp(self.origin + int(round(t * 1e9)))
@@ -247,8 +261,6 @@ class SceneBuilder:
     def update(self, t: float, z: Sequence[Sequence[float]],
                active_pairs: Sequence[tuple[int, int]]) -> SceneUpdate:
         """The scene at sim time t; z[k] is the position of agent ids[k]."""
-        p = self.sc.control
-        r = self.radius
         ts = self._stamp(t)
         cx, cy = centroid(z)
         for k, a in enumerate(self.ids):
@@ -257,6 +269,7 @@ class SceneBuilder:
         entities = []
         for k, a in enumerate(self.ids):
             x, y = z[k]
+            r = self.body[a]
             rgb = agent_rgb(k)
             target = self._target(a, z)
             spheres = []
@@ -273,8 +286,8 @@ class SceneBuilder:
                 cylinders=[CylinderPrimitive(
                     pose=_pose(x, y), size=Vector3(x=2 * r, y=2 * r, z=0.05),
                     bottom_scale=1.0, top_scale=1.0, color=_color(rgb))],
-                lines=[_circle(x, y, p.D, _color(*D_CIRCLE)),
-                       _circle(x, y, p.d, _color(*SAFETY_CIRCLE)),
+                lines=[_circle(x, y, self.D[a], _color(*D_CIRCLE)),
+                       _circle(x, y, self.d[a], _color(*SAFETY_CIRCLE)),
                        _line(LinePrimitiveLineType.LineStrip, self.trails[a].points(-cx, -cy),
                              TRAIL_PX, _color(rgb, 0.6), Z_TRAIL)],
                 spheres=spheres,
