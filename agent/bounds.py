@@ -55,13 +55,15 @@ def pair_k(D_a, D_b, d_ab, M1bar_a, M1bar_b, M2_a, M2_b):
     """K_ab: K of the pair's mean M1bar and mean M2, at D_ab = min(D_a, D_b) (where both
     repulsions are on) and d_ab (eq. H5 of docs/heterogeneous.md)."""
     D = np.minimum(D_a, D_b)
-    return _kbar(D, d_ab, (M1bar_a + M1bar_b) / 2.0, (M2_a + M2_b) / 2.0)
+    with np.errstate(over="ignore", invalid="ignore"):  # values near the float limit: inf/nan
+        return _kbar(D, d_ab, (M1bar_a + M1bar_b) / 2.0, (M2_a + M2_b) / 2.0)
 
 
 def pair_theorem2(D_a, D_b, d_ab, M1bar_a, M1bar_b, M2_a, M2_b):
     """Theorem 2 for a pair (a, b): (eps_a + eps_b) / 2 > K_ab / d_ab^2 keeps a and b farther
     than d_ab apart once they are within D_ab of each other (eq. H6)."""
-    return pair_k(D_a, D_b, d_ab, M1bar_a, M1bar_b, M2_a, M2_b) / (d_ab * d_ab)
+    with np.errstate(over="ignore", invalid="ignore"):
+        return pair_k(D_a, D_b, d_ab, M1bar_a, M1bar_b, M2_a, M2_b) / (d_ab * d_ab)
 
 
 def pair_theorem3(D_a, D_b, d_ab, M1bar_a, M1bar_b, M2_a, M2_b, rho, m_a, eps_a, eps_b):

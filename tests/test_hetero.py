@@ -275,3 +275,34 @@ def test_the_foxglove_scene_draws_each_agents_own_body_d_and_D(tmp_path):
         assert radius_of(e.lines[0]) == pytest.approx(D, rel=1e-3)
         assert radius_of(e.lines[1]) == pytest.approx(d, rel=1e-3)
     # (a team without radii keeps the scenario's agent_radius: test_foxglove_scene.py)
+
+
+HETERO_TEN = TEN.parent / "hetero_ten_agents.toml"
+CROSSING = TEN.parent / "hetero_crossing_12.toml"
+
+
+def test_formation_bound_prints_the_table_of_the_shipped_heterogeneous_scenes(formation):
+    for path, kinds in ((HETERO_TEN, [21, 21, 3]), (CROSSING, [15, 36, 15])):
+        r = formation("bound", path)
+        assert r.returncode == 0, r.stderr
+        counts = [int(x) for x in re.findall(r"x\s+yes\s+(\d+):", r.stdout)]
+        assert counts == kinds, r.stdout
+        assert "every pair above its bound (the smallest margin 1.050x)" in r.stdout
+
+
+@pytest.mark.slow  # a shipped scene at full length on the reference and the batched engine
+@pytest.mark.parametrize("path", [HETERO_TEN, CROSSING], ids=lambda p: p.stem)
+def test_the_shipped_heterogeneous_scenes_keep_every_d_ab_and_converge(path):
+    sc = scenario.load(path)
+    assert sc.heterogeneous and not sc.warnings
+    (traj,), (summary,) = simulate_and_summarize([sc])
+    assert_same(traj, simulator.simulate(sc), path.stem)
+    assert summary["collisions"] == [] and summary["converged"]
+
+
+@pytest.mark.slow  # real processes over Zenoh
+def test_lockstep_launch_of_the_shipped_heterogeneous_scene_is_bit_identical(tmp_path):
+    ov = ["scenario.duration=20"]
+    _, ref = launch_and_compare(HETERO_TEN, ov, tmp_path)
+    (batched,), _ = simulate_and_summarize([scenario.load(HETERO_TEN, ov)])
+    assert_same(batched, ref, "batched engine")

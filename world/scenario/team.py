@@ -74,6 +74,13 @@ def resolve(tables: Sequence[dict], c: dict, control: ControlParams, range_given
     members.sort(key=lambda m: m.id)
     _check_pairs(members, c, where)
     eps = _epsilons(members, c, control)
+    for m, e in zip(members, eps, strict=True):
+        if not math.isfinite(e):
+            key = "epsilon" if m.own("epsilon") else "controller.epsilon"
+            raise ScenarioError(
+                f"{m.where(where, key) if m.own('epsilon') else f'{where}: {key}'}: \"auto\" "
+                f"gives agent {m.id} an epsilon that is not a finite number (its pairs' bounds "
+                "overflow); give smaller values or a number")
     agents, ranges = [], []
     for m, e in zip(members, eps, strict=True):
         law = {key: float(m.value(key, c)) for key in OWN_KEYS if key != "epsilon"}
@@ -145,7 +152,9 @@ def _epsilons(members: Sequence[_Member], c: dict, control: ControlParams) -> li
     t2 = pair_theorem2(_arrays(members, c, control.alpha))  # (n, n)
     n = len(members)
     fixed = np.array([math.nan if a else float(g) for a, g in zip(auto, given, strict=True)])
-    need = np.where(np.isnan(fixed)[None, :], t2, np.maximum(t2, 2.0 * t2 - fixed[None, :]))
+    with np.errstate(over="ignore", invalid="ignore"):  # bounds that overflow: refused after
+        need = np.where(np.isnan(fixed)[None, :], t2,
+                        np.maximum(t2, 2.0 * t2 - fixed[None, :]))
     np.fill_diagonal(need, -np.inf)
     worst = need.max(axis=1) if n > 1 else np.full(n, bounds.theorem2(
         control.D, control.d, control.M1, control.M2, control.alpha))
