@@ -257,6 +257,23 @@ def tables(rows: list[dict], wall: float, args) -> str:
     return "\n".join(out) + "\n"
 
 
+def pair_ratios(path: Path = Path(__file__).parent / "runs_pairs.csv.gz") -> None:
+    """Per setting of the pair runs: the smallest closest approach over d_ab, its 1st
+    percentile and median (d_ab from each scene's radii, drawn again: the scenes are seeded)."""
+    dab = {}
+    for f in range(10):
+        fam = pair_family(f)
+        for s in range(100):
+            a = pair_scene(fam, f, s)["agents"]
+            dab[(f, s)] = a[0]["radius"] + a[1]["radius"]
+    with gzip.open(path, "rt", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    for setting in PAIR_SETTINGS:
+        r = [float(x["min_distance"]) / dab[(int(x["family"]), int(x["scene"]))]
+             for x in rows if x["setting"] == setting]
+        print(f"| {setting} | {min(r):.3f} | {np.percentile(r, 1):.3f} | {np.median(r):.3f} |")
+
+
 def figure(path: Path) -> None:
     """Required epsilon (H6) of a pair against its mix: agent a has the paper's values (M1 =
     0.9, M2 = 2, D = 1, radius 0.25); agent b has M2_b = k x 2 with M1_b = k x 0.9 (the same
