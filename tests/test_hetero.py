@@ -6,6 +6,7 @@ The slow tests run the paper scenarios at full length and real processes over Ze
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -220,3 +221,88 @@ def test_lockstep_launch_of_a_mixed_team_is_the_reference_and_the_batched_engine
     (batched,), _ = simulate_and_summarize([scenario.load(TEN, ov)])
     assert_same(batched, ref, "batched engine")
     assert ref.active.any()
+
+
+def test_formation_bound_config_prints_the_pair_table_and_each_agents_epsilon(formation):
+    r = formation("bound", TEN, "--set", "agents.3.radius=0.45", "--set", "agents.3.D=1.5",
+                  "--set", "agents.3.M1=0.5", "--set", "agents.3.M2=1.2", "--set",
+                  "agents.3.a_max=1.5")
+    assert r.returncode == 0, r.stderr
+    rows = re.findall(r"^\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)x\s+(yes|NO)"
+                      r"\s+(\d+): (.*)$", r.stdout, re.M)
+    # two kinds of pair: small-small (the paper's 28.59 against the scenario's 5) and
+    # small-large (d_ab = 0.7, D_ab = 1), the tighter one first
+    assert [(x[0], x[1], x[6]) for x in rows] == [("0.5", "1", "36"), ("0.7", "1", "9")]
+    assert rows[0][2] == "28.59" and rows[0][3] == "5" and rows[0][4] == "0.175"
+    want = bounds.pair_theorem2(1.0, 1.0, 0.7, 0.9, 0.5, 2.0, 1.2)
+    assert rows[1][2] == f"{want:.4g}" and rows[1][7].startswith("1-3, 2-3, 3-4, 3-5")
+    assert "45 of 45 pairs not above their bound" in r.stdout
+    assert f"epsilon > {want:.4g} (set 5): agent 3" in r.stdout
+    out = json.loads(formation("bound", TEN, "--set", "agents.3.radius=0.45", "--json").stdout)
+    assert len(out["pairs"]) == 45 and {p["kept"] for p in out["pairs"]} == {False}
+    assert {p["required"] for p in out["pairs"] if 3 not in (p["a"], p["b"])} == {
+        bounds.theorem2(1.0, 0.5, 0.9, 2.0)}
+    for bad in (["--D", "1"], ["--set", "agents.3.M2=0"]):
+        r = formation("bound", TEN, *bad)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def _first_scene(path):
+    """The first /scene message of a log, decoded by mcap's reader and mcap-protobuf-support."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        for schema, _, m in make_reader(f).iter_messages(topics=["/scene"]):
+            return DecoderFactory().decoder_for("protobuf", schema)(m.data)
+    raise AssertionError("no /scene message")
+
+
+def test_the_foxglove_scene_draws_each_agents_own_body_d_and_D(tmp_path):
+    sets = ["agents.3.radius=0.45", "agents.3.D=1.5", "agents.5.D=1.2"]
+    r = run_formation("simulate", TEN, "--set", "scenario.duration=0.05", "--record",
+                      tmp_path / "mixed.mcap", *(x for o in sets for x in ("--set", o)))
+    assert r.returncode == 0, r.stderr
+    by_id = {e.id: e for e in _first_scene(tmp_path / "mixed.mcap").entities}
+
+    def radius_of(line):  # a circle's points about its centre
+        pts = np.array([(p.x, p.y) for p in line.points])
+        return float(np.hypot(*(pts - pts.mean(axis=0)).T).mean())
+
+    for a, body, D, d in ((3, 0.45, 1.5, 0.9), (5, 0.25, 1.2, 0.5), (1, 0.25, 1.0, 0.5)):
+        e = by_id[f"agent/{a}"]
+        assert e.cylinders[0].size.x == pytest.approx(2 * body)
+        assert radius_of(e.lines[0]) == pytest.approx(D, rel=1e-3)
+        assert radius_of(e.lines[1]) == pytest.approx(d, rel=1e-3)
+    # (a team without radii keeps the scenario's agent_radius: test_foxglove_scene.py)
+
+
+HETERO_TEN = TEN.parent / "hetero_ten_agents.toml"
+CROSSING = TEN.parent / "hetero_crossing_12.toml"
+
+
+def test_formation_bound_prints_the_table_of_the_shipped_heterogeneous_scenes(formation):
+    for path, kinds in ((HETERO_TEN, [21, 21, 3]), (CROSSING, [15, 36, 15])):
+        r = formation("bound", path)
+        assert r.returncode == 0, r.stderr
+        counts = [int(x) for x in re.findall(r"x\s+yes\s+(\d+):", r.stdout)]
+        assert counts == kinds, r.stdout
+        assert "every pair above its bound (the smallest margin 1.050x)" in r.stdout
+
+
+@pytest.mark.slow  # a shipped scene at full length on the reference and the batched engine
+@pytest.mark.parametrize("path", [HETERO_TEN, CROSSING], ids=lambda p: p.stem)
+def test_the_shipped_heterogeneous_scenes_keep_every_d_ab_and_converge(path):
+    sc = scenario.load(path)
+    assert sc.heterogeneous and not sc.warnings
+    (traj,), (summary,) = simulate_and_summarize([sc])
+    assert_same(traj, simulator.simulate(sc), path.stem)
+    assert summary["collisions"] == [] and summary["converged"]
+
+
+@pytest.mark.slow  # real processes over Zenoh
+def test_lockstep_launch_of_the_shipped_heterogeneous_scene_is_bit_identical(tmp_path):
+    ov = ["scenario.duration=20"]
+    _, ref = launch_and_compare(HETERO_TEN, ov, tmp_path)
+    (batched,), _ = simulate_and_summarize([scenario.load(HETERO_TEN, ov)])
+    assert_same(batched, ref, "batched engine")
