@@ -310,32 +310,40 @@ def _port() -> int:
     return free_port()
 
 
-def _handles(pid: int, sig: int) -> bool:
-    """Whether process ``pid`` has a handler of its own for ``sig`` (/proc's SigCgt mask)."""
+def _mask(pid: int, field: str) -> int:
+    """A signal mask of process ``pid`` from /proc (SigCgt: handled, SigIgn: ignored)."""
     try:
         status = Path(f"/proc/{pid}/status").read_text()
     except OSError:
-        return False
-    mask = next(int(line.split()[1], 16) for line in status.splitlines()
-                if line.startswith("SigCgt:"))
-    return bool(mask >> (sig - 1) & 1)
+        return 0
+    return next(int(line.split()[1], 16) for line in status.splitlines()
+                if line.startswith(field + ":"))
 
 
-START_UP = (0.0, 0.03, 0.08, 0.15, 0.3, 0.5, 0.8)  # [s] after its handler, where it imports,
-# parses, makes its temporary directory and credentials, starts the world
+def _interpreter_up(pid: int) -> bool:
+    """Python has initialised: it ignores SIGPIPE then (Popen's child starts with the
+    default), as it installs its own handlers, before it runs any of the program."""
+    return bool(_mask(pid, "SigIgn") >> (signal.SIGPIPE - 1) & 1)
+
+
+START_UP = (0.1, 0.15, 0.25, 0.35, 0.5, 0.65, 0.9)  # [s] after the interpreter is up, while
+# the launcher imports, parses, makes its temporary directory and credentials, starts the world
+EARLY_DIR = 5  # SIGKILL trials the moment its temporary directory appears
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT],
                          ids=["SIGKILL", "SIGTERM", "SIGINT ignored by the shell"])
 def test_a_signal_at_any_moment_of_start_up_ends_the_launch_with_its_line(tmp_path, sig):
     """Issue 24, item 8: SIGKILL of the launcher after it made its temporary directory but
-    before its first child left the run's passwords behind; SIGTERM in the first half second
-    exited 143 with no message; SIGINT from a shell that ignores it was lost. At each moment
-    of start-up (counted from when the launcher has its handler: before that, the interpreter
-    itself is starting and has made nothing), the temporary directory is gone once every
-    process is, and SIGTERM and SIGINT end it with "formation: interrupted" and 130."""
+    before its first child left the run's passwords behind (4 of 5 trials aimed at that
+    moment); SIGTERM in the first half second exited 143 with no message; SIGINT from a
+    shell that ignores it was lost. At each moment of start-up (counted from when the
+    interpreter is up: before, it has made nothing and runs none of the program), the
+    temporary directory is gone once every process is, and SIGTERM and SIGINT end it with
+    "formation: interrupted" and 130."""
     results = []
-    for k, after in enumerate(START_UP):
+    moments = [*START_UP, *(["dir"] * EARLY_DIR if sig == signal.SIGKILL else [])]
+    for k, after in enumerate(moments):
         tmp = tmp_path / f"t{k}"
         tmp.mkdir()
         env = {**procs.env(), "TMPDIR": str(tmp)}
@@ -345,21 +353,24 @@ def test_a_signal_at_any_moment_of_start_up_ends_the_launch_with_its_line(tmp_pa
             [sys.executable, "-m", "tools", "launch", str(TWO), "--no-record", "--set",
              "scenario.duration=30"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
             text=True, env=env, cwd=ROOT, start_new_session=True, preexec_fn=ignore)
+        pid = launcher.pid
         try:
-            if sig != signal.SIGKILL:
-                pid = launcher.pid
-                procs.wait_for(lambda pid=pid: _handles(pid, signal.SIGTERM), 30,
-                               "the launcher's handler", interval=0.001)
-            time.sleep(after)  # the moment under test, not a wait for readiness
-            kids = procs.children(launcher.pid)
-            os.kill(launcher.pid, sig)
+            if after == "dir":
+                procs.wait_for(lambda tmp=tmp: any(tmp.iterdir()), 60,
+                               "the launcher's temporary directory", interval=0.0005)
+            else:
+                procs.wait_for(lambda pid=pid: _interpreter_up(pid), 30, "the interpreter",
+                               interval=0.001)
+                time.sleep(after)  # the moment under test, not a wait for readiness
+            kids = procs.children(pid)
+            os.kill(pid, sig)
             _, err = launcher.communicate(timeout=60)
             wait_gone(kids, time.monotonic() + 10)
             procs.wait_for(lambda tmp=tmp: not any(tmp.iterdir()), 10,
                            "the temporary directory to be removed")
         finally:
             if launcher.poll() is None:
-                os.kill(launcher.pid, signal.SIGKILL)
+                os.kill(pid, signal.SIGKILL)
                 launcher.communicate(timeout=30)
         results.append((after, launcher.returncode, err.strip().splitlines()[-1:]))
         assert "Traceback" not in err, err

@@ -2,8 +2,22 @@
 so)."""
 
 import os
+import signal
+import sys
 
-from agent.lifeline import ENV, bind_to_parent, enter, enter_command, unwind_on_signals
+
+def _early(signum, frame):  # until agent.lifeline's own handler is in place
+    raise KeyboardInterrupt
+
+
+if not os.environ.get("FORMATION_PARENT"):  # a user's command: from its very first line
+    signal.signal(signal.SIGINT, _early)
+    signal.signal(signal.SIGTERM, _early)
+try:
+    from agent.lifeline import ENV, bind_to_parent, enter, enter_command, unwind_on_signals
+except KeyboardInterrupt:
+    sys.stderr.write("formation: interrupted\n")
+    sys.exit(130)
 
 if os.environ.get(ENV):  # a child of a launcher: its lifeline says how it ends
     bind_to_parent()  # before the heavy imports: a launcher that dies meanwhile takes us along
