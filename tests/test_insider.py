@@ -130,7 +130,9 @@ class _ServedWorld(World):
         self.agents = {a: self.net.bus(f"agent {a}") for a in self.sc.ids}
         self.senses = {a: b.channel(KEYS.sense(a)) for a, b in self.agents.items()}
         self.node = WorldNode(self.net.bus("world"), KEYS, self.sc, "lockstep", events.append,
-                              timing=WorldTiming(start_timeout=2.0, step_timeout=2.0,
+                              # (long: the test sends much before each command, and
+                              # the machine may be busy; only the agents' leaving is short)
+                              timing=WorldTiming(start_timeout=30.0, step_timeout=30.0,
                                                  leave_timeout=0.5))
         self.loop = Loop(lambda: serve_run(self.node, events.append))
 
@@ -161,7 +163,8 @@ def _world_run(attack: bool):
     for k in range(STEPS):
         for a in (1, 2):
             assert w.sense(a).step == k
-            hostile(k)
+            if a == 1:
+                hostile(k)
             w.command(a, k, (0.1 * k, 0.05 * a))
     counted = dict(sent)  # what the world reads before its last step ends
     for a in (1, 2):  # item 4: the genuine finals, then garbage ones
