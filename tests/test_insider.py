@@ -172,7 +172,7 @@ def _world_run(attack: bool):
         hostile(STEPS)
     rc, summary = loop.join(10)
     assert rc == 0
-    return summary, w.node.traj, counted, events
+    return summary, w.node.traj, (counted, sent), events
 
 
 def test_the_world_counts_every_garbage_by_key_and_reason_and_runs_on_unchanged():
@@ -180,12 +180,15 @@ def test_the_world_counts_every_garbage_by_key_and_reason_and_runs_on_unchanged(
     keys, finals with a string where a count goes: the world neither ends nor stops; its
     summary is there, counts each one by key and reason, and the run is the same."""
     clean, clean_traj, _, _ = _world_run(attack=False)
-    summary, traj, sent, events = _world_run(attack=True)
+    summary, traj, (during, sent), events = _world_run(attack=True)
     assert np.array_equal(traj.z, clean_traj.z) and np.array_equal(traj.u, clean_traj.u)
-    assert summary["malformed_by_key"] == sent
-    assert summary["malformed_messages"] == sum(sent.values())
+    # every one sent before the last step, and of those after it what came before the end
+    by_key = summary["malformed_by_key"]
+    assert set(by_key) == set(during)
+    assert all(during[k] <= by_key[k] <= sent[k] for k in by_key), (during, by_key, sent)
+    assert summary["malformed_messages"] == sum(by_key.values())
     by_reason = summary["malformed_by_reason"]
-    assert set(by_reason) == set(sent)
+    assert {k: sum(r.values()) for k, r in by_reason.items()} == by_key
     assert {r for d in by_reason.values() for r in d} <= set(REASONS)
     assert by_reason[KEYS.cmd(1)]["step"] >= 5 and by_reason[KEYS.report(1)]["form"] >= 5
     assert summary["deliveries"] == clean["deliveries"]  # from the genuine finals
