@@ -13,7 +13,6 @@ run, followed by its centroid, at every logged step.
 from __future__ import annotations
 
 import json
-import math
 import re
 
 import numpy as np
@@ -23,7 +22,7 @@ from mcap.reader import make_reader
 from tools.log import layout as layout_mod
 from tools.log import reader as logread
 from tools.log import scene
-from tools.log.scene import FOLLOW_FRAME, agent_hex
+from tools.log.scene import FOLLOW_FRAME, agent_rgb
 from world import scenario as scenario_mod
 from world import simulator
 
@@ -161,7 +160,9 @@ def test_layout_format():
     ids = panel_ids(layout["layout"])
     assert len(ids) == len(set(ids))
     assert ids == list(layout["configById"])  # panels top to bottom in configById order
-    assert ids[0].startswith("3D!") and all(i.startswith("Plot!") for i in ids[1:])
+    assert ids[0].startswith("3D!") and all(i.startswith("Plot!") for i in ids[1:-1])
+    assert ids[-1] == "RosOut!events"  # the breaches of d, at the column's foot
+    assert layout["configById"]["RosOut!events"]["topicToRender"] == "/events"
     for pid, cfg in layout["configById"].items():
         if pid.startswith("Plot!"):
             assert cfg["xAxisVal"] == "timestamp"
@@ -198,11 +199,11 @@ def test_ten_agent_launch_gets_its_layout_beside_the_log(ten_launch):
     check_against_log(layout, log)
     check_camera(layout, log)
     plots = [p for p in layout["configById"] if p.startswith("Plot!")]
-    assert plots == ["Plot!distance", "Plot!formation", "Plot!ux1", "Plot!ux2", "Plot!uy1",
-                     "Plot!uy2"]
-    ux = layout["configById"]["Plot!ux1"]["paths"] + layout["configById"]["Plot!ux2"]["paths"]
-    assert [p["label"] for p in ux] == [f"agent {a} u_x" for a in range(1, 11)]
-    assert [p["color"] for p in ux] == [agent_hex(k) for k in range(10)]  # the discs' colours
+    assert plots == ["Plot!distance", "Plot!formation", "Plot!u1", "Plot!u2"]
+    u = layout["configById"]["Plot!u1"]["paths"] + layout["configById"]["Plot!u2"]["paths"]
+    assert [p["label"] for p in u] == [f"agent {a}" for a in range(1, 11)]
+    # drawn (darkened by Studio) in the discs' colours
+    assert [p["color"] for p in u] == [layout_mod.plot_colour(agent_rgb(k)) for k in range(10)]
     # `formation layout LOG` gives the same file
     r = run_formation("layout", log)
     assert r.returncode == 0, r.stderr
@@ -227,11 +228,11 @@ def test_layout_scales_with_the_number_of_agents():
     assert grid["size"] >= 50 + 2 * cam["distance"] and grid["position"][:2] == [5.0, 0.0]
     small = layout_mod.layout(layout_mod.RunFacts(ids=(1, 2, 3), D=1.0, spread=1.0,
                                                   bounds=(0.0, 0.0, 1.0, 1.0)))
-    assert [p for p in small["configById"] if p.startswith("Plot!u")] == ["Plot!ux", "Plot!uy"]
+    assert [p for p in small["configById"] if p.startswith("Plot!u")] == ["Plot!u"]
     seven = layout_mod.layout(layout_mod.RunFacts(ids=tuple(range(1, 8)), D=1.0, spread=1.0,
                                                   bounds=(0.0, 0.0, 1.0, 1.0)))
     assert [len(c["paths"]) for p, c in seven["configById"].items() if p.startswith("Plot!u")] \
-        == [5, 2, 5, 2]  # at most PER_PLOT series a plot
+        == [5, 2]  # at most PER_PLOT series a plot
 
 
 @pytest.mark.parametrize("args, message", [
@@ -258,7 +259,7 @@ def test_every_shipped_scenario_is_framed_whole(config):
     """Every shipped scenario's layout holds every agent with its D circle at every step of
     its run on the reference simulator (what `formation layout CONFIG` frames), and at that
     zoom the scene draws each disc at least DISC_PX across (a swarm's too: the Studio check
-    counts each disc's pixels) and its label clear of the disc."""
+    counts each disc's pixels)."""
     sc = scenario_mod.load(config, [])
     z = simulator.simulate(sc).z
     facts = layout_mod.facts(sc, z)
@@ -267,6 +268,4 @@ def test_every_shipped_scenario_is_framed_whole(config):
     mpp = layout["configById"]["3D!formation"]["cameraState"]["distance"] / scene.PANEL_PX
     builder = scene.SceneBuilder(sc)
     assert 2 * builder.radius / mpp >= 0.95 * scene.DISC_PX  # the start's zoom is the run's
-    digits = len(str(max(sc.ids)))
-    half_box = math.hypot(0.3 * digits, 0.5) * builder.label_px * mpp
-    assert builder.label_distance - half_box > builder.radius
+    # (labels clear of the discs at that zoom: tests/test_views.py)

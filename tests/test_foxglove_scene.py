@@ -50,12 +50,14 @@ def drawn(rgb, a: float = 1.0):
 
 NOT_AGENTS = {"D circle": scene.D_CIRCLE, "d circle": scene.SAFETY_CIRCLE,
               "graph edge": scene.GRAPH_EDGE, "repulsion": scene.REPULSION,
+              "breach": scene.BREACH,
               "label box (white)": ((1.0, 1.0, 1.0), 1.0), "label text": scene.LABEL_TEXT,
               "background": (tuple(v / 255 for v in BACKGROUND), 1.0)}
 
 
-@pytest.mark.parametrize("k", range(len(scene.PALETTE)))
+@pytest.mark.parametrize("k", range(100))
 def test_no_agent_colour_is_that_of_a_circle_edge_or_repulsion(k):
+    """Up to a swarm of 100: no disc looks like a circle, an edge, a repulsion or a breach."""
     rgb = scene.agent_rgb(k)
     for what, (other, alpha) in NOT_AGENTS.items():
         given = delta_e(drawn(rgb), drawn(other))
@@ -68,8 +70,18 @@ def test_agent_colours_differ_from_each_other():
     worst = min((delta_e(drawn(scene.agent_rgb(i)), drawn(scene.agent_rgb(j))), i, j)
                 for i, j in pairs)
     assert worst[0] >= CLASH, worst
-    assert len(scene.PALETTE) >= 10  # the ten-agent scenario: one colour each
-    assert scene.agent_hex(0) == "#002bff" and scene.agent_rgb(10) == scene.agent_rgb(0)
+    assert len(scene.PALETTE) >= 12  # up to twelve agents: one colour each, told apart
+    assert scene.agent_hex(0) == "#002bff"
+
+
+def test_swarm_colours_never_repeat_and_neighbours_differ():
+    """Beyond the palette no colour repeats (issue 25: 1, 11, ..., 91 shared one), and agents
+    a few ids apart (neighbours on a ring) are told apart."""
+    colours = [scene.agent_rgb(k) for k in range(100)]
+    assert len(set(colours)) == 100
+    for k in range(100):
+        for j in range(k + 1, min(k + 4, 100)):
+            assert delta_e(drawn(colours[k]), drawn(colours[j])) >= CLASH, (k, j)
 
 
 def test_the_clash_check_catches_the_old_palette():
@@ -124,22 +136,26 @@ def test_scene_of_a_real_log(sim_log):
             r = disc.size.x / 2
             assert r == 0.2  # the scenario's agent_radius: at this zoom a disc is wide enough
             assert label.scale_invariant and label.font_size == scene.LABEL_PX
-            # the label's box (LABEL_PX high, a digit 0.6 of that wide) clear of the disc at
-            # the layout's zoom, on the side away from the centroid
             mpp = layout_mod.view_height(facts) / scene.PANEL_PX
-            dx, dy = label.pose.position.x - x, label.pose.position.y - y
-            half_w, half_h = 0.3 * len(label.text) * scene.LABEL_PX * mpp, \
-                0.5 * scene.LABEL_PX * mpp
-            assert math.hypot(max(abs(dx) - half_w, 0), max(abs(dy) - half_h, 0)) > r
-            assert dx * x + dy * y > 0
             assert scene.DISC_PX * mpp <= 2 * r  # the disc is DISC_PX across at least
             assert label.text == str(k + 1)
+        # every label's box (LABEL_PX high, a digit 0.6 of that wide) clear of every disc at
+        # the layout's zoom
+        discs = [(by_id[f"agent/{a}"].cylinders[0].pose.position.x,
+                  by_id[f"agent/{a}"].cylinders[0].pose.position.y) for a in (1, 2)]
+        for a in (1, 2):
+            label = by_id[f"agent/{a}"].texts[0]
+            half_w, half_h = 0.3 * len(label.text) * scene.LABEL_PX * mpp, \
+                0.5 * scene.LABEL_PX * mpp
+            for x, y in discs:
+                dx, dy = label.pose.position.x - x, label.pose.position.y - y
+                assert math.hypot(max(abs(dx) - half_w, 0), max(abs(dy) - half_h, 0)) > r
         graph = by_id["graph"].lines[0]
         # Studio draws lines in the order of their poses' heights, whatever their points' z
-        assert graph.color.a == 1.0 and graph.pose.position.z == scene.Z_GRAPH
+        assert graph.color.a < 0.5 and graph.pose.position.z == scene.Z_GRAPH  # faint
         trails = [by_id[f"agent/{a}"].lines[2] for a in (1, 2)]
         assert {t.pose.position.z for t in trails} == {scene.Z_TRAIL}
-        assert scene.Z_TRAIL < scene.Z_GRAPH < scene.Z_REPULSION
+        assert scene.Z_TRAIL < scene.Z_GRAPH < scene.Z_REPULSION < scene.Z_BREACH
         for line in by_id["active_repulsion"].lines:
             assert line.pose.position.z == scene.Z_REPULSION
         for e in update.entities:

@@ -4,8 +4,8 @@ One message per world state: the smallest pairwise distance and its pair, the ru
 sensing distances d and D (constant: a plot draws them as lines beside it, whatever the run's
 values), the formation error
 max |ztilde_i| (ztilde = L z - c), the pairs whose repulsion is on, the agents whose a_max bound
-acted, and per agent its applied input u_i and its nearest neighbour. Every channel Foxglove
-plots does not depend on the run id, so one layout serves every run of a scenario.
+acted, and per agent its applied input u_i (and |u_i|) and its nearest neighbour. Every
+channel Foxglove plots does not depend on the run id, so one layout serves every run of a scenario.
 
 The JSON Schema keeps to what Foxglove Studio 1.48's and Lichtblick's schema parser
 (parseJsonSchema) reads: one type per field (no ``["number", "null"]``), no arrays of
@@ -15,6 +15,7 @@ of a lone agent) is left out of the message, and the field is not required.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -50,8 +51,9 @@ SCHEMA: dict[str, Any] = {
         "max_abs_u": _NUM,  # the largest |u| component over the agents
         "agents": {"type": "array", "items": {
             "type": "object",
-            "properties": {"id": _INT, "u": _VEC, "nearest": _NUM, "nearest_agent": _INT},
-            "required": ["id", "u"], "additionalProperties": False}},
+            "properties": {"id": _INT, "u": _VEC, "u_norm": _NUM, "nearest": _NUM,
+                           "nearest_agent": _INT},
+            "required": ["id", "u", "u_norm"], "additionalProperties": False}},
     },
     "required": ["step", "t", "safety_distance", "sensing_distance", "formation_error",
                  "active_pairs", "n_active_pairs", "amax_agents", "amax_acted", "max_abs_u",
@@ -71,7 +73,8 @@ def of_step(sc: Scenario, lap: np.ndarray, c: np.ndarray, st: WorldState,
     err = lap @ z - c
     u = [a.u for a in st.agents]
     diag: dict[str, Any] = {"step": st.step, "t": st.t}
-    agents = [{"id": a.id, "u": {"x": a.u[0], "y": a.u[1]}} for a in st.agents]
+    agents = [{"id": a.id, "u": {"x": a.u[0], "y": a.u[1]}, "u_norm": math.hypot(*a.u)}
+              for a in st.agents]
     if len(ids) >= 2:
         dist = pairwise_distances(z[None])[0]
         q = int(np.argmin(dist))

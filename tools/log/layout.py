@@ -27,6 +27,7 @@ Legends sit beside the plots (never over them), without values, so labels are wh
 
 from __future__ import annotations
 
+import colorsys
 import json
 import math
 from dataclasses import dataclass
@@ -35,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from tools.log.recorder import DIAGNOSTICS_TOPIC, SCENE_TOPIC
-from tools.log.scene import FOLLOW_FRAME, FRAME, SWARM, agent_hex
+from tools.log.recorder import DIAGNOSTICS_TOPIC, EVENTS_TOPIC, REALTIME_TOPIC, SCENE_TOPIC
+from tools.log.scene import FOLLOW_FRAME, FRAME, SWARM, agent_rgb
 from tools.log.scene import view_height as view_height_of
 from world.scenario import Scenario
 
@@ -64,9 +65,13 @@ class RunFacts:
     bounds: tuple[float, float, float, float]  # xmin, ymin, xmax, ymax of every position [m]
     name: str = ""
     target_spread: float = 0.0  # the same for the formation targets z_i* (eq. 5) [m]
+    realtime: bool = False  # a realtime run: the layout shows its deadlines and delays
+    held: float | None = None  # a partial log: the sim time it holds [s] (None: all of it)
+    duration: float = 0.0  # the run's sim time as the scenario says [s]
 
 
-def facts(sc: Scenario, z: np.ndarray) -> RunFacts:
+def facts(sc: Scenario, z: np.ndarray, *, realtime: bool = False,
+          held: float | None = None) -> RunFacts:
     """The facts of a run of ``sc`` whose positions were z[k, i] = (x, y)."""
     z = np.asarray(z, dtype=float).reshape(-1, len(sc.ids), 2)
     centre = z.mean(axis=1, keepdims=True)
@@ -77,7 +82,8 @@ def facts(sc: Scenario, z: np.ndarray) -> RunFacts:
     lo, hi = both.min(axis=0), both.max(axis=0)
     return RunFacts(ids=tuple(sc.ids), D=sc.control.D, spread=spread,
                     bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
-                    name=sc.name, target_spread=target_spread)
+                    name=sc.name, target_spread=target_spread, realtime=realtime,
+                    held=held, duration=sc.steps * sc.dt)
 
 
 def _targets(sc: Scenario, z: np.ndarray) -> np.ndarray:
@@ -95,6 +101,20 @@ def _targets(sc: Scenario, z: np.ndarray) -> np.ndarray:
 # --- the layout -----------------------------------------------------------------------------
 
 
+def plot_colour(rgb: tuple[float, float, float]) -> str:
+    """The series colour whose plot reads as ``rgb``: Foxglove 1.48's Plot draws every sample
+    as a point of the series' colour darkened by 30 % HSL lightness, and at 100 Hz the points
+    cover the line, so a series shows in its darkened colour. This is ``rgb`` lightened by as
+    much (its legend swatch is the same hue, lighter), so the line reads as ``rgb``."""
+    h, lum, sat = colorsys.rgb_to_hls(*rgb)
+    r, g, b = colorsys.hls_to_rgb(h, min(lum + 0.3, 0.92), sat)
+    return "#" + "".join(f"{round(255 * v):02x}" for v in (r, g, b))
+
+
+def _hexrgb(h: str) -> tuple[float, float, float]:
+    return tuple(int(h[i:i + 2], 16) / 255 for i in (1, 3, 5))  # type: ignore[return-value]
+
+
 def _path(value: str, label: str, color: str) -> dict[str, Any]:
     return {"value": value, "enabled": True, "timestampMethod": "receiveTime", "label": label,
             "color": color}
@@ -104,7 +124,7 @@ def _plot(title: str, paths: list[dict], *, min_y: float | None = None) -> dict[
     cfg: dict[str, Any] = {
         "paths": paths, "showXAxisLabels": True, "showYAxisLabels": True, "showLegend": True,
         # beside the plot: a floating legend covers its top left and cuts the labels short
-        "legendDisplay": "left", "showPlotValuesInLegend": False, "sidebarDimension": 150,
+        "legendDisplay": "left", "showPlotValuesInLegend": False, "sidebarDimension": 160,
         "isSynced": True, "xAxisVal": "timestamp",
         "foxglovePanelTitle": title, "lichtblickPanelTitle": title}
     if min_y is not None:
@@ -132,6 +152,8 @@ def _three_d(f: RunFacts) -> dict[str, Any]:
     centre = [float(round((x0 + x1) / 2)), float(round((y0 + y1) / 2)), 0.0]
     n = len(f.ids)
     title = f"{n} agents, following their centroid (frame {FOLLOW_FRAME}), top-down"
+    if f.held is not None:  # a partial log says so where a user looks first
+        title = f"PARTIAL LOG: {f.held:g} of {f.duration:g} s; " + title
     return {
         "cameraState": {"perspective": False, "distance": round(height, 2), "phi": 0.01,
                         "thetaOffset": 0, "targetOffset": [0, 0, 0], "target": [0, 0, 0],
@@ -153,12 +175,34 @@ def _three_d(f: RunFacts) -> dict[str, Any]:
         "foxglovePanelTitle": title, "lichtblickPanelTitle": title}
 
 
-def _column(ids: list[str]) -> Any:
-    """Panels one above the other, equal heights."""
+# The plots' column on a 1600 x 900 screen with Studio's side bar open: how much height there is
+# and what a legend beside a plot needs (measured on Studio 1.48 screenshots), so that every
+# legend entry shows (tests/test_views.py).
+COLUMN_PX = 790  # [px] the column's height
+EVENTS_PX, EVENTS_MIN_PX = 110, 70  # [px] the events' panel at its foot: three lines, or two
+TITLE_PX, LEGEND_ROW_PX, LEGEND_PAD_PX = 28, 28, 16  # [px]
+
+
+def legend_px(n_series: int) -> int:
+    """The height a plot needs for its legend of n series."""
+    return TITLE_PX + LEGEND_PAD_PX + LEGEND_ROW_PX * n_series
+
+
+def _column(ids: list[str], weights: list[float]) -> Any:
+    """Panels one above the other, heights in proportion to the weights."""
     if len(ids) == 1:
         return ids[0]
-    return {"direction": "column", "first": ids[0], "second": _column(ids[1:]),
-            "splitPercentage": round(100 / len(ids), 2)}
+    share = 100 * weights[0] / sum(weights)
+    return {"direction": "column", "first": ids[0], "second": _column(ids[1:], weights[1:]),
+            "splitPercentage": round(share, 2)}
+
+
+def _column_weights(plots: dict[str, dict]) -> list[float]:
+    """Each plot's height, then the events': what each legend needs, the rest shared out."""
+    need = [legend_px(len(c["paths"])) for c in plots.values()]
+    events = min(EVENTS_PX, max(COLUMN_PX - sum(need), EVENTS_MIN_PX))
+    spare = max(COLUMN_PX - events - sum(need), 0) / len(need)
+    return [n + spare for n in need] + [events]
 
 
 def layout(f: RunFacts) -> dict[str, Any]:
@@ -170,34 +214,49 @@ def layout(f: RunFacts) -> dict[str, Any]:
     # the constant lines first: Foxglove draws the first series on top, and a swarm's min
     # distance runs along D for most of the run (it hid the D line)
     plots["Plot!distance"] = _plot("Smallest distance between two agents [m]", [
-        _path(f"{DIAGNOSTICS_TOPIC}.safety_distance", "d (safety)", "#d62728"),
-        _path(f"{DIAGNOSTICS_TOPIC}.sensing_distance", "D (sensing)", "#ff7f0e"),
-        _path(f"{DIAGNOSTICS_TOPIC}.min_distance", "min distance", "#1f77b4")], min_y=0)
+        _path(f"{DIAGNOSTICS_TOPIC}.safety_distance", "d (safety)",
+              plot_colour((0.85, 0.05, 0.05))),
+        _path(f"{DIAGNOSTICS_TOPIC}.sensing_distance", "D (sensing)",
+              plot_colour((0.9, 0.5, 0.0))),
+        _path(f"{DIAGNOSTICS_TOPIC}.min_distance", "min distance",
+              plot_colour((0.1, 0.35, 0.9)))], min_y=0)
     plots["Plot!formation"] = _plot("Formation error max |ztilde_i| [m]", [
-        _path(f"{DIAGNOSTICS_TOPIC}.formation_error", "max |ztilde_i| [m]", "#2ca02c")],
-        min_y=0)
+        _path(f"{DIAGNOSTICS_TOPIC}.formation_error", "max |ztilde_i|",
+              plot_colour((0.1, 0.6, 0.15)))], min_y=0)
     if per_agent:
+        # |u_i|: one plot per PER_PLOT agents (u_x and u_y apart took twice the plots, whose
+        # legends then had no room); the last agent first, so agent 1 does not cover the rest
         groups = [list(enumerate(f.ids))[g:g + PER_PLOT] for g in range(0, n, PER_PLOT)]
-        for axis in ("x", "y"):
-            for g, group in enumerate(groups):
-                who = (f", agents {group[0][1]}-{group[-1][1]}" if len(groups) > 1 else
-                       " per agent")
-                plots[f"Plot!u{axis}" + (f"{g + 1}" if len(groups) > 1 else "")] = _plot(
-                    f"Applied input u_{axis}{who} [m/s^2]",
-                    [_path(f"{_agent(a)}.u.{axis}", f"agent {a} u_{axis}", agent_hex(k))
-                     for k, a in group])
+        for g, group in enumerate(groups):
+            who = f", agents {group[0][1]}-{group[-1][1]}" if len(groups) > 1 else " per agent"
+            plots["Plot!u" + (f"{g + 1}" if len(groups) > 1 else "")] = _plot(
+                f"Applied input |u_i|{who} [m/s^2]",
+                [_path(f"{_agent(a)}.u_norm", f"agent {a}", plot_colour(agent_rgb(k)))
+                 for k, a in group], min_y=0)
     else:
         # short: a swarm's plots are narrow (its 3D panel takes 70 % of the width)
         plots["Plot!umax"] = _plot(f"Largest |u_x|, |u_y| of {n} agents [m/s^2]", [
             _path(f"{DIAGNOSTICS_TOPIC}.max_abs_u", "max |u_x|, |u_y|",
-                  "#9467bd")], min_y=0)
-    config = {"3D!formation": _three_d(f), **plots}
+                  plot_colour((0.5, 0.3, 0.75)))], min_y=0)
+    if f.realtime:  # what makes a realtime run one (tools/log/recorder.py, /realtime)
+        plots["Plot!realtime"] = _plot("Realtime: deadlines missed, late agents, delay [ms]", [
+            _path(f"{REALTIME_TOPIC}.missed_deadline", "missed deadlines",
+                  plot_colour((0.85, 0.05, 0.05))),
+            _path(f"{REALTIME_TOPIC}.late_agents", "late agents", plot_colour((0.9, 0.5, 0.0))),
+            _path(f"{REALTIME_TOPIC}.delay_p99", "delay p99 [ms]",
+                  plot_colour((0.1, 0.35, 0.9)))], min_y=0)
+    # the breaches of d as they begin and end (tools/log/breaches.py); a click on one seeks
+    log_panel = {"topicToRender": EVENTS_TOPIC, "minLogLevel": 1, "searchTerms": [],
+                 "nameFilter": {}, "foxglovePanelTitle": "Breaches of d (events)",
+                 "lichtblickPanelTitle": "Breaches of d (events)"}
+    config = {"3D!formation": _three_d(f), **plots, "RosOut!events": log_panel}
     return {
         "configById": config,
         "globalVariables": {},
         "userNodes": {},
         "playbackConfig": {"speed": 1.0},
-        "layout": {"direction": "row", "first": "3D!formation", "second": _column(list(plots)),
+        "layout": {"direction": "row", "first": "3D!formation",
+                   "second": _column([*plots, "RosOut!events"], _column_weights(plots)),
                    "splitPercentage": THREE_D_SHARE if per_agent else THREE_D_SHARE_SWARM},
     }
 
@@ -221,7 +280,7 @@ def facts_of_log(path: str | Path) -> RunFacts:
         raise LayoutError(str(exc)) from None
     sc = log.scenario
     index = {a: k for k, a in enumerate(sc.ids)}
-    rows = []
+    rows, last_step = [], -1
     try:
         from mcap.reader import make_reader
 
@@ -230,7 +289,9 @@ def facts_of_log(path: str | Path) -> RunFacts:
                 if schema is None or schema.name != "formation.WorldState":
                     continue
                 row = np.zeros((len(sc.ids), 2))
-                for a in json.loads(message.data)["agents"]:
+                state = json.loads(message.data)
+                last_step = max(last_step, int(state.get("step", -1)))
+                for a in state["agents"]:
                     if a["id"] in index:
                         row[index[a["id"]]] = (a["position"]["x"], a["position"]["y"])
                 rows.append(row)
@@ -238,7 +299,8 @@ def facts_of_log(path: str | Path) -> RunFacts:
         raise LayoutError(f"{log.path}: unreadable MCAP: {exc}") from None
     if not rows:
         raise LayoutError(f"{log.path}: no world state in the log: nothing to frame")
-    return facts(sc, np.array(rows))
+    held = None if last_step >= sc.steps else max(last_step, 0) * sc.dt
+    return facts(sc, np.array(rows), realtime=log.meta.get("mode") == "realtime", held=held)
 
 
 def facts_of_scenario(sc: Scenario) -> RunFacts:

@@ -16,6 +16,10 @@ Channels:
 - ``/diagnostics``: formation.Diagnostics (JSON, tools/log/diagnostics.py), every step;
 - ``/delays``: formation.Delays (JSON), the real delays measured per channel, from every
   agent's reports (each second of a realtime run, and at its end) and the world's progress;
+- ``/realtime``: formation.Realtime (JSON), a realtime run's progress each second as the world
+  reports it: deadlines missed so far, agents without a recent command, the real delays;
+- ``/events``: foxglove.Log, each breach of the safety distance d as it begins and ends
+  (tools/log/breaches.py), for Foxglove's Log panel;
 - ``_undecoded/<key>``: a payload that is not a message of the protocol: its first
   ``UNDECODED_BYTES`` bytes, for the first ``UNDECODED_KEEP`` such payloads of a key (a
   flood of garbage cannot grow the log); all of them are counted.
@@ -42,12 +46,15 @@ from agent.protocol import CommandMsg, ProtocolError, Report, Status, WorldState
 from tools.log import diagnostics
 from tools.log import scene as scene_mod
 from tools.log import schema as log_schema
+from tools.log.breaches import Breaches
 from tools.log.scene import SceneBuilder
 from world.scenario import Scenario, formation_offsets, laplacian
 
 SCENE_TOPIC = "/scene"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 DELAYS_TOPIC = "/delays"
+EVENTS_TOPIC = "/events"
+REALTIME_TOPIC = "/realtime"
 TF_TOPIC = "/tf"
 UNDECODED_PREFIX = "_undecoded/"
 UNDECODED_BYTES = 64  # of an undecodable payload kept in the log
@@ -95,6 +102,10 @@ class Transcriber:
         self.lap, self.c = laplacian(scenario), formation_offsets(scenario)
         self.cmds: dict[int, dict[int, CommandMsg]] = {}  # step -> agent -> command
         self.pending: WorldState | None = None  # waits for the next one: its commands are in
+        self.breaches = Breaches(scenario.ids, scenario.control.d)
+        self.last_cmds: dict[int, CommandMsg] = {}
+        self.last_pairs: list[tuple[int, int]] = []
+        self.scenes = 0
 
     def _write(self, topic: str, schema: str | None, encoding: str, data: bytes, t: float,
                recv_ns: int) -> None:
@@ -134,12 +145,21 @@ class Transcriber:
     def finish(self) -> None:
         """Emit what waits for a next world state that will not come."""
         if self.pending is not None:
-            self._derived(self.pending, time.time_ns())
+            recv_ns = time.time_ns()
+            self._derived(self.pending, recv_ns, last=True)
+            for ev in self.breaches.close(self.pending.t):
+                self._event(ev, recv_ns)
             self.pending = None
+
+    def _event(self, ev, recv_ns: int) -> None:
+        self._write(EVENTS_TOPIC, "foxglove.Log", "protobuf",
+                    ev.log(self.scene._stamp(ev.t)).encode(), ev.t, recv_ns)
 
     def _delays(self, msg: Report | Status, recv_ns: int) -> None:
         """``/delays``: per channel, the real delays a receiver has measured so far (an
         agent's reports, the world's progress), for plots of the delays as the run goes."""
+        if isinstance(msg, Status) and msg.state == "running" and "missed_deadline" in msg.info:
+            self._realtime(msg.info, recv_ns)
         if isinstance(msg, Report):
             source, agent, entries = f"agent {msg.agent}", msg.agent, msg.delays
         elif msg.state == "running" and msg.info.get("delays"):
@@ -153,19 +173,44 @@ class Transcriber:
                 {"t": self.now, "source": source, "agent": agent, "channel": channel,
                  **stats}), self.now, recv_ns)
 
-    def _derived(self, st: WorldState, recv_ns: int) -> None:
+    def _realtime(self, info: dict, recv_ns: int) -> None:
+        """``/realtime``: what makes a realtime run one, at the sim time the world reports."""
+        worst = {"p99": 0.0, "max": 0.0}
+        for link in delays.by_channel(info.get("delays", [])).values():
+            stats = link.to_json()
+            worst = {k: max(v, float(stats[k])) for k, v in worst.items()}
+        t = float(info.get("t", self.now))
+        self._write(REALTIME_TOPIC, "formation.Realtime", "json", protocol.dumps({
+            "t": t, "missed_deadline": int(info["missed_deadline"]),
+            "late_agents": int(info.get("late_agents", 0)), "rtf": float(info.get("rtf", 0.0)),
+            "delay_p99": worst["p99"], "delay_max": worst["max"]}), t, recv_ns)
+
+    def _derived(self, st: WorldState, recv_ns: int, last: bool = False) -> None:
         """Diagnostics (every step) and the scene (every few steps) for one world state."""
-        diag, pairs = diagnostics.of_step(self.sc, self.lap, self.c, st,
-                                          self.cmds.pop(st.step, {}))
+        cmds = self.cmds.pop(st.step, {})
+        if last and not cmds and self.last_cmds:
+            # the run's last state has no commands (nothing comes after it): what acted on
+            # the agents is still the last commands' repulsion, not none
+            cmds = self.last_cmds
+        self.last_cmds = cmds
+        diag, pairs = diagnostics.of_step(self.sc, self.lap, self.c, st, cmds)
         for old in [k for k in self.cmds if k < st.step]:  # commands that came too late
             del self.cmds[old]
         z = np.array([a.z for a in st.agents])
         self._write(DIAGNOSTICS_TOPIC, "formation.Diagnostics", "json",
                     protocol.dumps(diag), st.t, recv_ns)
-        if st.step % self.scene_every == 0 or st.step >= self.sc.steps:
+        if not self.scenes:
+            self._event(self.breaches.opening(st.t), recv_ns)
+        for ev in self.breaches.step(st.t, z):
+            self._event(ev, recv_ns)
+        # the first state too, whatever its step (a recorder that joined late): a log opened
+        # at its first instant shows the agents
+        if st.step % self.scene_every == 0 or st.step >= self.sc.steps or not self.scenes or last:
+            self.scenes += 1
             tf = self.scene.frame(st.t, z.tolist()).encode()  # first: the scene's frame
             self._write(TF_TOPIC, "foxglove.FrameTransform", "protobuf", tf, st.t, recv_ns)
-            scene = self.scene.update(st.t, z.tolist(), pairs).encode()
+            scene = self.scene.update(st.t, z.tolist(), pairs, self.breaches.take_recent(),
+                                      self.breaches.places).encode()
             self._write(SCENE_TOPIC, "foxglove.SceneUpdate", "protobuf", scene, st.t, recv_ns)
 
 

@@ -19,8 +19,9 @@ graph edges (opaque, so trails never hide them), the repulsion segments, the dis
 
 from __future__ import annotations
 
+import colorsys
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 from foxglove import Schema
 from foxglove.messages import (
@@ -29,6 +30,7 @@ from foxglove.messages import (
     FrameTransform,
     LinePrimitive,
     LinePrimitiveLineType,
+    Log,
     Point3,
     Pose,
     Quaternion,
@@ -40,6 +42,7 @@ from foxglove.messages import (
     Vector3,
 )
 
+from tools.log import labels
 from world.scenario import Scenario
 
 FRAME = "world"
@@ -48,10 +51,10 @@ TRAIL_POINTS = 300  # at most this many points per trail; it always reaches back
 _IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
 RGB = tuple[float, float, float]
 
-# Ten hues, HSL lightness 0.45-0.55, at least 38 CIE76 units from each other and 30 from every
-# colour below (as given and as drawn on the panel's light background). Not darker: Foxglove's
-# Plot draws each sample as a point of the series' colour darkened by 30 % lightness, and a
-# darker hue would turn those points black, alike for every agent. Agents beyond ten reuse them.
+# Twelve colours, at least 37 CIE76 units from each other and 30 from every colour below (as
+# given and as drawn on the panel's light background): the paper's scenes give every agent its
+# own. The Plot panels draw lines only (tools/log/layout.py), so a dark colour is a dark line,
+# not the black points of Foxglove's default markers.
 PALETTE: tuple[RGB, ...] = (
     (0.0, 0.167, 1.0),  # blue
     (0.9, 0.6, 0.0),  # orange
@@ -63,12 +66,20 @@ PALETTE: tuple[RGB, ...] = (
     (0.5, 1.0, 0.0),  # lime
     (0.168, 0.486, 0.932),  # sky blue
     (0.075, 0.925, 0.713),  # aquamarine
+    (0.307, 0.04, 0.36),  # plum
+    (0.173, 0.36, 0.04),  # forest green
 )
+# Beyond the palette (swarms): hues 137.5 degrees apart (the golden angle, so neighbouring ids
+# never look alike), skipping the reds of the repulsion, in three lightnesses: no colour
+# repeats, so an agent's colour follows it through a crossing.
+SWARM_HUES = (20.0, 340.0)  # [deg] the range used
+SWARM_LIGHTNESS = (0.45, 0.6, 0.32)
 # (rgb, alpha) of what is not an agent
 D_CIRCLE = ((0.6, 0.6, 0.6), 0.7)  # sensing distance D: light grey
 SAFETY_CIRCLE = ((0.35, 0.35, 0.35), 0.9)  # safety distance d: dark grey
-GRAPH_EDGE = ((0.2, 0.2, 0.2), 1.0)  # formation graph: near black, opaque
+GRAPH_EDGE = ((0.55, 0.55, 0.55), 0.45)  # formation graph: faint grey (a swarm has hundreds)
 REPULSION = ((0.85, 0.05, 0.05), 0.9)  # active repulsion: red
+BREACH = ((0.0, 0.0, 0.0), 1.0)  # a pair inside d: a thick black ring, on top of everything
 LABEL_TEXT = ((0.0, 0.0, 0.0), 1.0)  # black: Foxglove boxes dark text in white
 # What the scene draws in pixels, whatever the zoom (Foxglove's scale-invariant lines and
 # texts): a swarm's view is ~75 m high, where a 0.02 m line is a fifth of a pixel and a 0.3 m
@@ -77,7 +88,10 @@ LABEL_TEXT = ((0.0, 0.0, 0.0), 1.0)  # black: Foxglove boxes dark text in white
 # 4 px across.
 DISC_PX = 10.0  # [px]
 LABEL_PX, LABEL_PX_SWARM = 16.0, 12.0  # id labels' font size [px], beyond SWARM agents
-CIRCLE_PX, TRAIL_PX, GRAPH_PX, REPULSION_PX = 1.25, 1.5, 1.25, 4.0  # line widths [px]
+CIRCLE_PX, TRAIL_PX, GRAPH_PX, REPULSION_PX = 1.25, 1.5, 1.0, 4.0  # line widths [px]
+# an agent under active repulsion also gets a red ring just outside its disc (RING_PX beyond
+# it, RING_WIDTH_PX wide): a close pair's segment lies under its two discs, the rings do not
+BREACH_PX, RING_PX, RING_WIDTH_PX = 5.0, 3.0, 2.5
 # The view a layout gives the 3D panel (tools/log/layout.py): top-down, orthographic, every agent
 # with its D circle and label at every moment, for a panel at least ASPECT_MIN as wide as it
 # is high (ASPECT_MIN_SWARM beyond SWARM agents, whose layout gives the 3D panel more width)
@@ -90,12 +104,18 @@ PANEL_PX = 800  # a 3D panel's height on a 1600 x 900 screen [px], for placing t
 # its pose's, and its points lie at z = 0 of that pose. An active repulsion lies above the
 # graph edges: it is the event to see, and under an opaque edge a close pair's red segment
 # showed only as two hairlines beside it.
-Z_TRAIL, Z_GRAPH, Z_REPULSION, Z_LABEL = 0.0, 0.005, 0.012, 0.3
+# A breach's ring lies above the discs (their top is at 0.025 m): nothing hides it.
+Z_TRAIL, Z_GRAPH, Z_REPULSION, Z_BREACH, Z_LABEL = 0.0, 0.005, 0.012, 0.04, 0.3
 
 
 def agent_rgb(k: int) -> RGB:
     """The colour of the k-th agent (in scenario order)."""
-    return PALETTE[k % len(PALETTE)]
+    if k < len(PALETTE):
+        return PALETTE[k]
+    lo, hi = SWARM_HUES
+    hue = (lo + (k * 137.508) % (hi - lo)) / 360
+    r, g, b = colorsys.hls_to_rgb(hue, SWARM_LIGHTNESS[k % len(SWARM_LIGHTNESS)], 0.95)
+    return (round(r, 4), round(g, 4), round(b, 4))
 
 
 def agent_hex(k: int) -> str:
@@ -118,10 +138,13 @@ def _line(kind: LinePrimitiveLineType, pts: list[tuple[float, float]], px: float
                          color=color)
 
 
+def _ring(x: float, y: float, radius: float, n: int) -> list[tuple[float, float]]:
+    return [(x + radius * math.cos(2 * math.pi * k / n), y + radius * math.sin(2 * math.pi * k / n))
+            for k in range(n)]
+
+
 def _circle(x: float, y: float, radius: float, color: Color, n: int = 48) -> LinePrimitive:
-    pts = [(x + radius * math.cos(2 * math.pi * k / n), y + radius * math.sin(2 * math.pi * k / n))
-           for k in range(n)]
-    return _line(LinePrimitiveLineType.LineLoop, pts, CIRCLE_PX, color, Z_TRAIL)
+    return _line(LinePrimitiveLineType.LineLoop, _ring(x, y, radius, n), CIRCLE_PX, color, Z_TRAIL)
 
 
 
@@ -129,7 +152,8 @@ def timestamp(ns: int) -> Timestamp:
     return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
 
-_PROTOBUF = {"foxglove.SceneUpdate": SceneUpdate, "foxglove.FrameTransform": FrameTransform}
+_PROTOBUF = {"foxglove.SceneUpdate": SceneUpdate, "foxglove.FrameTransform": FrameTransform,
+             "foxglove.Log": Log}
 
 
 def protobuf_schema(name: str) -> Schema:
@@ -224,15 +248,11 @@ class SceneBuilder:
         self.index = {a: k for k, a in enumerate(self.ids)}
         self.trails = {a: Trail() for a in self.ids}
         self.neighbours = {a: scenario.neighbours_of(a) for a in self.ids}
-        # at the layout's zoom: a disc at least DISC_PX across, and a label's centre far
-        # enough from its disc's for its box (label_px high, a digit about 0.6 of that wide)
-        # to keep 2 px clear of the disc
-        mpp = metres_per_px(scenario)
-        self.radius = max(scenario.agent_radius, DISC_PX / 2 * mpp)
+        # at the layout's zoom: a disc at least DISC_PX across; labels are placed around the
+        # discs in metres of that zoom (tools/log/labels.py)
+        self.mpp = metres_per_px(scenario)
+        self.radius = max(scenario.agent_radius, DISC_PX / 2 * self.mpp)
         self.label_px = LABEL_PX if len(self.ids) <= SWARM else LABEL_PX_SWARM
-        digits = max(len(str(a)) for a in self.ids)
-        half_box = math.hypot(0.3 * digits, 0.5) * self.label_px
-        self.label_distance = self.radius + (2 + half_box) * mpp
 
     def _stamp(self, t: float) -> Timestamp:
         return timestamp(self.origin + int(round(t * 1e9)))
@@ -245,8 +265,12 @@ class SceneBuilder:
                               translation=Vector3(x=cx, y=cy, z=0.0), rotation=_IDENTITY)
 
     def update(self, t: float, z: Sequence[Sequence[float]],
-               active_pairs: Sequence[tuple[int, int]]) -> SceneUpdate:
-        """The scene at sim time t; z[k] is the position of agent ids[k]."""
+               active_pairs: Sequence[tuple[int, int]],
+               breaches: Mapping[tuple[int, int], float] | None = None,
+               places: Sequence[tuple[float, float]] = ()) -> SceneUpdate:
+        """The scene at sim time t; z[k] is the position of agent ids[k]. ``breaches``: the
+        pairs inside d since the last update (their closest distance), ``places``: where past
+        breaches came closest (world coordinates)."""
         p = self.sc.control
         r = self.radius
         ts = self._stamp(t)
@@ -254,6 +278,8 @@ class SceneBuilder:
         for k, a in enumerate(self.ids):
             self.trails[a].add((z[k][0], z[k][1]))
         z = [(p[0] - cx, p[1] - cy) for p in z]  # in the frame "formation" from here on
+        texts = [str(a) for a in self.ids]
+        spots, placer = labels.place(z, texts, r, self.label_px, self.mpp)
         entities = []
         for k, a in enumerate(self.ids):
             x, y = z[k]
@@ -263,11 +289,7 @@ class SceneBuilder:
             if target is not None:
                 spheres.append(SpherePrimitive(pose=_pose(*target), color=_color(rgb, 0.5),
                                                size=Vector3(x=0.2, y=0.2, z=0.2)))
-            # the label sits beside the disc, away from the centroid (outside a ring, outside
-            # a formation's outline: where no other agent is), its white box clear of the disc
-            norm = math.hypot(x, y)
-            ux, uy = (x / norm, y / norm) if norm > 1e-9 else (math.sqrt(0.5), math.sqrt(0.5))
-            lx, ly = x + self.label_distance * ux, y + self.label_distance * uy
+            lx, ly = spots[k]
             entities.append(SceneEntity(
                 timestamp=ts, frame_id=FOLLOW_FRAME, id=f"agent/{a}",
                 cylinders=[CylinderPrimitive(
@@ -280,23 +302,66 @@ class SceneBuilder:
                 spheres=spheres,
                 texts=[TextPrimitive(pose=_pose(lx, ly, Z_LABEL), billboard=True,
                                      font_size=self.label_px, scale_invariant=True,
-                                     color=_color(*LABEL_TEXT), text=str(a))]))
-        entities.append(self._segments(
-            ts, "graph", [(e.src, e.dst) for e in self.sc.edges], z, Z_GRAPH, GRAPH_PX,
-            _color(*GRAPH_EDGE)))
-        entities.append(self._segments(ts, "active_repulsion", active_pairs, z, Z_REPULSION,
-                                       REPULSION_PX, _color(*REPULSION)))
+                                     color=_color(*LABEL_TEXT), text=texts[k])]))
+        edges = self._segments([(e.src, e.dst) for e in self.sc.edges], z)
+        entities.append(SceneEntity(timestamp=ts, frame_id=FOLLOW_FRAME, id="graph", lines=[
+            _line(LinePrimitiveLineType.LineList, edges, GRAPH_PX, _color(*GRAPH_EDGE), Z_GRAPH)
+        ] if edges else []))
+        entities.append(self._repulsion(ts, active_pairs, z))
+        entities.append(self._breaches(ts, breaches or {}, z,
+                                       [(x - cx, y - cy) for x, y in places], placer))
         return SceneUpdate(entities=entities)
 
-    def _segments(self, ts: Timestamp, entity: str, pairs, z, height: float,
-                  px: float, color: Color) -> SceneEntity:
-        """One entity drawing a segment between the agents of each pair (none if empty)."""
+    def _segments(self, pairs, z) -> list[tuple[float, float]]:
+        """The end points of a segment between the agents of each pair."""
         pts = []
         for a, b in pairs:
+            pts += [z[self.index[a]], z[self.index[b]]]
+        return pts
+
+    def _repulsion(self, ts: Timestamp, pairs, z) -> SceneEntity:
+        """Each active pair's segment, and a red ring just outside the disc of every agent in
+        one (a close pair's segment lies under its discs; the rings show at any zoom)."""
+        if not pairs:
+            lines = []
+        else:
+            ring = self.radius + RING_PX * self.mpp
+            rings = []
+            for k in sorted({self.index[a] for pair in pairs for a in pair}):
+                loop = _ring(z[k][0], z[k][1], ring, 24)
+                rings += [q for seg in zip(loop, loop[1:] + loop[:1], strict=True) for q in seg]
+            lines = [_line(LinePrimitiveLineType.LineList, self._segments(pairs, z),
+                           REPULSION_PX, _color(*REPULSION), Z_REPULSION),
+                     _line(LinePrimitiveLineType.LineList, rings, RING_WIDTH_PX,
+                           _color(*REPULSION), Z_REPULSION)]
+        return SceneEntity(timestamp=ts, frame_id=FOLLOW_FRAME, id="active_repulsion",
+                           lines=lines)
+
+    def _breaches(self, ts: Timestamp, breaches: Mapping[tuple[int, int], float], z,
+                  places, placer: labels.Placer) -> SceneEntity:
+        """A thick black ring round each pair inside d, with its distance; a small black cross
+        where each past breach came closest."""
+        lines, texts = [], []
+        for (a, b), dist in sorted(breaches.items()):
             (xa, ya), (xb, yb) = z[self.index[a]], z[self.index[b]]
-            pts += [(xa, ya), (xb, yb)]
-        lines = [_line(LinePrimitiveLineType.LineList, pts, px, color, height)] if pts else []
-        return SceneEntity(timestamp=ts, frame_id=FOLLOW_FRAME, id=entity, lines=lines)
+            mx, my = (xa + xb) / 2, (ya + yb) / 2
+            rad = math.hypot(xb - xa, yb - ya) / 2 + self.radius + 2 * BREACH_PX * self.mpp
+            lines.append(_line(LinePrimitiveLineType.LineLoop, _ring(mx, my, rad, 36),
+                               BREACH_PX, _color(*BREACH), Z_BREACH))
+            text = f"{a}-{b} inside d: {dist:.2f} m"
+            tx, ty = placer.near(mx, my, rad, text, -math.pi / 2)  # below it, if free
+            texts.append(TextPrimitive(
+                pose=_pose(tx, ty, Z_LABEL), billboard=True,
+                font_size=self.label_px, scale_invariant=True, color=_color(*BREACH),
+                text=text))
+        if places:
+            s = 4 * self.mpp
+            pts = [q for x, y in places
+                   for q in ((x - s, y - s), (x + s, y + s), (x - s, y + s), (x + s, y - s))]
+            lines.append(_line(LinePrimitiveLineType.LineList, pts, 2.0, _color(*BREACH),
+                               Z_BREACH))
+        return SceneEntity(timestamp=ts, frame_id=FOLLOW_FRAME, id="breach", lines=lines,
+                           texts=texts)
 
     def _target(self, a: int, z) -> tuple[float, float] | None:
         return target(self.neighbours[a], self.index, z)

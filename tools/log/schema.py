@@ -12,5 +12,10 @@ DELAYS = schema("formation.Delays", {
     "t": NUM, "source": {"type": "string"}, "agent": INT, "channel": {"type": "string"},
     "count": INT, "late": INT, "p50": NUM, "p95": NUM, "p99": NUM, "max": NUM})
 
+# /realtime: a realtime run's progress (tools/log/recorder.py); delays in ms
+REALTIME = schema("formation.Realtime", {
+    "t": NUM, "missed_deadline": INT, "late_agents": INT, "rtf": NUM, "delay_p99": NUM,
+    "delay_max": NUM})
+
 SCHEMAS: dict[str, dict] = {**WIRE_SCHEMAS, "formation.Diagnostics": diagnostics.SCHEMA,
-                            "formation.Delays": DELAYS}
+                            "formation.Delays": DELAYS, "formation.Realtime": REALTIME}

@@ -1,0 +1,211 @@
+"""What a researcher reads in Foxglove (issue 25): each shipped layout and each scene's colours.
+
+- every agent up to twelve has a colour of its own, told apart from every other (CIE76) in the
+  3D panel and in the plots (where Studio 1.48 draws each series darkened: tools/log/layout.py);
+- the id labels of the paper's scenes cover no disc at the layout's zoom, at any moment of the
+  run, and a breach's text none either;
+- every legend entry of every plot has room at 1600 x 900 (the plot's height in the layout's
+  column against what its legend needs);
+- a realtime run's layout shows its deadlines and delays, a partial log says it is partial;
+- breaches of d are marked in the scene and listed on /events, and the last scene of a run whose
+  repulsion acts to the end shows it.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import itertools
+import json
+import math
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.records import Schema
+from mcap_protobuf.decoder import DecoderFactory
+
+from tools.log import labels, scene
+from tools.log import layout as layout_mod
+from tools.log.breaches import Breaches
+from world import scenario as scenario_mod
+from world import simulator
+
+from .conftest import CONFIGS, TEN, TWO
+from .test_foxglove_scene import CLASH, delta_e, drawn
+
+PAPER = [TWO, TEN]
+
+
+def _darkened(hex_colour: str) -> tuple[float, float, float]:
+    """What Studio 1.48's Plot draws for a series of this colour: its points, 30 % darker in
+    HSL lightness (tinycolor's darken(30)), which cover the line at 100 Hz."""
+    rgb = tuple(int(hex_colour[i:i + 2], 16) / 255 for i in (1, 3, 5))
+    h, lum, s = colorsys.rgb_to_hls(*rgb)
+    return colorsys.hls_to_rgb(h, max(lum - 0.3, 0.0), s)
+
+
+def test_twelve_agents_twelve_colours_in_the_scene_and_in_the_plots():
+    ids = tuple(range(1, 13))
+    f = layout_mod.RunFacts(ids=ids, D=1.0, spread=3.0, bounds=(-3.0, -3.0, 3.0, 3.0))
+    d = layout_mod.layout(f)
+    discs = [scene.agent_rgb(k) for k in range(12)]
+    for i, j in itertools.combinations(range(12), 2):
+        assert delta_e(drawn(discs[i]), drawn(discs[j])) >= CLASH, (i, j)
+    # twelve agents: more than PER_AGENT_MAX, an aggregate plot; ten: one series each
+    ten = layout_mod.layout(layout_mod.RunFacts(ids=ids[:10], D=1.0, spread=3.0,
+                                                bounds=(-3.0, -3.0, 3.0, 3.0)))
+    series = [p for pid, c in ten["configById"].items() if pid.startswith("Plot!u")
+              for p in c["paths"]]
+    assert [p["label"] for p in series] == [f"agent {a}" for a in ids[:10]]
+    for k, p in enumerate(series):
+        # the line as drawn is the disc's colour, near enough to be read as it
+        assert delta_e(drawn(_darkened(p["color"])), drawn(discs[k])) < 12, (k, p["color"])
+    assert "Plot!umax" in d["configById"]
+
+
+def _heights(node, px: float, out: dict[str, float]) -> dict[str, float]:
+    """Each panel's height in a column of ``px`` pixels."""
+    if isinstance(node, str):
+        out[node] = px
+        return out
+    share = node.get("splitPercentage", 50) / 100
+    if node["direction"] == "column":
+        _heights(node["first"], px * share, out)
+        _heights(node["second"], px * (1 - share), out)
+    else:
+        _heights(node["first"], px, out)
+        _heights(node["second"], px, out)
+    return out
+
+
+def _layouts():
+    ids10, ids100 = tuple(range(1, 11)), tuple(range(1, 101))
+    out = {"shipped": json.loads((CONFIGS / "foxglove_layout.json").read_text())}
+    for name, ids in (("ten", ids10), ("swarm", ids100), ("two", (1, 2))):
+        for realtime in (False, True):
+            f = layout_mod.RunFacts(ids=ids, D=1.0, spread=5.0, bounds=(-5.0, -5.0, 5.0, 5.0),
+                                    realtime=realtime)
+            out[f"{name}{' realtime' if realtime else ''}"] = layout_mod.layout(f)
+    return out
+
+
+@pytest.mark.parametrize("name, layout", list(_layouts().items()))
+def test_every_legend_entry_has_room_at_1600_by_900(name, layout):
+    heights = _heights(layout["layout"], layout_mod.COLUMN_PX, {})
+    for pid, cfg in layout["configById"].items():
+        if not pid.startswith("Plot!"):
+            continue
+        assert cfg["legendDisplay"] == "left" and cfg["showLegend"]
+        need = layout_mod.legend_px(len(cfg["paths"]))
+        assert heights[pid] >= need - 0.5, (name, pid, heights[pid], need)  # 0.01 % rounding
+        # and its labels fit the legend's width (a character about 7 px, a swatch 40 px)
+        assert all(7 * len(p["label"]) + 40 <= cfg["sidebarDimension"] for p in cfg["paths"])
+        colours = [p["color"] for p in cfg["paths"]]
+        assert len(set(colours)) == len(colours)
+
+
+def test_a_realtime_run_shows_its_deadlines_and_a_partial_log_says_so():
+    f = layout_mod.RunFacts(ids=(1, 2), D=1.0, spread=3.0, bounds=(-3.0, -1.0, 3.0, 1.0),
+                            realtime=True, held=37.0, duration=60.0)
+    d = layout_mod.layout(f)
+    paths = [p["value"] for p in d["configById"]["Plot!realtime"]["paths"]]
+    assert paths == ["/realtime.missed_deadline", "/realtime.late_agents",
+                     "/realtime.delay_p99"]
+    assert d["configById"]["3D!formation"]["foxglovePanelTitle"].startswith(
+        "PARTIAL LOG: 37 of 60 s")
+    lockstep = layout_mod.layout(layout_mod.RunFacts(ids=(1, 2), D=1.0, spread=3.0,
+                                                     bounds=(-3.0, -1.0, 3.0, 1.0)))
+    assert "Plot!realtime" not in lockstep["configById"]
+
+
+def _decode(update):
+    """A SceneUpdate as a reader of the log sees it (mcap-protobuf-support's decoder)."""
+    s = scene.protobuf_schema("foxglove.SceneUpdate")
+    schema = Schema(id=1, name=s.name, encoding=s.encoding, data=s.data)
+    return DecoderFactory().decoder_for("protobuf", schema)(update.encode())
+
+
+def _label_boxes(update, mpp):
+    out = []
+    for e in update.entities:
+        for t in e.texts:
+            hw, hh = labels.box_half(t.text, t.font_size, mpp)
+            out.append((t.pose.position.x, t.pose.position.y, hw - labels.PAD_PX * mpp,
+                        hh - labels.PAD_PX * mpp, t.text))
+    return out
+
+
+@pytest.mark.parametrize("config", PAPER, ids=lambda p: p.stem)
+def test_labels_cover_no_disc_at_the_layouts_zoom(config):
+    """At every fifth of a second of the paper's runs (and at epsilon 1, where the ten agents
+    breach d), no label's text covers a disc at the zoom of the run's layout."""
+    for over in ([], ["controller.epsilon=1"]):
+        sc = scenario_mod.load(config, over)
+        z = np.asarray(simulator.simulate(sc).z).reshape(-1, sc.n, 2)
+        f = layout_mod.facts(sc, z)
+        mpp = layout_mod.view_height(f) / scene.PANEL_PX
+        builder = scene.SceneBuilder(sc)
+        br = Breaches(sc.ids, sc.control.d)
+        covered = []
+        for k in range(0, len(z), 10):
+            br.step(k * sc.dt, z[k])
+            update = _decode(builder.update(k * sc.dt, z[k].tolist(), [], br.take_recent(),
+                                            br.places))
+            discs = [(e.cylinders[0].pose.position.x, e.cylinders[0].pose.position.y)
+                     for e in update.entities if e.cylinders]
+            r = builder.radius
+            for x, y, hw, hh, text in _label_boxes(update, mpp):
+                for cx, cy in discs:
+                    gap = math.hypot(max(abs(x - cx) - hw, 0), max(abs(y - cy) - hh, 0))
+                    if gap < r:
+                        covered.append((k, text, round(gap, 3)))
+        assert not covered, covered[:5]
+
+
+def _messages(path, topic):
+    dec = DecoderFactory()
+    with open(path, "rb") as fh:
+        for schema, _ch, m in make_reader(fh).iter_messages(topics=[topic]):
+            yield m.log_time, dec.decoder_for("protobuf", schema)(m.data)
+
+
+def test_breaches_are_marked_and_listed(tmp_path):
+    """The ten agents at epsilon 1 breach d (7 and 9 at 3.05 s): the scene rings them (above
+    the discs) with their distance, /events says when it begins and ends, and the place stays
+    marked to the end."""
+    from .conftest import run_formation
+
+    log = tmp_path / "eps1.mcap"
+    r = run_formation("simulate", TEN, "--set", "controller.epsilon=1", "--set",
+                      "scenario.duration=6", "--record", log)
+    assert r.returncode == 0, r.stderr
+    events = [m.message for _, m in _messages(log, "/events")]
+    assert events[0].startswith("breaches of the safety distance d = 0.5 m")
+    assert any(e.startswith("breach of d: agents 7 and 9") for e in events), events
+    assert any(e.startswith("breach of d over: agents 7 and 9") for e in events), events
+    assert events[-1].startswith("end of the log") and "breach" in events[-1]
+    ringed, marked_at_end = False, None
+    for _t, update in _messages(log, "/scene"):
+        br = next(e for e in update.entities if e.id == "breach")
+        if br.texts:
+            ringed = True
+            assert br.texts[0].text.startswith("7-9 inside d")
+            assert br.lines[0].pose.position.z == scene.Z_BREACH > 0.025  # above the discs
+        marked_at_end = br
+    assert ringed
+    assert marked_at_end.lines and not marked_at_end.texts  # over, and still marked
+
+
+def test_the_last_scene_keeps_the_repulsion_that_acts(tmp_path):
+    """The RPA pair stays stuck with its repulsion on to the end (issue 25: the last scene had
+    no active pair, because no command comes after the last state)."""
+    from .conftest import run_formation
+
+    log = tmp_path / "rpa.mcap"
+    r = run_formation("simulate", TWO, "--set", "scenario.method=rpa", "--set",
+                      "scenario.duration=10", "--record", log)
+    assert r.returncode == 0, r.stderr
+    last = list(_messages(log, "/scene"))[-1][1]
+    rep = next(e for e in last.entities if e.id == "active_repulsion")
+    assert rep.lines and len(rep.lines[0].points) == 2  # the pair's segment
+    assert len(rep.lines[1].points) == 2 * 2 * 24  # a ring round each of the two discs
