@@ -203,3 +203,125 @@ def test_viewer_follows_restarts_and_switches_runs(sim_log, monkeypatch):
     assert server.statuses == []
     assert not any(t.startswith(f"formation/{RUN}/") for t in v.sink.channels)
     v.close()
+
+
+class _Client:
+    """A foxglove.websocket.v1 client in a thread of its own (as Studio 1.48 connects): every
+    serverInfo, advertise and time message it gets, in order."""
+
+    def __init__(self, port: int) -> None:
+        import threading
+
+        self.port = port
+        self.frames: list[tuple[str, int]] = []
+        self.ready = threading.Event()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=lambda: asyncio.run(self._run()), daemon=True)
+        self.thread.start()
+        assert self.ready.wait(30), "the client did not connect"
+
+    async def _run(self) -> None:
+        async with websockets.connect(f"ws://127.0.0.1:{self.port}",
+                                      subprotocols=["foxglove.websocket.v1"]) as ws:
+            self.ready.set()
+            while not self.stop.is_set():
+                try:
+                    m = await asyncio.wait_for(ws.recv(), 0.2)
+                except TimeoutError:
+                    continue
+                if isinstance(m, str):
+                    op = json.loads(m)["op"]
+                    if op in ("serverInfo", "advertise"):
+                        self.frames.append((op, 0))
+                elif m[0] == 2:
+                    self.frames.append(("time", struct.unpack_from("<Q", m, 1)[0]))
+
+    def wait_for(self, what, timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not what(self.frames):
+            assert time.monotonic() < deadline, self.frames[-10:]
+            time.sleep(0.02)
+
+    def close(self) -> list[tuple[str, int]]:
+        self.stop.set()
+        self.thread.join(10)
+        return self.frames
+
+
+def _first_times(frames) -> list[int]:
+    """The first clock each session (after each serverInfo) of a client read."""
+    out, waiting = [], False
+    for kind, value in frames:
+        if kind == "serverInfo":
+            waiting = True
+        elif kind == "time" and waiting:
+            out.append(value)
+            waiting = False
+    return out
+
+
+def test_every_clients_clock_starts_at_the_runs_sim_time_zero(sim_log, monkeypatch):
+    """Issue 25: Studio 1.48 starts a live timeline at the first clock it reads once channels
+    are advertised (1970 before any): a client that connects before a run, one that sees a
+    second run of the same id begin, and one that connects mid-run all read the run's sim time
+    0 first, then the run's clock (the real sdk server behind the real front, fed a log)."""
+    import foxglove
+
+    from agent.protocol import Params
+    from tools.live import view
+    from tools.live.foxglove_ws import Front
+
+    log = logread.open_log(sim_log)
+    scenario = json.loads(log.meta["scenario"])
+    o1, o2 = 1_700_000_000 * 10**9, 1_700_000_600 * 10**9
+    asked = []
+
+    def fake_fetch(bus, keys, wait):
+        asked.append(keys.run)
+        start = o1 if len(asked) == 1 else o2  # the second launch: a clock of its own
+        return Params(log.scenario.run_spec(), scenario,
+                      {"mode": "lockstep", "time_origin_ns": start})
+
+    monkeypatch.setattr(view, "fetch_params", fake_fetch)
+    context = foxglove.Context()
+    server = view.start_server(0, context)
+    front = Front(server.port, 0).start()
+    clients = []
+    try:
+        v = view.Viewer(None, server, context, log=lambda _: None, front=front)
+        wire = [(k, p) for k, p, _ in logread.wire_messages(sim_log)]
+        before = _Client(front.port)  # before any run
+        clients.append(before)
+        before.wait_for(lambda f: f and f[0][0] == "serverInfo")
+        half = len(wire) // 2
+        for k, p in wire[:half]:
+            v.handle(k, p, 0)
+        before.wait_for(lambda f: any(kind == "time" and t > o1 for kind, t in f))
+        mid = _Client(front.port)  # mid-run: the server's clock is well past sim time 0
+        clients.append(mid)
+        mid.wait_for(lambda f: any(kind == "time" for kind, _ in f))
+        for k, p in wire[half:]:
+            v.handle(k, p, 0)
+        for k, p in wire[:half]:  # a second run of the same id, with a clock of its own
+            v.handle(k, p, 0)
+        assert asked == [RUN, RUN]
+        for c in (before, mid):
+            c.wait_for(lambda f: any(kind == "time" and t >= o2 for kind, t in f))
+        after = _Client(front.port)
+        clients.append(after)
+        after.wait_for(lambda f: any(kind == "time" for kind, _ in f))
+        v.close()
+    finally:
+        got = [c.close() for c in clients]
+        front.stop()
+        server.stop()
+    before_f, mid_f, after_f = got
+    assert _first_times(before_f) == [o1, o2]  # each run's sim time 0, never 1970
+    assert _first_times(mid_f) == [o1, o2]  # not the moment it connected
+    assert _first_times(after_f) == [o2]
+    for frames in got:
+        times = [t for kind, t in frames if kind == "time"]
+        assert times and all(o1 <= t <= o2 + 3 * 10**9 for t in times)
+        # no clock before the first advertise of a session: Studio reads its start there
+        session_times = [t for t in times if t >= o2]
+        assert session_times == sorted(session_times)

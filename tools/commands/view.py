@@ -27,7 +27,8 @@ def run(args: argparse.Namespace) -> int:
     conf = options.client_setup(args)
     try:
         run_view(conf, port=args.port, run=args.run, wait=args.wait,
-                 where=", ".join(args.connect) or str(args.zenoh_config))
+                 where=", ".join(args.connect) or (
+                     f"the endpoints in {args.zenoh_config}" if args.zenoh_config else ""))
     except ViewError as exc:
         raise options.UsageError(str(exc)) from exc
     except BusError as exc:

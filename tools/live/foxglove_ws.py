@@ -11,6 +11,14 @@ loopback port with ``foxglove.sdk.v1``, and relays every frame both ways unchang
 text and binary as binary, until either side closes. The protocol's messages do not carry the
 subprotocol name, so nothing else needs translating.
 
+The clock: Foxglove Studio 1.48 takes a live source's start as the earliest clock it has seen
+once channels are advertised, and reads 0 (1970) before a first "time" message; so a client
+that connected mid-run started at its connection, and one that saw the session reset for a new
+run (a new "serverInfo") started at 1970. After each "serverInfo" it relays, the front sends
+that client the run's sim time 0 (``start_ns``, set by the viewer) as a "time" message, and
+holds back the server's own "time" messages until the channels are advertised: whenever a
+client connects, its timeline starts at the run's sim time 0 and then follows the run.
+
 It runs its own asyncio loop in a daemon thread (the viewer's main loop is synchronous).
 """
 
@@ -18,6 +26,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
+import struct
 import threading
 
 from websockets.asyncio.client import connect
@@ -29,6 +39,18 @@ SDK = "foxglove.sdk.v1"
 SUBPROTOCOLS = (SDK, V1)  # in order of preference
 HOST = "127.0.0.1"
 CLOSE_TIMEOUT = 1.0  # [s] for a close handshake; both ends are on this machine
+TIME_OPCODE = 0x02  # Foxglove WebSocket protocol: server "time" (opcode, u64 ns little-endian)
+
+
+def time_frame(ns: int) -> bytes:
+    return struct.pack("<BQ", TIME_OPCODE, ns)
+
+
+def _op(frame: str) -> str | None:
+    try:
+        return json.loads(frame).get("op")
+    except (ValueError, AttributeError):
+        return None
 
 
 class FrontError(RuntimeError):
@@ -43,6 +65,7 @@ class Front:
         self.requested = port
         self.port = 0
         self.clients = 0  # connections relayed so far
+        self.start_ns: int | None = None  # the followed run's sim time 0 [ns], for its clock
         self._loop = asyncio.new_event_loop()
         self._server: Server | None = None
         self._thread = threading.Thread(target=self._loop.run_forever, name="foxglove-ws-front",
@@ -74,7 +97,7 @@ class Front:
                                compression=None, max_size=None, ping_interval=None,
                                open_timeout=10, close_timeout=CLOSE_TIMEOUT) as upstream:
                 pumps = [asyncio.create_task(_pump(client, upstream)),
-                         asyncio.create_task(_pump(upstream, client))]
+                         asyncio.create_task(self._pump_down(upstream, client))]
                 _, pending = await asyncio.wait(pumps, return_when=asyncio.FIRST_COMPLETED)
                 for task in pending:
                     task.cancel()
@@ -82,6 +105,24 @@ class Front:
                         await task
         except (OSError, ConnectionClosed, TimeoutError):
             pass  # the sdk server went away, or the client did: its connection just ends
+
+    async def _pump_down(self, src, dst) -> None:
+        """The server's frames to a client, with the run's clock set after each serverInfo."""
+        held = False  # the server's "time" frames wait until the channels are advertised
+        with contextlib.suppress(ConnectionClosed):
+            async for message in src:
+                if isinstance(message, bytes):
+                    if held and message[:1] == bytes([TIME_OPCODE]):
+                        continue
+                    await dst.send(message)
+                    continue
+                await dst.send(message)
+                op = _op(message) if message.startswith('{"op":"') else None
+                if op == "serverInfo" and self.start_ns is not None:
+                    await dst.send(time_frame(self.start_ns))
+                    held = True
+                elif op == "advertise":
+                    held = False
 
     def stop(self) -> None:
         async def close() -> None:

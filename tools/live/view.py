@@ -101,8 +101,9 @@ class Viewer:
 
     def __init__(self, bus: Bus, server, context: foxglove.Context, *,
                  run: str | None = None, wait: float = 10.0,
-                 log: Callable[[str], None] | None = None) -> None:
+                 log: Callable[[str], None] | None = None, front=None) -> None:
         self.bus, self.server, self.ctx = bus, server, context
+        self.front = front  # tools/live/foxglove_ws.Front: sets each client's clock
         self.fixed = run
         self.wait = wait
         self.log = log or (lambda text: print(f"view: {text}", file=sys.stderr, flush=True))
@@ -174,6 +175,8 @@ class Viewer:
         self.tr = Transcriber(self.sc, self.sink, time_origin_ns=self.origin)
         self.ended = False
         self.last_time_sent, self.last_time_wall = -1, 0.0  # the new clock at the first message
+        if self.front is not None:  # before the reset: clients then start at sim time 0
+            self.front.start_ns = self.origin
         self.server.clear_session()
 
     def handle(self, key: str, payload: bytes, recv_ns: int) -> None:
@@ -260,7 +263,7 @@ def run_view(conf: zenoh.Config, *, port: int, run: str | None = None, where: st
         print(f"view: Foxglove WebSocket server on ws://127.0.0.1:{front.port} (subprotocol "
               "foxglove.websocket.v1 or foxglove.sdk.v1)", file=sys.stderr, flush=True)
         bus = _connect(conf, where)
-        viewer = Viewer(bus, server, context, run=run, wait=wait)
+        viewer = Viewer(bus, server, context, run=run, wait=wait, front=front)
         key = viewer.declare()
         print(f"view: subscribed to {key}" + (f" via {where}" if where else ""),
               file=sys.stderr, flush=True)
