@@ -187,9 +187,11 @@ def test_viewer_follows_restarts_and_switches_runs(sim_log, monkeypatch):
     for k, p in wire[:50]:  # --loop: the log again from the start
         v.handle(k, p, 0)
     assert f"run '{RUN}' started over" in lines and server.sessions == 2
-    assert asked == [RUN, RUN]  # and its clock asked again
-    assert server.times[before:] and all(t >= origin + 600 * 10**9
-                                         for t in server.times[before:])
+    assert asked == [RUN, RUN]  # and its clock asked again, but the view's clock stays the
+    # first run's: the new run starts over at its sim time 0 (Studio 1.48 never moves a live
+    # start time later: on the new run's own clock it read as a late part of the old run)
+    again = server.times[before:]
+    assert again and again[0] == origin and all(t < origin + 600 * 10**9 for t in again)
 
     other = [(k.replace(RUN, "other"), p) for k, p in wire[:50]]
     v.handle(*other[0], 0)  # RUN is neither done nor silent: ignored
@@ -264,7 +266,9 @@ def test_every_clients_clock_starts_at_the_runs_sim_time_zero(sim_log, monkeypat
     """Issue 25: Studio 1.48 starts a live timeline at the first clock it reads once channels
     are advertised (1970 before any): a client that connects before a run, one that sees a
     second run of the same id begin, and one that connects mid-run all read the run's sim time
-    0 first, then the run's clock (the real sdk server behind the real front, fed a log)."""
+    0 first, then the run's clock (the real sdk server behind the real front, fed a log). The
+    second run, whose world has a clock of its own, starts at the same instant as the first:
+    Studio never moves a live start time later, so its timeline starts over at sim time 0."""
     import foxglove
 
     from agent.protocol import Params
@@ -305,8 +309,8 @@ def test_every_clients_clock_starts_at_the_runs_sim_time_zero(sim_log, monkeypat
         for k, p in wire[:half]:  # a second run of the same id, with a clock of its own
             v.handle(k, p, 0)
         assert asked == [RUN, RUN]
-        for c in (before, mid):
-            c.wait_for(lambda f: any(kind == "time" and t >= o2 for kind, t in f))
+        for c in (before, mid):  # the second session's clock
+            c.wait_for(lambda f: len(_first_times(f)) == 2)
         after = _Client(front.port)
         clients.append(after)
         after.wait_for(lambda f: any(kind == "time" for kind, _ in f))
@@ -316,12 +320,11 @@ def test_every_clients_clock_starts_at_the_runs_sim_time_zero(sim_log, monkeypat
         front.stop()
         server.stop()
     before_f, mid_f, after_f = got
-    assert _first_times(before_f) == [o1, o2]  # each run's sim time 0, never 1970
-    assert _first_times(mid_f) == [o1, o2]  # not the moment it connected
-    assert _first_times(after_f) == [o2]
+    assert _first_times(before_f) == [o1, o1]  # each run's sim time 0, never 1970
+    assert _first_times(mid_f) == [o1, o1]  # not the moment it connected
+    assert _first_times(after_f) == [o1]
     for frames in got:
         times = [t for kind, t in frames if kind == "time"]
-        assert times and all(o1 <= t <= o2 + 3 * 10**9 for t in times)
-        # no clock before the first advertise of a session: Studio reads its start there
-        session_times = [t for t in times if t >= o2]
-        assert session_times == sorted(session_times)
+        # the runs' sim time (3 s long), on the first run's clock; never 0, never the second's
+        assert times and all(o1 <= t <= o1 + 3 * 10**9 for t in times)
+        assert not any(t >= o2 for t in times)

@@ -7,7 +7,9 @@ wire key (JSON, with the JSON Schemas of tools/log/schema.py), ``/diagnostics`` 
 ``/scene`` (foxglove.SceneUpdate: the protobuf bytes the Transcriber makes, logged on a channel
 that carries Foxglove's published protobuf schema, ``SceneUpdate.get_schema()``) and ``/tf``.
 Log time is the run's time origin (from its params: the world's start, or the replayed log's)
-+ sim time, as in a log, and the server broadcasts it as its clock (capability Time).
++ sim time, as in a log, and the server broadcasts it as its clock (capability Time); every
+later run the viewer follows keeps the first one's origin, so each starts at the same instant,
+sim time 0, and the front (tools/live/foxglove_ws.py) gives each client that clock first.
 
 The Transcriber needs the run's scenario: the viewer asks the run's params queryable, which the
 world answers in a live run and ``formation replay`` answers for a replayed one.
@@ -110,6 +112,7 @@ class Viewer:
         self.run: str | None = None
         self.mode = ""
         self.origin = 0
+        self.clock_origin: int | None = None
         self.sc = None
         self.sink: FoxgloveSink | None = None
         self.tr: Transcriber | None = None
@@ -158,8 +161,14 @@ class Viewer:
         if self.sink is not None:
             self.sink.close()  # unadvertise the previous run's channels
         self.run, self.sc, self.mode = run, sc, str(info.get("mode", "?"))
-        # the run's clock: the world's (or the replayed log's) origin, else now
-        self.origin = int(info.get("time_origin_ns") or wall_origin())
+        # the run's clock: the world's (or the replayed log's) origin, else now; a later run
+        # keeps the first one's, so that each run's sim time 0 is the same instant: Studio 1.48
+        # never moves a live source's start time later (it keeps the earliest clock it saw,
+        # even across a new session), so a second run with a clock of its own read as a late
+        # part of the first one's timeline; with one origin, it starts over at sim time 0
+        if self.clock_origin is None:
+            self.clock_origin = int(info.get("time_origin_ns") or wall_origin())
+        self.origin = self.clock_origin
         self.sink = FoxgloveSink(self.ctx)
         self._fresh()
         source = "a replay" if info.get("replay") else f"mode {self.mode}"
