@@ -127,7 +127,8 @@ def test_scene_is_foxglove_scene_update(ten_log):
                            for p in line.points) for line in agent.lines[:2])
         assert radii == pytest.approx([0.5, 1.0], abs=1e-6)  # the d and D circles
     # at some moment of the run a repulsion is drawn active
-    assert any(decode(m.data).entities[-1].lines for _, _, m in scenes)
+    assert any(next(e for e in decode(m.data).entities if e.id == "active_repulsion").lines
+               for _, _, m in scenes)
 
 
 def test_diagnostics_follow_the_run(ten_log):
