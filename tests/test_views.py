@@ -112,7 +112,7 @@ def test_a_realtime_run_shows_its_deadlines_and_a_partial_log_says_so():
     assert paths == ["/realtime.missed_deadline", "/realtime.late_agents",
                      "/realtime.delay_p99"]
     assert d["configById"]["3D!formation"]["foxglovePanelTitle"].startswith(
-        "PARTIAL LOG: 37 of 60 s")
+        "PARTIAL LOG: 37.0 of 60 s")
     lockstep = layout_mod.layout(layout_mod.RunFacts(ids=(1, 2), D=1.0, spread=3.0,
                                                      bounds=(-3.0, -1.0, 3.0, 1.0)))
     assert "Plot!realtime" not in lockstep["configById"]

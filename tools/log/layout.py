@@ -153,7 +153,7 @@ def _three_d(f: RunFacts) -> dict[str, Any]:
     n = len(f.ids)
     title = f"{n} agents, following their centroid (frame {FOLLOW_FRAME}), top-down"
     if f.held is not None:  # a partial log says so where a user looks first
-        title = f"PARTIAL LOG: {f.held:g} of {f.duration:g} s; " + title
+        title = f"PARTIAL LOG: {f.held:.1f} of {f.duration:g} s; " + title
     return {
         "cameraState": {"perspective": False, "distance": round(height, 2), "phi": 0.01,
                         "thetaOffset": 0, "targetOffset": [0, 0, 0], "target": [0, 0, 0],
