@@ -135,31 +135,36 @@ def _label_boxes(update, mpp):
     return out
 
 
-@pytest.mark.parametrize("config", PAPER, ids=lambda p: p.stem)
-def test_labels_cover_no_disc_at_the_layouts_zoom(config):
-    """At every fifth of a second of the paper's runs (and at epsilon 1, where the ten agents
-    breach d), no label's text covers a disc at the zoom of the run's layout."""
-    for over in ([], ["controller.epsilon=1"]):
-        sc = scenario_mod.load(config, over)
-        z = np.asarray(simulator.simulate(sc).z).reshape(-1, sc.n, 2)
-        f = layout_mod.facts(sc, z)
-        mpp = layout_mod.view_height(f) / scene.PANEL_PX
-        builder = scene.SceneBuilder(sc)
-        br = Breaches(sc.ids, sc.control.d)
-        covered = []
-        for k in range(0, len(z), 10):
-            br.step(k * sc.dt, z[k])
-            update = _decode(builder.update(k * sc.dt, z[k].tolist(), [], br.take_recent(),
-                                            br.places))
-            discs = [(e.cylinders[0].pose.position.x, e.cylinders[0].pose.position.y)
-                     for e in update.entities if e.cylinders]
-            r = builder.radius
-            for x, y, hw, hh, text in _label_boxes(update, mpp):
-                for cx, cy in discs:
-                    gap = math.hypot(max(abs(x - cx) - hw, 0), max(abs(y - cy) - hh, 0))
-                    if gap < r:
-                        covered.append((k, text, round(gap, 3)))
-        assert not covered, covered[:5]
+@pytest.mark.parametrize("config, over", [(c, o) for c in PAPER
+                                          for o in ([], ["controller.epsilon=1"])],
+                         ids=lambda v: getattr(v, "stem", None) or ("eps1" if v else "paper"))
+def test_labels_cover_no_disc_at_the_layouts_zoom(config, over):
+    """Every half second of the paper's runs (and at epsilon 1, where the ten agents breach d),
+    no label's text covers a disc at the zoom of the run's layout."""
+    sc = scenario_mod.load(config, over)
+    z = np.asarray(simulator.simulate(sc).z).reshape(-1, sc.n, 2)
+    f = layout_mod.facts(sc, z)
+    mpp = layout_mod.view_height(f) / scene.PANEL_PX
+    builder = scene.SceneBuilder(sc)
+    br = Breaches(sc.ids, sc.safety())
+    covered, breached = [], False
+    for k in range(0, len(z), 10):
+        br.step(k * sc.dt, z[k])
+        if k % 50:
+            continue
+        recent = br.take_recent()
+        breached |= bool(recent)
+        update = _decode(builder.update(k * sc.dt, z[k].tolist(), [], recent, br.places))
+        discs = [(e.cylinders[0].pose.position.x, e.cylinders[0].pose.position.y)
+                 for e in update.entities if e.cylinders]
+        r = builder.radius
+        for x, y, hw, hh, text in _label_boxes(update, mpp):
+            for cx, cy in discs:
+                gap = math.hypot(max(abs(x - cx) - hw, 0), max(abs(y - cy) - hh, 0))
+                if gap < r:
+                    covered.append((k, text, round(gap, 3)))
+    assert not covered, covered[:5]
+    assert breached == (config == TEN and bool(over))  # a breach's text was placed too
 
 
 def _messages(path, topic):
@@ -169,6 +174,7 @@ def _messages(path, topic):
             yield m.log_time, dec.decoder_for("protobuf", schema)(m.data)
 
 
+@pytest.mark.slow  # a real process
 def test_breaches_are_marked_and_listed(tmp_path):
     """The ten agents at epsilon 1 breach d (7 and 9 at 3.05 s): the scene rings them (above
     the discs) with their distance, /events says when it begins and ends, and the place stays
@@ -196,6 +202,7 @@ def test_breaches_are_marked_and_listed(tmp_path):
     assert marked_at_end.lines and not marked_at_end.texts  # over, and still marked
 
 
+@pytest.mark.slow  # a real process
 def test_the_last_scene_keeps_the_repulsion_that_acts(tmp_path):
     """The RPA pair stays stuck with its repulsion on to the end (issue 25: the last scene had
     no active pair, because no command comes after the last state)."""

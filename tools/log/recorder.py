@@ -102,7 +102,7 @@ class Transcriber:
         self.lap, self.c = laplacian(scenario), formation_offsets(scenario)
         self.cmds: dict[int, dict[int, CommandMsg]] = {}  # step -> agent -> command
         self.pending: WorldState | None = None  # waits for the next one: its commands are in
-        self.breaches = Breaches(scenario.ids, scenario.control.d)
+        self.breaches = Breaches(scenario.ids, scenario.safety())
         self.last_cmds: dict[int, CommandMsg] = {}
         self.last_pairs: list[tuple[int, int]] = []
         self.scenes = 0
