@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 from tools.log import layout as layout_mod
 from tools.log import reader as logread
 from tools.log import scene
-from tools.log.scene import FOLLOW_FRAME, agent_rgb
+from tools.log.scene import FOLLOW_FRAME, agent_hex
 from world import scenario as scenario_mod
 from world import simulator
 
@@ -70,7 +70,7 @@ def read_log(path):
         channels = {ch.topic: summary.schemas.get(ch.schema_id)
                     for ch in summary.channels.values()}
         json_msgs: dict[str, list] = {}
-        for _, ch, m in reader.iter_messages(topics=["/diagnostics"]):
+        for _, ch, m in reader.iter_messages(topics=["/diagnostics", "/plots", "/realtime"]):
             json_msgs.setdefault(ch.topic, []).append(json.loads(m.data))
     return channels, json_msgs
 
@@ -203,7 +203,7 @@ def test_ten_agent_launch_gets_its_layout_beside_the_log(ten_launch):
     u = layout["configById"]["Plot!u1"]["paths"] + layout["configById"]["Plot!u2"]["paths"]
     assert [p["label"] for p in u] == [f"agent {a}" for a in range(1, 11)]
     # drawn (darkened by Studio) in the discs' colours
-    assert [p["color"] for p in u] == [layout_mod.plot_colour(agent_rgb(k)) for k in range(10)]
+    assert [p["color"] for p in u] == [agent_hex(k) for k in range(10)]  # the discs' colours
     # `formation layout LOG` gives the same file
     r = run_formation("layout", log)
     assert r.returncode == 0, r.stderr

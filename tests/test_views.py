@@ -1,7 +1,7 @@
 """What a researcher reads in Foxglove (issue 25): each shipped layout and each scene's colours.
 
 - every agent up to twelve has a colour of its own, told apart from every other (CIE76) in the
-  3D panel and in the plots (where Studio 1.48 draws each series darkened: tools/log/layout.py);
+  3D panel, and the same in the plots;
 - the id labels of the paper's scenes cover no disc at the layout's zoom, at any moment of the
   run, and a breach's text none either;
 - every legend entry of every plot has room at 1600 x 900 (the plot's height in the layout's
@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import colorsys
 import itertools
 import json
 import math
@@ -36,14 +35,6 @@ from .test_foxglove_scene import CLASH, delta_e, drawn
 PAPER = [TWO, TEN]
 
 
-def _darkened(hex_colour: str) -> tuple[float, float, float]:
-    """What Studio 1.48's Plot draws for a series of this colour: its points, 30 % darker in
-    HSL lightness (tinycolor's darken(30)), which cover the line at 100 Hz."""
-    rgb = tuple(int(hex_colour[i:i + 2], 16) / 255 for i in (1, 3, 5))
-    h, lum, s = colorsys.rgb_to_hls(*rgb)
-    return colorsys.hls_to_rgb(h, max(lum - 0.3, 0.0), s)
-
-
 def test_twelve_agents_twelve_colours_in_the_scene_and_in_the_plots():
     ids = tuple(range(1, 13))
     f = layout_mod.RunFacts(ids=ids, D=1.0, spread=3.0, bounds=(-3.0, -3.0, 3.0, 3.0))
@@ -57,9 +48,9 @@ def test_twelve_agents_twelve_colours_in_the_scene_and_in_the_plots():
     series = [p for pid, c in ten["configById"].items() if pid.startswith("Plot!u")
               for p in c["paths"]]
     assert [p["label"] for p in series] == [f"agent {a}" for a in ids[:10]]
-    for k, p in enumerate(series):
-        # the line as drawn is the disc's colour, near enough to be read as it
-        assert delta_e(drawn(_darkened(p["color"])), drawn(discs[k])) < 12, (k, p["color"])
+    for k, p in enumerate(series):  # the lines are drawn in the discs' own colours
+        assert p["color"] == scene.agent_hex(k), (k, p["color"])
+        assert p["value"] == f"/plots.agents[:]{{id=={k + 1}}}.u_norm"
     assert "Plot!umax" in d["configById"]
 
 

@@ -6,28 +6,31 @@ they went) to the layout file Foxglove's "Import from file" reads: {"configById"
 "globalVariables", "userNodes", "playbackConfig", "layout"}, ``layout`` a tree of panel ids.
 
 Every channel it names is one that does not depend on the run id (``/scene``, ``/tf``,
-``/diagnostics``), so the layout of a scenario serves all its runs, simulated, launched,
-replayed or live. It depends on the number of agents (one series per agent) and on the spread
-(the camera's zoom):
+``/plots``, ``/realtime``, ``/events``), so the layout of a scenario serves all its runs,
+simulated, launched, replayed or live. It depends on the number of agents (one series per
+agent), on the spread (the camera's zoom), on the mode (realtime) and on how much a log holds:
 
 - a 3D panel that follows the frame "formation" (at the agents' centroid, tools/log/scene.py),
   top-down and orthographic, zoomed out to hold every agent with its D circle and every
   formation target at every moment (tools/scene.view_height), on a 1 m grid that covers
-  everywhere the agents went and the view around them; for a swarm, 70 % of the width;
-- the smallest pairwise distance, with the run's d and D (from /diagnostics) beside it;
+  everywhere the agents went and the view around them; for a swarm, 70 % of the width; its
+  title says when the log is partial;
+- the smallest pairwise distance, with the run's d and D beside it (from /plots: the extremes
+  of /diagnostics, thinned so Studio draws lines, tools/log/plots.py);
 - the formation error max |ztilde_i|;
-- each agent's applied input, u_x and u_y in separate plots of at most ``PER_PLOT`` agents,
-  one series per agent in its scene colour; beyond ``PER_AGENT_MAX`` agents one series of
-  max |u| over the agents instead.
+- each agent's |u_i|, in plots of at most ``PER_PLOT`` agents, one series per agent in its
+  disc's colour; beyond ``PER_AGENT_MAX`` agents one series of max |u| over the agents;
+- for a realtime run, its deadlines missed, late agents and worst p99 delay (/realtime);
+- the breaches of d as they begin and end, in a Log panel (/events).
 (Each agent's nearest-neighbour distance is in /diagnostics too, ``agents[:]{id==K}.nearest``,
 but not plotted: mutual nearest neighbours draw the very same curve, one hiding the other.)
 
-Legends sit beside the plots (never over them), without values, so labels are whole.
+Legends sit beside the plots (never over them), without values, so labels are whole, and each
+plot is high enough for all its entries at 1600 x 900.
 """
 
 from __future__ import annotations
 
-import colorsys
 import json
 import math
 from dataclasses import dataclass
@@ -36,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from tools.log.recorder import DIAGNOSTICS_TOPIC, EVENTS_TOPIC, REALTIME_TOPIC, SCENE_TOPIC
+from tools.log.recorder import EVENTS_TOPIC, PLOTS_TOPIC, REALTIME_TOPIC, SCENE_TOPIC
 from tools.log.scene import FOLLOW_FRAME, FRAME, SWARM, agent_rgb
 from tools.log.scene import view_height as view_height_of
 from world.scenario import Scenario
@@ -102,17 +105,9 @@ def _targets(sc: Scenario, z: np.ndarray) -> np.ndarray:
 
 
 def plot_colour(rgb: tuple[float, float, float]) -> str:
-    """The series colour whose plot reads as ``rgb``: Foxglove 1.48's Plot draws every sample
-    as a point of the series' colour darkened by 30 % HSL lightness, and at 100 Hz the points
-    cover the line, so a series shows in its darkened colour. This is ``rgb`` lightened by as
-    much (its legend swatch is the same hue, lighter), so the line reads as ``rgb``."""
-    h, lum, sat = colorsys.rgb_to_hls(*rgb)
-    r, g, b = colorsys.hls_to_rgb(h, min(lum + 0.3, 0.92), sat)
-    return "#" + "".join(f"{round(255 * v):02x}" for v in (r, g, b))
-
-
-def _hexrgb(h: str) -> tuple[float, float, float]:
-    return tuple(int(h[i:i + 2], 16) / 255 for i in (1, 3, 5))  # type: ignore[return-value]
+    """A series' colour: the line is drawn in it, between Studio's darker points (/plots has
+    about two samples a second: tools/log/plots.py)."""
+    return "#" + "".join(f"{round(255 * v):02x}" for v in rgb)
 
 
 def _path(value: str, label: str, color: str) -> dict[str, Any]:
@@ -133,8 +128,8 @@ def _plot(title: str, paths: list[dict], *, min_y: float | None = None) -> dict[
 
 
 def _agent(a: int) -> str:
-    """A message path to agent a's entry of /diagnostics.agents (found by id, not position)."""
-    return f"{DIAGNOSTICS_TOPIC}.agents[:]{{id=={a}}}"
+    """A message path to agent a's entry of /plots.agents (found by id, not position)."""
+    return f"{PLOTS_TOPIC}.agents[:]{{id=={a}}}"
 
 
 def view_height(f: RunFacts) -> float:
@@ -178,14 +173,17 @@ def _three_d(f: RunFacts) -> dict[str, Any]:
 # The plots' column on a 1600 x 900 screen with Studio's side bar open: how much height there is
 # and what a legend beside a plot needs (measured on Studio 1.48 screenshots), so that every
 # legend entry shows (tests/test_views.py).
-COLUMN_PX = 790  # [px] the column's height
+COLUMN_PX = 820  # [px] the column's height (measured: 822)
 EVENTS_PX, EVENTS_MIN_PX = 110, 70  # [px] the events' panel at its foot: three lines, or two
 TITLE_PX, LEGEND_ROW_PX, LEGEND_PAD_PX = 28, 28, 16  # [px]
 
 
+PLOT_MIN_PX = 110  # [px] below this the chart itself is a sliver
+
+
 def legend_px(n_series: int) -> int:
-    """The height a plot needs for its legend of n series."""
-    return TITLE_PX + LEGEND_PAD_PX + LEGEND_ROW_PX * n_series
+    """The height a plot needs for its legend of n series (and a chart to read)."""
+    return max(TITLE_PX + LEGEND_PAD_PX + LEGEND_ROW_PX * n_series, PLOT_MIN_PX)
 
 
 def _column(ids: list[str], weights: list[float]) -> Any:
@@ -214,14 +212,14 @@ def layout(f: RunFacts) -> dict[str, Any]:
     # the constant lines first: Foxglove draws the first series on top, and a swarm's min
     # distance runs along D for most of the run (it hid the D line)
     plots["Plot!distance"] = _plot("Smallest distance between two agents [m]", [
-        _path(f"{DIAGNOSTICS_TOPIC}.safety_distance", "d (safety)",
+        _path(f"{PLOTS_TOPIC}.safety_distance", "d (safety)",
               plot_colour((0.85, 0.05, 0.05))),
-        _path(f"{DIAGNOSTICS_TOPIC}.sensing_distance", "D (sensing)",
+        _path(f"{PLOTS_TOPIC}.sensing_distance", "D (sensing)",
               plot_colour((0.9, 0.5, 0.0))),
-        _path(f"{DIAGNOSTICS_TOPIC}.min_distance", "min distance",
+        _path(f"{PLOTS_TOPIC}.min_distance", "min distance",
               plot_colour((0.1, 0.35, 0.9)))], min_y=0)
     plots["Plot!formation"] = _plot("Formation error max |ztilde_i| [m]", [
-        _path(f"{DIAGNOSTICS_TOPIC}.formation_error", "max |ztilde_i|",
+        _path(f"{PLOTS_TOPIC}.formation_error", "max |ztilde_i|",
               plot_colour((0.1, 0.6, 0.15)))], min_y=0)
     if per_agent:
         # |u_i|: one plot per PER_PLOT agents (u_x and u_y apart took twice the plots, whose
@@ -236,7 +234,7 @@ def layout(f: RunFacts) -> dict[str, Any]:
     else:
         # short: a swarm's plots are narrow (its 3D panel takes 70 % of the width)
         plots["Plot!umax"] = _plot(f"Largest |u_x|, |u_y| of {n} agents [m/s^2]", [
-            _path(f"{DIAGNOSTICS_TOPIC}.max_abs_u", "max |u_x|, |u_y|",
+            _path(f"{PLOTS_TOPIC}.max_abs_u", "max |u_x|, |u_y|",
                   plot_colour((0.5, 0.3, 0.75)))], min_y=0)
     if f.realtime:  # what makes a realtime run one (tools/log/recorder.py, /realtime)
         plots["Plot!realtime"] = _plot("Realtime: deadlines missed, late agents, delay [ms]", [

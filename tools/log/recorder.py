@@ -18,6 +18,8 @@ Channels:
   agent's reports (each second of a realtime run, and at its end) and the world's progress;
 - ``/realtime``: formation.Realtime (JSON), a realtime run's progress each second as the world
   reports it: deadlines missed so far, agents without a recent command, the real delays;
+- ``/plots``: formation.Plots (JSON), what the layout's plots draw: about 120 samples a run,
+  each the extremes of its window of /diagnostics (tools/log/plots.py);
 - ``/events``: foxglove.Log, each breach of the safety distance d as it begins and ends
   (tools/log/breaches.py), for Foxglove's Log panel;
 - ``_undecoded/<key>``: a payload that is not a message of the protocol: its first
@@ -43,7 +45,7 @@ from mcap.writer import CompressionType, Writer
 from agent import delays, protocol
 from agent.errors import FormationError
 from agent.protocol import CommandMsg, ProtocolError, Report, Status, WorldState
-from tools.log import diagnostics
+from tools.log import diagnostics, plots
 from tools.log import scene as scene_mod
 from tools.log import schema as log_schema
 from tools.log.breaches import Breaches
@@ -54,6 +56,7 @@ SCENE_TOPIC = "/scene"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 DELAYS_TOPIC = "/delays"
 EVENTS_TOPIC = "/events"
+PLOTS_TOPIC = "/plots"
 REALTIME_TOPIC = "/realtime"
 TF_TOPIC = "/tf"
 UNDECODED_PREFIX = "_undecoded/"
@@ -99,6 +102,8 @@ class Transcriber:
         self.last_flush = 0.0
         self.scene = SceneBuilder(scenario, time_origin_ns)
         self.scene_every = max(1, int(round(scene_period / scenario.dt)))
+        self.plot_every = plots.window_steps(scenario.steps)
+        self.window = plots.Window()
         self.lap, self.c = laplacian(scenario), formation_offsets(scenario)
         self.cmds: dict[int, dict[int, CommandMsg]] = {}  # step -> agent -> command
         self.pending: WorldState | None = None  # waits for the next one: its commands are in
@@ -199,6 +204,12 @@ class Transcriber:
         z = np.array([a.z for a in st.agents])
         self._write(DIAGNOSTICS_TOPIC, "formation.Diagnostics", "json",
                     protocol.dumps(diag), st.t, recv_ns)
+        self.window.add(diag)
+        if st.step % self.plot_every == 0 or st.step >= self.sc.steps or last:
+            sample = self.window.take(st.t)
+            if sample is not None:
+                self._write(PLOTS_TOPIC, "formation.Plots", "json", protocol.dumps(sample),
+                            st.t, recv_ns)
         if not self.scenes:
             self._event(self.breaches.opening(st.t), recv_ns)
         for ev in self.breaches.step(st.t, z):

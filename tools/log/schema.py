@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from agent.protocol import SCHEMAS as WIRE_SCHEMAS
 from agent.protocol.base import INT, NUM, schema
-from tools.log import diagnostics
+from tools.log import diagnostics, plots
 
 # /delays: one receiver's measured delays on one channel so far (tools/log/recorder.py)
 DELAYS = schema("formation.Delays", {
@@ -18,4 +18,5 @@ REALTIME = schema("formation.Realtime", {
     "delay_max": NUM})
 
 SCHEMAS: dict[str, dict] = {**WIRE_SCHEMAS, "formation.Diagnostics": diagnostics.SCHEMA,
-                            "formation.Delays": DELAYS, "formation.Realtime": REALTIME}
+                            "formation.Delays": DELAYS, "formation.Realtime": REALTIME,
+                            "formation.Plots": plots.SCHEMA}
