@@ -17,6 +17,11 @@ REALTIME = schema("formation.Realtime", {
     "t": NUM, "missed_deadline": INT, "late_agents": INT, "rtf": NUM, "delay_p99": NUM,
     "delay_max": NUM})
 
+# /rejected: a payload that was not a message of the run (tools/log/recorder.py)
+REJECTED = schema("formation.Rejected", {
+    "key": {"type": "string"}, "reason": {"type": "string"}, "error": {"type": "string"},
+    "bytes": INT, "head": {"type": "string"}})
+
 SCHEMAS: dict[str, dict] = {**WIRE_SCHEMAS, "formation.Diagnostics": diagnostics.SCHEMA,
-                            "formation.Delays": DELAYS, "formation.Realtime": REALTIME,
-                            "formation.Plots": plots.SCHEMA}
+                            "formation.Delays": DELAYS, "formation.Rejected": REJECTED,
+                            "formation.Realtime": REALTIME, "formation.Plots": plots.SCHEMA}
