@@ -2,8 +2,10 @@
 
 Foxglove Studio 1.48's Plot draws every sample as a point 30 % darker than its series' colour;
 at /diagnostics' 100 Hz the points cover the line, and a red, orange and blue came out near
-black, brown and navy. With about two samples a second of a minute's run (PLOT_POINTS over
-the run) the line shows between the points, in its legend's colour. Nothing is lost by the
+black, brown and navy. With PLOT_POINTS samples over the run (one a second of a minute's run:
+a plot's chart is about 320 px wide at 1600 x 900, so about 5 px between two points; at 120
+the points still hid the constant lines d and D) the line shows between the points, in its
+legend's colour. Nothing is lost by the
 thinning: each sample is the extreme of its window (the smallest distance, the largest error
 and input), so a dip below d lasting one step still shows; /diagnostics keeps every step.
 """
@@ -15,7 +17,7 @@ from typing import Any
 _NUM = {"type": "number"}
 _INT = {"type": "integer"}
 
-PLOT_POINTS = 120  # samples a run, whatever its length
+PLOT_POINTS = 60  # samples a run, whatever its length
 
 SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",

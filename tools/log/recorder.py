@@ -18,7 +18,7 @@ Channels:
   agent's reports (each second of a realtime run, and at its end) and the world's progress;
 - ``/realtime``: formation.Realtime (JSON), a realtime run's progress each second as the world
   reports it: deadlines missed so far, agents without a recent command, the real delays;
-- ``/plots``: formation.Plots (JSON), what the layout's plots draw: about 120 samples a run,
+- ``/plots``: formation.Plots (JSON), what the layout's plots draw: about 60 samples a run,
   each the extremes of its window of /diagnostics (tools/log/plots.py);
 - ``/events``: foxglove.Log, each breach of the safety distance d as it begins and ends
   (tools/log/breaches.py), for Foxglove's Log panel;
