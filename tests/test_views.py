@@ -129,6 +129,7 @@ def _label_boxes(update, mpp):
 @pytest.mark.parametrize("config, over", [(c, o) for c in PAPER
                                           for o in ([], ["controller.epsilon=1"])],
                          ids=lambda v: getattr(v, "stem", None) or ("eps1" if v else "paper"))
+@pytest.mark.timeout(120)  # the ten agents' run on the reference simulator, twice: 30 s when busy
 def test_labels_cover_no_disc_at_the_layouts_zoom(config, over):
     """Every half second of the paper's runs (and at epsilon 1, where the ten agents breach d),
     no label's text covers a disc at the zoom of the run's layout."""
