@@ -1,6 +1,8 @@
 """The 3D scene of a run in Foxglove's own schemas (foxglove.SceneUpdate, foxglove.FrameTransform).
 
-Per agent: a disc of its radius, its sensing circle D and safety circle d, its trail, its
+Per agent: a disc of its radius, its sensing circle D and safety circle d (in a heterogeneous
+team, docs/heterogeneous.md: its body of its own safety radius r_i, its own D, and the d_ab
+= 2 r_i it keeps from an agent of its own size), its trail, its
 formation target z_i* (eq. 5) and its id beside the disc; the formation graph's edges; the
 pairs whose repulsion is active, in metres. The frame "formation" sits at the agents' centroid,
 unrotated, in the frame "world" (a foxglove.FrameTransform on /tf at the scene's times): a 3D
@@ -221,7 +223,12 @@ def metres_per_px(sc: Scenario) -> float:
         spread = max(spread, math.hypot(z[k][0] - cx, z[k][1] - cy))
         if (t := target(sc.neighbours_of(a.id), index, z)) is not None:
             target_spread = max(target_spread, math.hypot(t[0] - cx, t[1] - cy))
-    return view_height(spread, target_spread, sc.control.D, len(z)) / PANEL_PX
+    return view_height(spread, target_spread, largest_D(sc), len(z)) / PANEL_PX
+
+
+def largest_D(sc: Scenario) -> float:
+    """The largest sensing distance of the team (each agent's own, in a heterogeneous one)."""
+    return max(p.D for p in sc.laws)
 
 
 def target(nb, index: dict[int, int], z) -> tuple[float, float] | None:
@@ -250,8 +257,16 @@ class SceneBuilder:
         self.neighbours = {a: scenario.neighbours_of(a) for a in self.ids}
         # at the layout's zoom: a disc at least DISC_PX across; labels are placed around the
         # discs in metres of that zoom (tools/log/labels.py)
-        self.mpp = metres_per_px(scenario)
-        self.radius = max(scenario.agent_radius, DISC_PX / 2 * self.mpp)
+        self.mpp = mpp = metres_per_px(scenario)
+        # each agent's D and safety circle; its body: its own safety radius in a team that
+        # has radii, else the scenario's agent_radius (for pictures only)
+        self.D = {a: scenario.control_of(a).D for a in self.ids}
+        half = dict(zip(self.ids, scenario.radius, strict=True))
+        self.d = {a: 2 * half[a] for a in self.ids}
+        self.body = {a: max(half[a] if scenario.radii else scenario.agent_radius,
+                            DISC_PX / 2 * mpp) for a in self.ids}
+        self.radius = min(self.body.values())  # the smallest disc drawn
+        self.largest = max(self.body.values())  # labels keep clear of discs this large
         self.label_px = LABEL_PX if len(self.ids) <= SWARM else LABEL_PX_SWARM
 
     def _stamp(self, t: float) -> Timestamp:
@@ -271,18 +286,17 @@ class SceneBuilder:
         """The scene at sim time t; z[k] is the position of agent ids[k]. ``breaches``: the
         pairs inside d since the last update (their closest distance), ``places``: where past
         breaches came closest (world coordinates)."""
-        p = self.sc.control
-        r = self.radius
         ts = self._stamp(t)
         cx, cy = centroid(z)
         for k, a in enumerate(self.ids):
             self.trails[a].add((z[k][0], z[k][1]))
         z = [(p[0] - cx, p[1] - cy) for p in z]  # in the frame "formation" from here on
         texts = [str(a) for a in self.ids]
-        spots, placer = labels.place(z, texts, r, self.label_px, self.mpp)
+        spots, placer = labels.place(z, texts, self.largest, self.label_px, self.mpp)
         entities = []
         for k, a in enumerate(self.ids):
             x, y = z[k]
+            r = self.body[a]
             rgb = agent_rgb(k)
             target = self._target(a, z)
             spheres = []
@@ -295,8 +309,8 @@ class SceneBuilder:
                 cylinders=[CylinderPrimitive(
                     pose=_pose(x, y), size=Vector3(x=2 * r, y=2 * r, z=0.05),
                     bottom_scale=1.0, top_scale=1.0, color=_color(rgb))],
-                lines=[_circle(x, y, p.D, _color(*D_CIRCLE)),
-                       _circle(x, y, p.d, _color(*SAFETY_CIRCLE)),
+                lines=[_circle(x, y, self.D[a], _color(*D_CIRCLE)),
+                       _circle(x, y, self.d[a], _color(*SAFETY_CIRCLE)),
                        _line(LinePrimitiveLineType.LineStrip, self.trails[a].points(-cx, -cy),
                              TRAIL_PX, _color(rgb, 0.6), Z_TRAIL)],
                 spheres=spheres,
@@ -325,9 +339,9 @@ class SceneBuilder:
         if not pairs:
             lines = []
         else:
-            ring = self.radius + RING_PX * self.mpp
             rings = []
             for k in sorted({self.index[a] for pair in pairs for a in pair}):
+                ring = self.body[self.ids[k]] + RING_PX * self.mpp
                 loop = _ring(z[k][0], z[k][1], ring, 24)
                 rings += [q for seg in zip(loop, loop[1:] + loop[:1], strict=True) for q in seg]
             lines = [_line(LinePrimitiveLineType.LineList, self._segments(pairs, z),
@@ -345,7 +359,8 @@ class SceneBuilder:
         for (a, b), dist in sorted(breaches.items()):
             (xa, ya), (xb, yb) = z[self.index[a]], z[self.index[b]]
             mx, my = (xa + xb) / 2, (ya + yb) / 2
-            rad = math.hypot(xb - xa, yb - ya) / 2 + self.radius + 2 * BREACH_PX * self.mpp
+            rad = (math.hypot(xb - xa, yb - ya) / 2 + max(self.body[a], self.body[b])
+                   + 2 * BREACH_PX * self.mpp)
             lines.append(_line(LinePrimitiveLineType.LineLoop, _ring(mx, my, rad, 36),
                                BREACH_PX, _color(*BREACH), Z_BREACH))
             text = f"{a}-{b} inside d: {dist:.2f} m"
