@@ -60,9 +60,11 @@ def test_a_mixed_team_loads_each_agents_own_law_and_pair_distances():
 
 
 def test_homogeneous_values_given_per_agent_reproduce_the_paper_bit_for_bit():
-    """Quick: the two-agent scene at full length and the ten-agent one for 12 s, both sensing
-    modes, reference and batched engine; the summaries (audit included) equal too."""
-    for path, eps, extra in ((TWO, 29.0, []), (TEN, 5.0, ["scenario.duration=12"])):
+    """Quick: the two-agent scene through its encounter (15 s) and the ten-agent one for 6 s,
+    both sensing modes, reference and batched engine; the summaries (audit included) equal
+    too. (The slow test below runs both at full length.)"""
+    for path, eps, extra in ((TWO, 29.0, ["scenario.duration=15"]),
+                             (TEN, 5.0, ["scenario.duration=6"])):
         cases = []
         for mode in ("sensor", "beacons"):
             ov = [*extra, f'sensing.mode="{mode}"']
