@@ -308,3 +308,23 @@ def test_lockstep_launch_of_the_shipped_heterogeneous_scene_is_bit_identical(tmp
     _, ref = launch_and_compare(HETERO_TEN, ov, tmp_path)
     (batched,), _ = simulate_and_summarize([scenario.load(HETERO_TEN, ov)])
     assert_same(batched, ref, "batched engine")
+
+
+@pytest.mark.slow  # a sweep in child processes
+def test_a_sweep_varies_per_agent_values_on_the_batched_engine(formation, tmp_path):
+    import csv
+
+    r = formation("sweep", HETERO_TEN, "--vary", "agents.3.M2=1.5:2.5:1", "--vary",
+                  "agents.4.radius=0.25:0.45:0.2", "--methods", "rvf", "--engine", "batch",
+                  "--set", "scenario.duration=3", "--out", tmp_path / "s", "--jobs", "1")
+    assert r.returncode == 0, r.stderr
+    with open(tmp_path / "s" / "results.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 4
+    for row in rows:
+        ov = [f"agents.3.M2={row['agents.3.M2']}", f"agents.4.radius={row['agents.4.radius']}",
+              "scenario.duration=3"]
+        sc = scenario.load(HETERO_TEN, ov)
+        want = metrics.summarize(simulator.simulate(sc), sc)
+        assert float(row["min_distance"]) == want["min_distance"], row
+        assert json.loads(row["collisions"]) == want["collisions"]
