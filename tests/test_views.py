@@ -100,7 +100,7 @@ def test_a_realtime_run_shows_its_deadlines_and_a_partial_log_says_so():
                             realtime=True, held=37.0, duration=60.0)
     d = layout_mod.layout(f)
     paths = [p["value"] for p in d["configById"]["Plot!realtime"]["paths"]]
-    assert paths == ["/realtime.missed_deadline", "/realtime.late_agents",
+    assert paths == ["/realtime.missed_share", "/realtime.late_agents",
                      "/realtime.delay_p99"]
     assert d["configById"]["3D!formation"]["foxglovePanelTitle"].startswith(
         "PARTIAL LOG: 37.0 of 60 s")

@@ -210,8 +210,12 @@ class Transcriber:
             stats = link.to_json()
             worst = {k: max(v, float(stats[k])) for k, v in worst.items()}
         t = float(info.get("t", self.now))
+        # missed deadlines as a share of the agent-steps so far: a count grows to tens of
+        # thousands and flattened the other series of its plot
+        steps = max(int(info.get("step", round(t / self.sc.dt))), 1) * max(self.sc.n, 1)
         self._write(REALTIME_TOPIC, "formation.Realtime", "json", protocol.dumps({
             "t": t, "missed_deadline": int(info["missed_deadline"]),
+            "missed_share": 100.0 * int(info["missed_deadline"]) / steps,
             "late_agents": int(info.get("late_agents", 0)), "rtf": float(info.get("rtf", 0.0)),
             "delay_p99": worst["p99"], "delay_max": worst["max"]}), t, recv_ns)
 

@@ -14,8 +14,8 @@ DELAYS = schema("formation.Delays", {
 
 # /realtime: a realtime run's progress (tools/log/recorder.py); delays in ms
 REALTIME = schema("formation.Realtime", {
-    "t": NUM, "missed_deadline": INT, "late_agents": INT, "rtf": NUM, "delay_p99": NUM,
-    "delay_max": NUM})
+    "t": NUM, "missed_deadline": INT, "missed_share": NUM, "late_agents": INT, "rtf": NUM,
+    "delay_p99": NUM, "delay_max": NUM})
 
 # /rejected: a payload that was not a message of the run (tools/log/recorder.py)
 REJECTED = schema("formation.Rejected", {
