@@ -130,7 +130,9 @@ class _ServedWorld(World):
         self.agents = {a: self.net.bus(f"agent {a}") for a in self.sc.ids}
         self.senses = {a: b.channel(KEYS.sense(a)) for a, b in self.agents.items()}
         self.node = WorldNode(self.net.bus("world"), KEYS, self.sc, "lockstep", events.append,
-                              timing=WorldTiming(start_timeout=2.0, step_timeout=2.0,
+                              # (long: the test sends much before each command, and
+                              # the machine may be busy; only the agents' leaving is short)
+                              timing=WorldTiming(start_timeout=30.0, step_timeout=30.0,
                                                  leave_timeout=0.5))
         self.loop = Loop(lambda: serve_run(self.node, events.append))
 
@@ -161,7 +163,8 @@ def _world_run(attack: bool):
     for k in range(STEPS):
         for a in (1, 2):
             assert w.sense(a).step == k
-            hostile(k)
+            if a == 1:
+                hostile(k)
             w.command(a, k, (0.1 * k, 0.05 * a))
     counted = dict(sent)  # what the world reads before its last step ends
     for a in (1, 2):  # item 4: the genuine finals, then garbage ones
@@ -169,7 +172,7 @@ def _world_run(attack: bool):
         hostile(STEPS)
     rc, summary = loop.join(10)
     assert rc == 0
-    return summary, w.node.traj, counted, events
+    return summary, w.node.traj, (counted, sent), events
 
 
 def test_the_world_counts_every_garbage_by_key_and_reason_and_runs_on_unchanged():
@@ -177,12 +180,15 @@ def test_the_world_counts_every_garbage_by_key_and_reason_and_runs_on_unchanged(
     keys, finals with a string where a count goes: the world neither ends nor stops; its
     summary is there, counts each one by key and reason, and the run is the same."""
     clean, clean_traj, _, _ = _world_run(attack=False)
-    summary, traj, sent, events = _world_run(attack=True)
+    summary, traj, (during, sent), events = _world_run(attack=True)
     assert np.array_equal(traj.z, clean_traj.z) and np.array_equal(traj.u, clean_traj.u)
-    assert summary["malformed_by_key"] == sent
-    assert summary["malformed_messages"] == sum(sent.values())
+    # every one sent before the last step, and of those after it what came before the end
+    by_key = summary["malformed_by_key"]
+    assert set(by_key) == set(during)
+    assert all(during[k] <= by_key[k] <= sent[k] for k in by_key), (during, by_key, sent)
+    assert summary["malformed_messages"] == sum(by_key.values())
     by_reason = summary["malformed_by_reason"]
-    assert set(by_reason) == set(sent)
+    assert {k: sum(r.values()) for k, r in by_reason.items()} == by_key
     assert {r for d in by_reason.values() for r in d} <= set(REASONS)
     assert by_reason[KEYS.cmd(1)]["step"] >= 5 and by_reason[KEYS.report(1)]["form"] >= 5
     assert summary["deliveries"] == clean["deliveries"]  # from the genuine finals

@@ -16,6 +16,12 @@ Channels:
 - ``/diagnostics``: formation.Diagnostics (JSON, tools/log/diagnostics.py), every step;
 - ``/delays``: formation.Delays (JSON), the real delays measured per channel, from every
   agent's reports (each second of a realtime run, and at its end) and the world's progress;
+- ``/realtime``: formation.Realtime (JSON), a realtime run's progress each second as the world
+  reports it: deadlines missed so far, agents without a recent command, the real delays;
+- ``/plots``: formation.Plots (JSON), what the layout's plots draw: about 60 samples a run,
+  each the extremes of its window of /diagnostics (tools/log/plots.py);
+- ``/events``: foxglove.Log, each breach of the safety distance d as it begins and ends
+  (tools/log/breaches.py), for Foxglove's Log panel;
 - ``/rejected``: formation.Rejected (JSON), a payload that is not a message of the run
   (``Window.receive`` refused it: agent/protocol/window.py): its key, the reason, its size and
   its first ``REJECTED_BYTES`` bytes, for the first ``REJECTED_KEEP`` such payloads of a key
@@ -44,15 +50,19 @@ from agent import delays, protocol
 from agent.errors import FormationError
 from agent.protocol import CommandMsg, ProtocolError, Report, Status, Window, WorldState
 from agent.protocol.window import Rejections
-from tools.log import diagnostics
+from tools.log import diagnostics, plots
 from tools.log import scene as scene_mod
 from tools.log import schema as log_schema
+from tools.log.breaches import Breaches
 from tools.log.scene import SceneBuilder
 from world.scenario import Scenario, formation_offsets, laplacian
 
 SCENE_TOPIC = "/scene"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 DELAYS_TOPIC = "/delays"
+EVENTS_TOPIC = "/events"
+PLOTS_TOPIC = "/plots"
+REALTIME_TOPIC = "/realtime"
 TF_TOPIC = "/tf"
 REJECTED_TOPIC = "/rejected"
 REJECTED_BYTES = 64  # of a rejected payload kept in the log
@@ -100,9 +110,15 @@ class Transcriber:
         self.last_flush = 0.0
         self.scene = SceneBuilder(scenario, time_origin_ns)
         self.scene_every = max(1, int(round(scene_period / scenario.dt)))
+        self.plot_every = plots.window_steps(scenario.steps)
+        self.plot_window = plots.Window()
         self.lap, self.c = laplacian(scenario), formation_offsets(scenario)
         self.cmds: dict[int, dict[int, CommandMsg]] = {}  # step -> agent -> command
         self.pending: WorldState | None = None  # waits for the next one: its commands are in
+        self.breaches = Breaches(scenario.ids, scenario.safety())
+        self.last_cmds: dict[int, CommandMsg] = {}
+        self.last_pairs: list[tuple[int, int]] = []
+        self.scenes = 0
 
     def _write(self, topic: str, schema: str | None, encoding: str, data: bytes, t: float,
                recv_ns: int) -> None:
@@ -159,12 +175,21 @@ class Transcriber:
     def finish(self) -> None:
         """Emit what waits for a next world state that will not come."""
         if self.pending is not None:
-            self._derived(self.pending, time.time_ns())
+            recv_ns = time.time_ns()
+            self._derived(self.pending, recv_ns, last=True)
+            for ev in self.breaches.close(self.pending.t):
+                self._event(ev, recv_ns)
             self.pending = None
+
+    def _event(self, ev, recv_ns: int) -> None:
+        self._write(EVENTS_TOPIC, "foxglove.Log", "protobuf",
+                    ev.log(self.scene._stamp(ev.t)).encode(), ev.t, recv_ns)
 
     def _delays(self, msg: Report | Status, recv_ns: int) -> None:
         """``/delays``: per channel, the real delays a receiver has measured so far (an
         agent's reports, the world's progress), for plots of the delays as the run goes."""
+        if isinstance(msg, Status) and msg.state == "running" and "missed_deadline" in msg.info:
+            self._realtime(msg.info, recv_ns)
         if isinstance(msg, Report):
             source, agent, entries = f"agent {msg.agent}", msg.agent, msg.delays
         elif msg.state == "running" and msg.info.get("delays"):
@@ -178,19 +203,54 @@ class Transcriber:
                 {"t": self.now, "source": source, "agent": agent, "channel": channel,
                  **stats}), self.now, recv_ns)
 
-    def _derived(self, st: WorldState, recv_ns: int) -> None:
+    def _realtime(self, info: dict, recv_ns: int) -> None:
+        """``/realtime``: what makes a realtime run one, at the sim time the world reports."""
+        worst = {"p99": 0.0, "max": 0.0}
+        for link in delays.by_channel(info.get("delays", [])).values():
+            stats = link.to_json()
+            worst = {k: max(v, float(stats[k])) for k, v in worst.items()}
+        t = float(info.get("t", self.now))
+        # missed deadlines as a share of the agent-steps so far: a count grows to tens of
+        # thousands and flattened the other series of its plot
+        steps = max(int(info.get("step", round(t / self.sc.dt))), 1) * max(self.sc.n, 1)
+        self._write(REALTIME_TOPIC, "formation.Realtime", "json", protocol.dumps({
+            "t": t, "missed_deadline": int(info["missed_deadline"]),
+            "missed_share": 100.0 * int(info["missed_deadline"]) / steps,
+            "late_agents": int(info.get("late_agents", 0)), "rtf": float(info.get("rtf", 0.0)),
+            "delay_p99": worst["p99"], "delay_max": worst["max"]}), t, recv_ns)
+
+    def _derived(self, st: WorldState, recv_ns: int, last: bool = False) -> None:
         """Diagnostics (every step) and the scene (every few steps) for one world state."""
-        diag, pairs = diagnostics.of_step(self.sc, self.lap, self.c, st,
-                                          self.cmds.pop(st.step, {}))
+        cmds = self.cmds.pop(st.step, {})
+        if last and not cmds and self.last_cmds:
+            # the run's last state has no commands (nothing comes after it): what acted on
+            # the agents is still the last commands' repulsion, not none
+            cmds = self.last_cmds
+        self.last_cmds = cmds
+        diag, pairs = diagnostics.of_step(self.sc, self.lap, self.c, st, cmds)
         for old in [k for k in self.cmds if k < st.step]:  # commands that came too late
             del self.cmds[old]
         z = np.array([a.z for a in st.agents])
         self._write(DIAGNOSTICS_TOPIC, "formation.Diagnostics", "json",
                     protocol.dumps(diag), st.t, recv_ns)
-        if st.step % self.scene_every == 0 or st.step >= self.sc.steps:
+        self.plot_window.add(diag)
+        if st.step % self.plot_every == 0 or st.step >= self.sc.steps or last:
+            sample = self.plot_window.take(st.t)
+            if sample is not None:
+                self._write(PLOTS_TOPIC, "formation.Plots", "json", protocol.dumps(sample),
+                            st.t, recv_ns)
+        if not self.scenes:
+            self._event(self.breaches.opening(st.t), recv_ns)
+        for ev in self.breaches.step(st.t, z):
+            self._event(ev, recv_ns)
+        # the first state too, whatever its step (a recorder that joined late): a log opened
+        # at its first instant shows the agents
+        if st.step % self.scene_every == 0 or st.step >= self.sc.steps or not self.scenes or last:
+            self.scenes += 1
             tf = self.scene.frame(st.t, z.tolist()).encode()  # first: the scene's frame
             self._write(TF_TOPIC, "foxglove.FrameTransform", "protobuf", tf, st.t, recv_ns)
-            scene = self.scene.update(st.t, z.tolist(), pairs).encode()
+            scene = self.scene.update(st.t, z.tolist(), pairs, self.breaches.take_recent(),
+                                      self.breaches.places).encode()
             self._write(SCENE_TOPIC, "foxglove.SceneUpdate", "protobuf", scene, st.t, recv_ns)
 
 
