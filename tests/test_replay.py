@@ -84,7 +84,7 @@ def _xy(d):
 
 def _encode(schema: str, d: dict) -> bytes:
     """A wire payload from a logged JSON message, with docs/protocol.md's formats alone."""
-    v = 2  # the protocol version docs/protocol.md documents
+    v = 3  # the protocol version docs/protocol.md documents
     if schema == "formation.Sense":
         body = struct.pack("<Iqdq4dH", d["agent"], d["step"], d["t"], d["sent_ns"],
                            *_xy(d["position"]), *_xy(d["velocity"]), len(d["sensed"]))
