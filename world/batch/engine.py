@@ -66,8 +66,11 @@ class _Link:
         s = k % self.ring
         for ring, x in zip(self.rings, sent, strict=True):
             ring[s * self.rows:(s + 1) * self.rows] = x.reshape(self.rows, 2)
-        self.pending.put(k, due)
-        got = self.pending.take(k)
+        if self.ch.at_once:  # every message due now: what is delivered is what was sent
+            got = due
+        else:
+            self.pending.put(k, due)
+            got = self.pending.take(k)
         if stalled is not None:  # a stalled receiver takes what is due when it wakes
             asleep = stalled[:, self.dst]
             both = np.maximum(self.carry, got)
@@ -105,8 +108,12 @@ class Engine:
         self.sense = _Link(plan.sense, (B, N), own, N, 2, (world, agents), longest)
         w = self.sense.ring
         # what was sensed with each state, for the runs in sensor mode (none: no ring)
+        # (without noise what i measures of j is z_j itself: the ring keeps z, (B, N, 2), not
+        # the (B, N, N, 2) readings)
+        self.exact_readings = plan.noise_hash is None
         self.ring_seen = None if plan.sense.zero or not plan.sensor.any() else (
-            np.zeros((w, B, N, N), bool), np.zeros((w, B, N, N, 2)))
+            np.zeros((w, B, N, N), bool),
+            np.zeros((w, B, N, 2) if self.exact_readings else (w, B, N, N, 2)))
         # peer views: what each receiver heard on each link (the sender's own view)
         L = len(plan.links)
         self.heard_z, self.heard_v = self.z[:, plan.src].copy(), self.v[:, plan.src].copy()
@@ -172,10 +179,12 @@ class Engine:
             return
         hs, hp = self.ring_seen
         w = self.sense.ring
-        hs[k % w], hp[k % w] = seen, pos
+        hs[k % w] = seen
+        hp[k % w] = self.z if self.exact_readings else pos
         b, i = np.nonzero(self.sense.newer[..., 0])
         slot = self.sense.stamp[b, i] % w
-        self.seen[b, i], self.seen_z[b, i] = hs[slot, b, i], hp[slot, b, i]
+        self.seen[b, i] = hs[slot, b, i]
+        self.seen_z[b, i] = hp[slot, b] if self.exact_readings else hp[slot, b, i]
 
     def _beacons(self, k: int) -> None:
         if self.peer.pending is None:

@@ -119,6 +119,8 @@ class Channel:
         self.lossy = bool((values[2] > 0).any())
         self.correlated = any(lat.correlated for lat in latencies)
         self.zero = not timed.any() and not self.correlated  # every message at its send step
+        # every message due at its send step, but processes stall: only the stalls decide
+        self.at_once = not timed.any() and not self.bursty
         seeds = [lat.seed for lat in latencies]
         self.hash = None if self.zero else link_hashes(seeds, _CHANNEL_CODE[name], links)
         if self.bursty:  # a channel-wide chain hashes (-4, -4) for every link: one chain
@@ -138,7 +140,7 @@ class Channel:
     def due(self, step: int) -> np.ndarray:
         """(B, L) int64: the step each message sent at ``step`` is delivered at (LOST: never,
         also for links that do not exist), before the processes' stalls."""
-        if self.zero:
+        if self.at_once:  # (what _fates gives when no link is timed and none bursts)
             return np.where(self.exists, step, LOST)
         t = step - self.first
         if not 0 <= t < len(self.fates):
