@@ -54,6 +54,10 @@ class _Link:
         self.rows = shape[0] * width  # rows of one ring step
         self.rings = [] if ch.zero else [np.zeros((self.ring * self.rows, 2))
                                          for _ in range(values)]
+        # link l of run b carries its receiver's own row (sense, actuate): a message of this
+        # step is the sent array itself, read without the ring
+        self.own_rows = width == shape[1] and bool(
+            (source == np.arange(self.rows).reshape(shape)).all())
 
     def deliver(self, k: int, stalled: np.ndarray | None, *sent: np.ndarray) -> None:
         """Send step k's messages (``sent``: (B, S, 2) arrays) and find what reaches each
@@ -79,10 +83,21 @@ class _Link:
         self.newer = (got > self.stamp)[..., None]
         self.stamp = np.maximum(self.stamp, got)
         self.at = (got % self.ring) * self.rows + self.source
+        self.k, self.sent, self.got = k, sent, got
 
     def update(self, *views: np.ndarray) -> None:
         """Copy into ``views`` ((B, L, 2), one per value sent) what reached them at this
         step, where it is newer than what they hold (newest by stamp)."""
+        if self.ch.at_once and self.own_rows:
+            # what was sent now is the array itself; only what a receiver waking from a stall
+            # takes from earlier steps is read back from the ring (the same values)
+            now = self.got == self.k
+            old = np.nonzero(self.newer[..., 0] & ~now)
+            for ring, x, view in zip(self.rings, self.sent, views, strict=True):
+                np.copyto(view, x, where=now[..., None])
+                if old[0].size:
+                    view[old] = ring[self.at[old]]
+            return
         for ring, view in zip(self.rings, views, strict=True):
             np.copyto(view, np.take(ring, self.at, axis=0), where=self.newer)
 
