@@ -167,12 +167,21 @@ def test_a_whole_log_is_read_by_its_index_exactly_as_mcap_reads_it(sim_log):
 
 @pytest.mark.slow  # real processes, or a cut at hundreds of offsets
 def test_a_log_cut_anywhere_recovers_a_monotone_number_of_steps(sim1, tmp_path):
-    """Every offset in the last 2 KB, every 16th in the 2 KB before the data section ends, the
-    bytes around every chunk boundary and a sample across the file: nothing raised but the
-    one-line LogError, and never fewer steps from a longer prefix."""
+    """In the last 2 KB (the summary section), every offset around each record's framing and
+    in the footer, and every 8th between (each of those cuts is the same forward read of the
+    whole data section, and every offset took a minute of the suite); every 16th in the 2 KB
+    before the data section ends, the bytes around every chunk boundary and a sample across
+    the file: nothing raised but the one-line LogError, and never fewer steps from a longer
+    prefix."""
     data = sim1.read_bytes()
     size, end = len(data), data_end(sim1)
-    offsets = set(range(size - 2048, size))
+    offsets = set(range(size - 2048, size, 8)) | {size - 2048} | set(range(size - 48, size))
+    at = end  # the summary's records, from the DataEnd record on to the footer
+    while at + 9 <= size - 8:
+        if at >= size - 2048 - 9:
+            offsets |= set(range(max(at - 9, size - 2048), at + 10))
+        at += 9 + struct.unpack_from("<BQ", data, at)[1]
+    assert at == size - 8  # the records were walked to the footer's end
     offsets |= set(range(end - 2048, end + 13, 16))
     for c in chunks_of(sim1):
         for edge in (c.chunk_start_offset, c.chunk_start_offset + c.chunk_length):
