@@ -20,6 +20,7 @@ from agent.stalls import Schedule, SharedStalls, StallModel, Stalls
 from agent.tables import Table
 from world import metrics, scenario, simulator
 from world.batch import simulate_and_summarize
+from world.batch.plan import make_plan
 from world.trajectory import Trajectory
 
 from .conftest import TEN, TWO, run_formation
@@ -166,6 +167,28 @@ def test_reference_and_batched_engine_agree_bit_for_bit_with_every_component(mod
         assert tr.stats["lost"] == ref.stats["lost"] == sc.lost_counts()
         assert sm == metrics.summarize(ref, sc)
     # the components changed the run, so the comparison could have failed
+    plain = scenario.from_dict({**ten_with_everything(4.0, mode=mode), "latency": {}})
+    assert not simulator.simulate(plain).same_as(trajs[0])
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("mode", ["sensor", "beacons"])
+def test_stalls_alone_batched_engine_is_the_reference_bit_for_bit(mode):
+    """Stalls with no delay anywhere: every channel delivers at once except around stalls,
+    the batched engine's own path for that (this step read from what was sent, the ring only
+    for what a waking receiver takes)."""
+    stalls = {"rate": 3.0, "length": {"values": [0.01, 0.05, 0.3], "weights": [6, 3, 1]}}
+    shared = {"rate": 1.0, "length": 0.04, "share": 0.5, "world": True}
+    scs = [scenario.from_dict({**ten_with_everything(4.0, mode=mode), "latency": {
+        "seed": s, "stalls": stalls, "shared_stalls": shared}}, where="stalls") for s in (1, 2)]
+    plan = make_plan(scs)
+    assert all(ch.at_once and not ch.zero for ch in (plan.sense, plan.peer, plan.actuate))
+    trajs, _ = simulate_and_summarize(scs)
+    for sc, tr in zip(scs, trajs, strict=True):
+        ref = simulator.simulate(sc)
+        for f in ("z", "v", "u", "gamma", "beta", "active", "amax"):
+            assert np.array_equal(getattr(tr, f), getattr(ref, f)), f
+        assert tr.stats["lost"] == ref.stats["lost"] == sc.lost_counts()
     plain = scenario.from_dict({**ten_with_everything(4.0, mode=mode), "latency": {}})
     assert not simulator.simulate(plain).same_as(trajs[0])
 

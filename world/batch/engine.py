@@ -54,8 +54,10 @@ class _Link:
         self.rows = shape[0] * width  # rows of one ring step
         self.rings = [] if ch.zero else [np.zeros((self.ring * self.rows, 2))
                                          for _ in range(values)]
-        # link l of run b carries its receiver's own row (sense, actuate): a message of this
-        # step is the sent array itself, read without the ring
+        # link l of run b carries row cols[l] of run b's senders (source = b * width + cols):
+        # a message of this step is read from the sent arrays, not the ring; with the
+        # receiver's own row (sense, actuate) the sent array is the view's shape itself
+        self.cols = source[0]
         self.own_rows = width == shape[1] and bool(
             (source == np.arange(self.rows).reshape(shape)).all())
 
@@ -82,21 +84,25 @@ class _Link:
             got = np.where(asleep, LOST, both)
         self.newer = (got > self.stamp)[..., None]
         self.stamp = np.maximum(self.stamp, got)
-        self.at = (got % self.ring) * self.rows + self.source
         self.k, self.sent, self.got = k, sent, got
+        if not self.ch.at_once:
+            self.at = (got % self.ring) * self.rows + self.source
 
     def update(self, *views: np.ndarray) -> None:
         """Copy into ``views`` ((B, L, 2), one per value sent) what reached them at this
         step, where it is newer than what they hold (newest by stamp)."""
-        if self.ch.at_once and self.own_rows:
-            # what was sent now is the array itself; only what a receiver waking from a stall
-            # takes from earlier steps is read back from the ring (the same values)
-            now = self.got == self.k
-            old = np.nonzero(self.newer[..., 0] & ~now)
+        if self.ch.at_once:
+            # what was sent now comes from the sent arrays; only what a receiver waking from a
+            # stall takes from earlier steps is read back from the ring (the same values)
+            now = (self.got == self.k)[..., None]
+            old = np.nonzero(self.newer[..., 0] & ~now[..., 0])
+            at = (self.got[old] % self.ring) * self.rows + self.source[old] if old[0].size \
+                else None
             for ring, x, view in zip(self.rings, self.sent, views, strict=True):
-                np.copyto(view, x, where=now[..., None])
-                if old[0].size:
-                    view[old] = ring[self.at[old]]
+                np.copyto(view, x if self.own_rows else np.take(x, self.cols, axis=1),
+                          where=now)
+                if at is not None:
+                    view[old] = ring[at]
             return
         for ring, view in zip(self.rings, views, strict=True):
             np.copyto(view, np.take(ring, self.at, axis=0), where=self.newer)
