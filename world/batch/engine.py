@@ -54,6 +54,10 @@ class _Link:
         self.rows = shape[0] * width  # rows of one ring step
         self.rings = [] if ch.zero else [np.zeros((self.ring * self.rows, 2))
                                          for _ in range(values)]
+        # link l of run b carries its receiver's own row (sense, actuate): a message of this
+        # step is the sent array itself, read without the ring
+        self.own_rows = width == shape[1] and bool(
+            (source == np.arange(self.rows).reshape(shape)).all())
 
     def deliver(self, k: int, stalled: np.ndarray | None, *sent: np.ndarray) -> None:
         """Send step k's messages (``sent``: (B, S, 2) arrays) and find what reaches each
@@ -66,8 +70,11 @@ class _Link:
         s = k % self.ring
         for ring, x in zip(self.rings, sent, strict=True):
             ring[s * self.rows:(s + 1) * self.rows] = x.reshape(self.rows, 2)
-        self.pending.put(k, due)
-        got = self.pending.take(k)
+        if self.ch.at_once:  # every message due now: what is delivered is what was sent
+            got = due
+        else:
+            self.pending.put(k, due)
+            got = self.pending.take(k)
         if stalled is not None:  # a stalled receiver takes what is due when it wakes
             asleep = stalled[:, self.dst]
             both = np.maximum(self.carry, got)
@@ -76,10 +83,21 @@ class _Link:
         self.newer = (got > self.stamp)[..., None]
         self.stamp = np.maximum(self.stamp, got)
         self.at = (got % self.ring) * self.rows + self.source
+        self.k, self.sent, self.got = k, sent, got
 
     def update(self, *views: np.ndarray) -> None:
         """Copy into ``views`` ((B, L, 2), one per value sent) what reached them at this
         step, where it is newer than what they hold (newest by stamp)."""
+        if self.ch.at_once and self.own_rows:
+            # what was sent now is the array itself; only what a receiver waking from a stall
+            # takes from earlier steps is read back from the ring (the same values)
+            now = self.got == self.k
+            old = np.nonzero(self.newer[..., 0] & ~now)
+            for ring, x, view in zip(self.rings, self.sent, views, strict=True):
+                np.copyto(view, x, where=now[..., None])
+                if old[0].size:
+                    view[old] = ring[self.at[old]]
+            return
         for ring, view in zip(self.rings, views, strict=True):
             np.copyto(view, np.take(ring, self.at, axis=0), where=self.newer)
 
@@ -105,8 +123,12 @@ class Engine:
         self.sense = _Link(plan.sense, (B, N), own, N, 2, (world, agents), longest)
         w = self.sense.ring
         # what was sensed with each state, for the runs in sensor mode (none: no ring)
+        # (without noise what i measures of j is z_j itself: the ring keeps z, (B, N, 2), not
+        # the (B, N, N, 2) readings)
+        self.exact_readings = plan.noise_hash is None
         self.ring_seen = None if plan.sense.zero or not plan.sensor.any() else (
-            np.zeros((w, B, N, N), bool), np.zeros((w, B, N, N, 2)))
+            np.zeros((w, B, N, N), bool),
+            np.zeros((w, B, N, 2) if self.exact_readings else (w, B, N, N, 2)))
         # peer views: what each receiver heard on each link (the sender's own view)
         L = len(plan.links)
         self.heard_z, self.heard_v = self.z[:, plan.src].copy(), self.v[:, plan.src].copy()
@@ -172,10 +194,12 @@ class Engine:
             return
         hs, hp = self.ring_seen
         w = self.sense.ring
-        hs[k % w], hp[k % w] = seen, pos
+        hs[k % w] = seen
+        hp[k % w] = self.z if self.exact_readings else pos
         b, i = np.nonzero(self.sense.newer[..., 0])
         slot = self.sense.stamp[b, i] % w
-        self.seen[b, i], self.seen_z[b, i] = hs[slot, b, i], hp[slot, b, i]
+        self.seen[b, i] = hs[slot, b, i]
+        self.seen_z[b, i] = hp[slot, b] if self.exact_readings else hp[slot, b, i]
 
     def _beacons(self, k: int) -> None:
         if self.peer.pending is None:
