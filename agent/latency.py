@@ -127,17 +127,18 @@ class LatencyModel:
             got = self._memo[key] = Chain(b, self.seed, CODES[f"bursts:{channel}"], src, dst, dt)
         return got
 
+    def _every_link(self) -> list[LinkModel]:
+        """Every set of link values the model holds: channels, links, ends, burst states."""
+        return [self.sense, self.peer, self.actuate, *self.links.values(),
+                *self.ends.values(), *(m for b in self.bursts.values() for m in b.links()),
+                *(m for b in self.link_bursts.values() for m in b.links())]
+
     def max_delay(self) -> float:
-        every = [self.sense, self.peer, self.actuate, *self.links.values(),
-                 *self.ends.values(), *(m for b in self.bursts.values() for m in b.links()),
-                 *(m for b in self.link_bursts.values() for m in b.links())]
-        return max(m.longest() for m in every)
+        return max(m.longest() for m in self._every_link())
 
     def describe(self) -> str:
         """What of the model is on, for the audit: only the parts that are."""
-        every = [self.sense, self.peer, self.actuate, *self.links.values(),
-                 *self.ends.values(), *(m for b in self.bursts.values() for m in b.links()),
-                 *(m for b in self.link_bursts.values() for m in b.links())]
+        every = self._every_link()
         parts = []
         if self.max_delay() > 0:
             parts.append(f"delays up to {self.max_delay():g} s")
