@@ -1,4 +1,5 @@
-"""``formation agent`` and ``python -m agent``: one agent process of a distributed run."""
+"""``formation agent`` and ``python -m agent``: one agent process of a distributed run, or a
+host of several agents (agent/host.py)."""
 
 from __future__ import annotations
 
@@ -8,13 +9,16 @@ from collections.abc import Sequence
 
 from agent import options
 
-HELP = "run one agent process of a distributed run"
+HELP = "run one agent process of a distributed run (or a host of several agents)"
 MODES = ("lockstep", "realtime")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", required=True, help="the run id the world was started with")
-    p.add_argument("--id", type=options.agent_id, required=True, help="this agent's id")
+    p.add_argument("--id", type=options.agent_ids, action="append", required=True,
+                   metavar="IDS", help="this agent's id; several (0-4, 0,3,7, or --id "
+                   "repeated) make this process a host of those agents, one Zenoh session "
+                   "for all (agent/host.py)")
     options.add_client_args(p, wait=30.0, waits_for="the world to answer")
 
 
@@ -22,14 +26,17 @@ def run(args: argparse.Namespace) -> int:
     from agent.bus import BusError
     from agent.delays import CLOCKS
     from agent.discovery import NoWorld, fetch_params
+    from agent.host import run_agents
     from agent.lifeline import bind_to_parent, watch_stops
-    from agent.node import AgentError, AgentNode, Timing
+    from agent.node import AgentError, Timing
     from agent.protocol import Keys
     from agent.zenoh_bus import ZenohBus
 
     bind_to_parent()
     watch_stops()
-    options.use_credentials(args, f"agent-{args.id}")
+    ids = options.distinct_ids("--id", args.id)
+    who = f"agent {ids[0]}" if len(ids) == 1 else f"host of agents {options.id_ranges(ids)}"
+    options.use_credentials(args, options.host_principal(ids))
     conf = options.client_setup(args)
     keys = Keys(args.run)
     bus = None
@@ -44,11 +51,10 @@ def run(args: argparse.Namespace) -> int:
         if clock not in CLOCKS:
             raise AgentError(f"the world of run '{args.run}' times messages with the clock "
                              f"{clock!r}, which this agent does not know ({', '.join(CLOCKS)})")
-        node = AgentNode(bus, keys, args.id, params.spec, mode, _log,
-                         Timing(start_wait=max(args.wait, 60.0)), clock)
-        return node.run()
+        return run_agents(bus, keys, ids, params.spec, mode, _log,
+                          Timing(start_wait=max(args.wait, 60.0)), clock)
     except (AgentError, BusError, NoWorld) as exc:
-        print(f"agent {args.id}: error: {exc}", file=sys.stderr, flush=True)
+        print(f"{who}: error: {exc}", file=sys.stderr, flush=True)
         return options.EXIT_FAILED
     finally:
         if bus is not None:

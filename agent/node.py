@@ -67,7 +67,7 @@ class _Finished(Exception):
 class AgentNode:
     def __init__(self, bus: Bus, keys: Keys, agent_id: int, spec: RunSpec, mode: str,
                  log: Callable[[str], None], timing: Timing = Timing(),
-                 clock: str = "monotonic") -> None:
+                 clock: str = "monotonic", shared: bool = False) -> None:
         if agent_id not in spec.ids:
             raise AgentError(f"--id {agent_id}: the scenario of run '{keys.run}' has no agent "
                              f"{agent_id}; its ids are {', '.join(map(str, spec.ids))}")
@@ -95,6 +95,10 @@ class AgentNode:
         self.malformed = 0
         self.world_alive = False
         self.window = Window.of(spec, keys.run)  # what a message of this run may say
+        # shared: other agents of this process's session (agent/host.py) may hear our beacon,
+        # which must then be delivered in the session too; in beacons mode it comes back to us
+        self.shared = shared
+        self.echo = keys.beacon(agent_id) if shared else None
 
     def declare(self) -> None:
         k, bus = self.keys, self.bus
@@ -114,8 +118,9 @@ class AgentNode:
         # In lockstep beacons are not express: the world can then batch the ones it forwards to
         # each agent, which made ten-agent lockstep runs 1.5-1.8x faster (measured;
         # docs/performance.md). In realtime, what matters is how soon a beacon arrives.
-        # remote_only: our own beacon is of no use to us; it would only cost a delivery.
-        self.beacon_pub = bus.publisher(k.beacon(self.id), remote_only=True,
+        # remote_only: our own beacon is of no use to us; it would only cost a delivery. In a
+        # host, agents of the same session may hear it: they get it from the session.
+        self.beacon_pub = bus.publisher(k.beacon(self.id), remote_only=not self.shared,
                                         express=self.mode == "realtime")
         self.cmd_pub = bus.publisher(k.cmd(self.id), express=True)
         self.hello_pub = bus.publisher(k.hello(self.id))
@@ -260,6 +265,8 @@ class AgentNode:
             self.hello_from.add(sender)
 
     def on_beacon(self, key: str, data: bytes) -> None:
+        if key == self.echo:
+            return  # our own, delivered in our host's session (beacons mode): not a peer's
         try:
             msg = self._receive(key, data, BeaconMsg)
             sender = msg.agent

@@ -56,6 +56,57 @@ at_least_one = number_type(int, lambda x: x >= 1, "an integer >= 1")
 tcp_port = number_type(int, lambda x: 0 <= x <= 65535, "a TCP port (0-65535)")
 
 
+def agent_ids(text: str) -> list[int]:
+    """An argparse type: agent ids, one (3), a range (0-4) or a list of them (0-4,7,9-11)."""
+    what = ("an agent id (an integer in [0, 2^32)), a range A-B of them (A <= B) or a list, "
+            "e.g. 0-4,7")
+    out: list[int] = []
+    for part in text.split(","):
+        lo, dash, hi = part.strip().partition("-")
+        try:
+            a = int(lo)
+            b = int(hi) if dash else a
+        except ValueError:
+            a, b = -1, -1
+        if not (0 <= a <= b < 2**32) or b - a >= 1 << 20:
+            raise argparse.ArgumentTypeError(f"expected {what}; got {text[:80]!r}")
+        out += range(a, b + 1)
+    return out
+
+
+def distinct_ids(option: str, lists: Sequence[Sequence[int]]) -> list[int]:
+    """The ids of several values of ``option``, each once: a UsageError names one given
+    twice (two hosts of one run never share an agent)."""
+    seen: set[int] = set()
+    for ids in lists:
+        for i in ids:
+            if i in seen:
+                raise UsageError(f"{option}: agent {i} is given twice (an agent runs in one "
+                                 "process only)")
+            seen.add(i)
+    return [i for ids in lists for i in ids]
+
+
+def id_ranges(ids: Sequence[int]) -> str:
+    """Sorted ids as ranges, "0-4,7,9-11": how a host is named on a command line and in its
+    credentials."""
+    s = sorted(ids)
+    parts, start = [], 0
+    for n in range(1, len(s) + 1):
+        if n == len(s) or s[n] != s[n - 1] + 1:
+            parts.append(str(s[start]) if start == n - 1 else f"{s[start]}-{s[n - 1]}")
+            start = n
+    return ",".join(parts)
+
+
+def host_principal(ids: Sequence[int]) -> str:
+    """The principal of a closed run that runs ``ids`` in one process: agent-<i> for one
+    agent, host-<ranges> ("host-0-4_7") for several (docs/security.md)."""
+    if len(ids) == 1:
+        return f"agent-{ids[0]}"
+    return "host-" + id_ranges(ids).replace(",", "_")
+
+
 # Zenoh's own check of an endpoint is its form PROTOCOL/ADDRESS only (tcp/foo and
 # tcp/127.0.0.1:99999 pass it, and fail when the session opens, in whichever process opens it):
 # the command line checks what the address of each protocol must be, before anything starts.

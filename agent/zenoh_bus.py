@@ -174,24 +174,46 @@ class _SignalWaker:
 
 
 class ZenohBus:
-    """A ``Bus`` over one Zenoh session, which it owns and closes."""
+    """A ``Bus`` over one Zenoh session, which it owns and closes; ``share`` gives the agents
+    of a host (agent/host.py) buses of their own over the same session."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, *, _owner: ZenohBus | None = None) -> None:
         self.session = session
+        self._owner = _owner  # None: this bus owns the session
         self._declared: list = []
         self._mailbox: collections.deque[Event] = collections.deque()
         self._blocked: str | None = None  # the channel key the loop waits on, if it does
-        self._wake = b"wake:" + os.urandom(16)
+        # One wake-up payload per session: a wake-up put on a key that two buses of the
+        # session read (two agents of a host hearing the same peer) reaches both, and each
+        # must know it for what it is.
+        self._wake = b"wake:" + os.urandom(16) if _owner is None else _owner._wake
+        self._on_signal: list = []  # what else a signal wakes (a host's main thread)
         self._cond = threading.Condition()
         self._deadline: float | None = None  # of the current recv, for the waker
         self._waker_until: float | None = None  # what the waker sleeps towards
         self._waker: threading.Thread | None = None
         self._closed = False
-        self._signals = _SignalWaker.install(self._wake_blocked)
+        self._signals = _SignalWaker.install(self._signalled) if _owner is None else None
 
     @classmethod
     def open(cls, conf: zenoh.Config, wait: float = 0.0) -> ZenohBus:
         return cls(open_session(conf, wait))
+
+    def share(self) -> ZenohBus:
+        """A bus of its own (declarations, mailbox, waits) over this bus's session, for one
+        agent of a host: its ``close`` undeclares what it declared and leaves the session
+        open; this bus's ``close`` closes the session."""
+        return ZenohBus(self.session, _owner=self)
+
+    def wake_on_signal(self, wake) -> None:
+        """Call ``wake`` too when a signal comes (a host's main thread waits on its agents'
+        threads, not on a channel)."""
+        self._on_signal.append(wake)
+
+    def _signalled(self) -> None:
+        self._wake_blocked()
+        for wake in self._on_signal:
+            wake()
 
     # --- declarations ---------------------------------------------------------------------
 
@@ -327,6 +349,8 @@ class ZenohBus:
                 self._signals, signals = None, self._signals
                 signals.remove()
             undeclare_all(self._declared)
+            if self._owner is not None:
+                return  # the session is the host's, which closes it
             try:
                 self.session.close()
             except Exception:  # closed already

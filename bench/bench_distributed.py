@@ -618,9 +618,10 @@ LAST_SUMMARY: dict[str, dict] = {}  # label -> the summary of its last launch
 
 def launch_once(label: str, config: Path, overrides: list[str], env: dict,
                 timeout: float, record: Path | None = None,
-                args: tuple[str, ...] = ()) -> RunResult:
+                args: tuple[str, ...] = (), processes: int | None = None) -> RunResult:
     """One ``formation launch``; ``record``: the MCAP log to write (None: no recorder);
-    ``args``: more of launch's options (``--mode realtime``, say)."""
+    ``args``: more of launch's options (``--mode realtime``, say); ``processes``: the agent
+    processes to expect (default one per agent; fewer with ``--agents-per-process``)."""
     cmd = [*formation_cmd(), "launch", str(config), "--json", "--start-timeout", "180", *args]
     if record is not None:
         cmd += ["--record", str(record), "--overwrite"]
@@ -687,9 +688,9 @@ def launch_once(label: str, config: Path, overrides: list[str], env: dict,
                             1000.0 / TICK * (k1 - k0) / (s1 - s0), (c1 - c0) / (s1 - s0))
     agents = [p for p in watch.procs.values() if p.kind == "agent"]
     world = [p for p in watch.procs.values() if p.kind == "world"]
-    if len(agents) != summary["agents"]:
-        raise RuntimeError(f"{label}: saw {len(agents)} agent processes, expected "
-                           f"{summary['agents']}")
+    expected = summary["agents"] if processes is None else processes
+    if len(agents) != expected:
+        raise RuntimeError(f"{label}: saw {len(agents)} agent processes, expected {expected}")
     rss = [p.peak_rss_kb * PAGE_MB for p in agents]
     return RunResult(
         label=label, n=summary["agents"], steps=steps, duration=summary["duration"],

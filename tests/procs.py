@@ -74,7 +74,8 @@ def wait_for(predicate, timeout: float, what: str, interval: float = 0.05):
 
 def run_processes(launcher: subprocess.Popen, n_agents: int, timeout: float = 30.0) -> dict:
     """Wait until the launcher has its world and N agents; return {'world': pid,
-    'agents': {id: pid}, 'run': run id, 'endpoint': endpoint}."""
+    'agents': {id: pid} (a host's pid for each of its agents), 'run': run id, 'endpoint':
+    endpoint}."""
 
     def found():
         kids = children(launcher.pid)
@@ -83,8 +84,10 @@ def run_processes(launcher: subprocess.Popen, n_agents: int, timeout: float = 30
             cl = cmdline(pid)
             if "world" in cl and "-m" in cl:
                 world = pid
-            elif "agent" in cl and "-m" in cl:
-                agents[int(cl[cl.index("--id") + 1])] = pid
+            elif "agent" in cl and "-m" in cl:  # an agent, or a host of several
+                from agent.options import agent_ids
+
+                agents |= dict.fromkeys(agent_ids(cl[cl.index("--id") + 1]), pid)
         if world and len(agents) == n_agents:
             cl = cmdline(next(iter(agents.values())))
             creds = cl[cl.index("--credentials") + 1] if "--credentials" in cl else None

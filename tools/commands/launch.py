@@ -11,6 +11,7 @@ from agent.options import (
     EXIT_FAILED,
     UsageError,
     add_json_flag,
+    at_least_one,
     check_listen,
     check_output,
     endpoint,
@@ -33,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rec.add_argument("--no-record", action="store_true", help="do not record the run")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing log at the --record path")
+    p.add_argument("--agents-per-process", type=at_least_one, default=1, metavar="K",
+                   help="run the agents K to a process, one Zenoh session each (default 1: "
+                   "one process per agent); each agent keeps its own keys on the wire")
     p.add_argument("--load", type=non_negative_float, default=0.0, metavar="CPUS",
                    help="keep this many CPUs busy (e.g. 1.5) while the run goes, with busy "
                    "processes stopped with the run (tools/launch/load.py): load as a variable")
@@ -46,20 +50,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools.launch.capacity import max_agents
     from tools.launch.security import SecurityError
     from tools.launch.supervisor import EXIT_LOG_FAILED, LaunchFailed, launch
     from tools.log.recorder import default_log_path
     from world.summary import format_summary
 
-    def fits(sc) -> None:
-        cap, why = max_agents()
-        if sc.n > cap:
-            raise UsageError(f"{args.config}: {sc.n} agents are more than this machine holds "
-                             f"in one launch: at most {cap} ({why})")
-
     # a bad scenario, or one too big for this machine, is reported before any process starts
-    sc = load_scenario(args, check=fits)
+    sc = load_scenario(args, check=lambda sc: _fits(args, sc))
     warn(sc)
     from tools.launch.load import check
 
@@ -84,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
                          mode=args.mode, save=save, start_timeout=args.start_timeout,
                          record=str(record) if record else None, overwrite=args.overwrite,
                          listen=args.listen, insecure=args.insecure,
-                         credentials=args.credentials, load=args.load)
+                         credentials=args.credentials, load=args.load,
+                         agents_per_process=args.agents_per_process)
     except SecurityError as exc:
         raise UsageError(f"--credentials {args.credentials}: {exc}") from exc
     except LaunchFailed as exc:
@@ -103,6 +101,19 @@ def run(args: argparse.Namespace) -> int:
         summary["log"].update(beside(record))
     print(json.dumps(summary) if args.json else format_summary(summary))
     return EXIT_LOG_FAILED if "error" in summary.get("log", {}) else 0
+
+
+def _fits(args: argparse.Namespace, sc) -> None:
+    """What this machine and the hosting allow, checked before the paper's assumptions."""
+    from tools.launch.capacity import max_agents
+
+    cap, why = max_agents()
+    if sc.n > cap:
+        raise UsageError(f"{args.config}: {sc.n} agents are more than this machine holds "
+                         f"in one launch: at most {cap} ({why})")
+    if args.agents_per_process > sc.n:
+        raise UsageError(f"--agents-per-process {args.agents_per_process}: more than the "
+                         f"scenario's {sc.n} agents ({args.config})")
 
 
 def _stamp(path) -> int | None:

@@ -1,7 +1,8 @@
 """Closed runs: per-run credentials and the Zenoh configurations that enforce them.
 
 ``secure_configs`` writes one user/password per principal of a run (``world``, ``agent-<i>``,
-one per listener) into a private directory, and returns the Zenoh configurations of:
+``host-<ids>`` for agents run together in one process, one per listener) into a private
+directory, and returns the Zenoh configurations of:
 
 - the world: a peer that listens (tcp/ or tls/ on the given endpoint), requires user-password
   authentication (``transport/auth/usrpwd/dictionary_file``) and enforces an ``access_control``
@@ -65,6 +66,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agent.options import host_principal, id_ranges
 from tools.launch.credentials import (
     WORLD,
     SecurityError,
@@ -124,7 +126,8 @@ class _Acl:
 
 def _acl(run: str, ids: Sequence[int], hears: Mapping[int, Sequence[int]],
          listeners: Sequence[str], recorder: str | None, key_style: str, peer_liveliness: bool,
-         world_wildcard_subs: bool, cert_cn: bool) -> dict:
+         world_wildcard_subs: bool, cert_cn: bool,
+         hosts: Mapping[str, Sequence[int]] | None = None) -> dict:
     p = f"{ROOT}/{run}"
     acl = _Acl()
     # The keys subscribers use, as the world forwards them in declarations to publishers.
@@ -135,10 +138,16 @@ def _acl(run: str, ids: Sequence[int], hears: Mapping[int, Sequence[int]],
     decl_wild = [f"{p}/**"] if listeners else []
     if world_wildcard_subs:
         decl_wild += [f"{p}/cmd/*", f"{p}/report/*"]
+    def grants(i: int) -> list:
+        return _agent_grants(p, i, hears[i], decl_wild, key_style == "wildcard",
+                             peer_liveliness)
+
     for i in ids:
-        acl.principal(agent_user(i), cert_cn, _agent_grants(p, i, hears[i], decl_wild,
-                                                            key_style == "wildcard",
-                                                            peer_liveliness))
+        acl.principal(agent_user(i), cert_cn, grants(i))
+    # A host (agent/host.py) may do what each of its agents may, and nothing else: no key of
+    # another host's agents.
+    for name, members in (hosts or {}).items():
+        acl.principal(name, cert_cn, [g for i in members for g in grants(i)])
     everything = [f"{p}/{k}/{i}" for i in ids for k in ("sense", "hello", "beacon", "cmd",
                                                          "report")] + [f"{p}/state", f"{p}/status"]
     for name in listeners:
@@ -208,6 +217,7 @@ class SecureRun:
     listeners: dict[str, dict]
     config_files: dict[str, Path] = field(default_factory=dict)
     tls: TlsFiles | None = None
+    hosts: dict[str, dict] = field(default_factory=dict)  # host principal -> its config
 
     def of(self, name: str) -> dict:
         """The config dict of a principal: "world", "agent-<i>" or a listener's name."""
@@ -215,6 +225,8 @@ class SecureRun:
             return self.world
         if name in self.listeners:
             return self.listeners[name]
+        if name in self.hosts:
+            return self.hosts[name]
         m = re.fullmatch(r"agent-(\d+)", name)
         if m and int(m.group(1)) in self.agents:
             return self.agents[int(m.group(1))]
@@ -269,9 +281,9 @@ def _check_run(run: str, agent_ids: Sequence[int], in_neighbours: Mapping[int, S
     if len(set(ids)) != len(ids) or any(i < 0 or i >= 2**32 for i in ids):
         raise SecurityError("agent ids must be distinct integers in [0, 2^32)")
     for name in listeners:
-        if not _NAME_RE.match(name) or name == WORLD or name.startswith("agent-"):
+        if not _NAME_RE.match(name) or name == WORLD or name.startswith(("agent-", "host-")):
             raise SecurityError(f"listener name {name!r}: letters, digits, '_' and '-', and "
-                                f"not 'world' nor 'agent-...'")
+                                f"not 'world' nor 'agent-...' nor 'host-...'")
     if len(set(listeners)) != len(listeners):
         raise SecurityError("listener names must be distinct")
     if hear == "all":
@@ -283,6 +295,26 @@ def _check_run(run: str, agent_ids: Sequence[int], in_neighbours: Mapping[int, S
             raise SecurityError(f"agent {i}: in-neighbours {bad} are not other agents")
         hears[i] = sorted(set(int(j) for j in in_neighbours.get(i, ())))
     return ids, hears
+
+
+def _check_hosts(ids: Sequence[int], hosts: Sequence[Sequence[int]]) -> dict[str, list[int]]:
+    """Each group of ``hosts`` of two agents or more, by its principal's name; SecurityError
+    for an agent the run has not or one in two groups."""
+    out: dict[str, list[int]] = {}
+    where: dict[int, str] = {}
+    for members in hosts:
+        group = sorted(int(i) for i in members)
+        name = host_principal(group)
+        for i in group:
+            if i not in ids:
+                raise SecurityError(f"host {id_ranges(group)}: the run has no agent {i}")
+            if i in where:
+                raise SecurityError(f"hosts {where[i]} and {id_ranges(group)} both hold "
+                                    f"agent {i}; an agent runs in one process only")
+            where[i] = id_ranges(group)
+        if len(group) > 1:
+            out[name] = group
+    return out
 
 
 def _client(name: str, endpoint: str, password: str, tls: TlsFiles | None) -> dict:
@@ -300,7 +332,8 @@ def secure_configs(run: str, agent_ids: Sequence[int],
                    hear: str = "neighbours", key_style: str = "exact",
                    recorder: str | None = "recorder", peer_liveliness: bool = False,
                    world_wildcard_subs: bool = True,
-                   tls_addresses: Sequence[str] | None = None) -> SecureRun:
+                   tls_addresses: Sequence[str] | None = None,
+                   hosts: Sequence[Sequence[int]] = ()) -> SecureRun:
     """Credentials and configs for one closed run.
 
     - ``in_neighbours[i]``: the agents agent i listens to (N_i). With ``hear="all"`` every
@@ -316,14 +349,15 @@ def secure_configs(run: str, agent_ids: Sequence[int],
     - ``tls_addresses``: if given, make a CA and certificates and use ``tls/`` with mutual
       TLS; the endpoint must then be ``tls/...`` and its host among these addresses.
     - ``dir``: the private directory to create (0700); everything secret goes there.
-    """
+    - ``hosts``: groups of agents run in one process each (agent/host.py): a principal each,
+      allowed exactly its agents' keys."""
     ids, hears = _check_run(run, agent_ids, in_neighbours, listeners, hear, key_style)
+    host_ids = _check_hosts(ids, hosts)
     use_tls = tls_addresses is not None
     if use_tls != endpoint.startswith("tls/"):
         raise SecurityError(f"endpoint {endpoint!r}: tls/ endpoints go with tls_addresses")
-
     d = private_dir(Path(dir))
-    names = [WORLD] + [agent_user(i) for i in ids] + list(listeners)
+    names = [WORLD] + [agent_user(i) for i in ids] + list(host_ids) + list(listeners)
     passwords = {n: new_password() for n in names}
     # The dictionary names the users that may connect to the world: agents and listeners.
     # The world's own credential is for when it connects to another node (a router across
@@ -339,15 +373,16 @@ def secure_configs(run: str, agent_ids: Sequence[int],
     if tls:
         world["transport"] |= _tls_link(tls, WORLD, listen=True)
     world["access_control"] = _acl(run, ids, hears, list(listeners), recorder, key_style,
-                                   peer_liveliness, world_wildcard_subs, cert_cn=use_tls)
+                                   peer_liveliness, world_wildcard_subs, cert_cn=use_tls,
+                                   hosts=host_ids)
 
     def client(name: str) -> dict:
         return _client(name, endpoint, passwords[name], tls)
-
     out = SecureRun(run=run, dir=d, endpoint=endpoint, dictionary_file=dictionary,
                     passwords=passwords, world=world,
                     agents={i: client(agent_user(i)) for i in ids},
-                    listeners={n: client(n) for n in listeners}, tls=tls)
+                    listeners={n: client(n) for n in listeners}, tls=tls,
+                    hosts={n: client(n) for n in host_ids})
     for n in names:
         out.config_files[n] = write_private(d / f"{n}.json5", json.dumps(out.of(n), indent=2))
     return out
@@ -362,20 +397,22 @@ RUN_FILE = "run.json"  # what the credentials are for: run id, endpoint, agents,
 
 def for_scenario(sc, run: str, dir: str | os.PathLike, endpoint: str, *,
                  listeners: Sequence[str] = LISTENERS,
-                 tls_addresses: Sequence[str] | None = None) -> SecureRun:
+                 tls_addresses: Sequence[str] | None = None,
+                 hosts: Sequence[Sequence[int]] = ()) -> SecureRun:
     """Credentials and configs for run ``run`` of scenario ``sc``: in sensor mode every
-    agent may hear its in-neighbours only (exact keys), in beacons mode everyone."""
+    agent may hear its in-neighbours only (exact keys), in beacons mode everyone; each of
+    ``hosts`` (agents run together in one process) a principal of its own."""
     sensor = sc.sensing.mode == "sensor"
     hears = {a: list(sc.hears(a)) for a in sc.ids}
     sr = secure_configs(run, sc.ids, hears, list(listeners), dir, endpoint=endpoint,
                         hear="neighbours" if sensor else "all",
                         key_style="exact" if sensor else "wildcard",
                         recorder="recorder" if "recorder" in listeners else None,
-                        tls_addresses=tls_addresses)
+                        tls_addresses=tls_addresses, hosts=hosts)
     write_private(Path(dir) / RUN_FILE, json.dumps({
         "run": run, "endpoint": endpoint, "agents": list(sc.ids),
         "sensing": sc.sensing.mode, "tls": tls_addresses is not None,
-        "listeners": list(listeners)}, indent=2))
+        "listeners": list(listeners), "hosts": list(sr.hosts)}, indent=2))
     return sr
 
 
@@ -390,3 +427,14 @@ def run_info(dir: str | os.PathLike) -> dict[str, Any]:
         raise SecurityError(f"{dir}: not a directory of run credentials ({path}: {exc}); "
                             "make one with formation credentials") from exc
     return info
+
+
+def check_hosts(dir: str | os.PathLike, groups: Sequence[Sequence[int]]) -> None:
+    """SecurityError unless ``dir`` holds a principal for each group of agents run in one
+    process (made by ``formation credentials --host``)."""
+    for group in groups:
+        name = host_principal(group)
+        if len(group) > 1 and not (Path(dir) / f"{name}.json5").is_file():
+            raise SecurityError(f"no credentials for the host of agents {id_ranges(group)} "
+                                f"there; make them with formation credentials --host "
+                                f"{id_ranges(group)}")

@@ -35,8 +35,10 @@ from agent.errors import FormationError
 from agent.lifeline import DIR_ENV as LAUNCH_DIR_ENV
 from agent.lifeline import ENV as PARENT_ENV
 from agent.lifeline import signals_deferred, unwind_on_signals
+from agent.options import id_ranges
 from agent.protocol import run_id_for
 from agent.zenoh_bus import free_port, loopback
+from tools.launch.hosts import partition, process_name
 
 STOP_GRACE = 3.0  # [s] between SIGTERM and SIGKILL
 EXIT_LOG_FAILED = 3  # the run completed, but its log did not
@@ -51,7 +53,7 @@ class Child:
     name: str
     proc: subprocess.Popen
     stderr_path: Path
-    agent: int | None = None
+    agents: tuple[int, ...] = ()  # the agents it runs (a host runs several)
 
     def tail(self, lines: int = 8) -> str:
         try:
@@ -93,13 +95,15 @@ class Launch:
     insecure: bool = False  # an open run, as before credentials
     credentials: str | None = None  # credentials made by formation credentials
     load: float = 0.0  # CPUs of busy work while the run goes (tools/launch/load.py)
+    per_process: int = 1  # agents per process (tools/launch/hosts.py)
     run: str = ""
     children: list[Child] = field(default_factory=list)
     tmpdir: Path | None = None
     secret: str | None = None  # the directory of the run's credentials
     janitor: subprocess.Popen | None = None  # it removes tmpdir when we end (janitor.py)
 
-    def _spawn(self, name: str, args: list[str], stdout=None, agent: int | None = None) -> Child:
+    def _spawn(self, name: str, args: list[str], stdout=None,
+               agents: tuple[int, ...] = ()) -> Child:
         assert self.tmpdir is not None
         err_path = self.tmpdir / f"{name.replace(' ', '-')}.stderr"
         env = {**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid()),
@@ -109,7 +113,7 @@ class Launch:
                 proc = subprocess.Popen([sys.executable, *args], stdout=stdout, stderr=err,
                                         stdin=subprocess.DEVNULL, start_new_session=True,
                                         env=env)
-            child = Child(name, proc, err_path, agent)
+            child = Child(name, proc, err_path, agents)
             self.children.append(child)
         return child
 
@@ -117,10 +121,11 @@ class Launch:
         """The run's id, its temporary directory, its credentials; the world's endpoint."""
         self.tmpdir = self._make_tmpdir()
         if self.credentials:
-            from tools.launch.security import run_info
+            from tools.launch.security import check_hosts, run_info
 
             info = run_info(self.credentials)
             self.run, self.secret = info["run"], self.credentials
+            check_hosts(self.credentials, partition(sc.ids, self.per_process))
             return self.listen or info["endpoint"]
         self.run = f"{run_id_for(sc.name)}-{os.urandom(4).hex()}"
         endpoint = self.listen or loopback(free_port())
@@ -128,7 +133,8 @@ class Launch:
             from tools.launch.security import for_scenario
 
             self.secret = str(self.tmpdir / "credentials")
-            for_scenario(sc, self.run, self.secret, endpoint, listeners=("recorder",))
+            for_scenario(sc, self.run, self.secret, endpoint, listeners=("recorder",),
+                         hosts=partition(sc.ids, self.per_process))
         return endpoint
 
     def _zenoh(self) -> list[str]:
@@ -171,11 +177,11 @@ class Launch:
                 c.proc.wait()
 
     def start_agents(self, ids: Sequence[int], endpoint: str) -> None:
-        for a in ids:
-            self._spawn(f"agent {a}", ["-m", "agent", "--run", self.run, "--id", str(a),
-                                       "--connect", endpoint,
-                                       "--wait", str(self.start_timeout), *self._zenoh()],
-                        agent=a)
+        for group in partition(ids, self.per_process):
+            self._spawn(process_name(group),
+                        ["-m", "agent", "--run", self.run, "--id", id_ranges(group),
+                         "--connect", endpoint, "--wait", str(self.start_timeout),
+                         *self._zenoh()], agents=tuple(group))
 
     def stop_all(self) -> None:
         """SIGTERM every child still running, by pid; SIGKILL those that do not exit.
@@ -235,7 +241,7 @@ def _dead_agents(children: Sequence[Child]) -> list[Child]:
     """The agents that ended with an error, the cause first: one killed by a signal before
     those that then exited because the world ended the run without it (they can be gone
     before the launcher looks)."""
-    dead = [c for c in children if c.agent is not None and c.proc.poll() not in (None, 0)]
+    dead = [c for c in children if c.agents and c.proc.poll() not in (None, 0)]
     return sorted(dead, key=lambda c: c.proc.returncode >= 0)
 
 
@@ -256,12 +262,14 @@ def launch(config: str, *, sc, overrides: Sequence[str] = (), method: str | None
            mode: str = "lockstep", save: str | None = None, show_progress: bool = True,
            start_timeout: float = 60.0, record: str | None = None, overwrite: bool = False,
            listen: str | None = None, insecure: bool = False,
-           credentials: str | None = None, load: float = 0.0) -> dict:
-    """Run scenario ``sc`` (loaded from ``config``) as N + 1 processes (N + 2 with the
-    recorder); return the summary. LaunchFailed names what failed; on any end, ``save``
-    gets what the world holds of the trajectory."""
+           credentials: str | None = None, load: float = 0.0,
+           agents_per_process: int = 1) -> dict:
+    """Run scenario ``sc`` (loaded from ``config``) as a world and N agent processes (one
+    more with the recorder), or N / K hosts of K agents with ``agents_per_process`` K;
+    return the summary. LaunchFailed names what failed; on any end, ``save`` gets what the
+    world holds of the trajectory."""
     job = Launch(config, overrides, method, mode, save, show_progress, start_timeout,
-                 record, overwrite, listen, insecure, credentials, load)
+                 record, overwrite, listen, insecure, credentials, load, agents_per_process)
     unwind_on_signals()  # SIGTERM as Ctrl-C
     sup = _Supervisor(job, sc.ids, _Progress(enabled=show_progress))
     try:
@@ -343,10 +351,11 @@ class _Supervisor:
             if self.job.mode == "lockstep":
                 self.progress.clear()
                 raise LaunchFailed(c.describe_exit())
-            if c.agent not in self.reported_dead:
-                self.reported_dead.add(c.agent)
+            if c.agents[0] not in self.reported_dead:
+                self.reported_dead.add(c.agents[0])
                 self.progress.clear()
-                print(f"formation: warning: {c.describe_exit()}; the world integrates it "
+                them = "it" if len(c.agents) == 1 else "each of its agents"
+                print(f"formation: warning: {c.describe_exit()}; the world integrates {them} "
                       "with zero input from now on", file=sys.stderr)
 
     def finish(self, world: Child) -> dict:
@@ -366,8 +375,8 @@ class _Supervisor:
         if self.recorder is not None:
             summary["log"] = self._log()
         summary["processes"] = {"world": world.proc.pid,
-                                "agents": {str(c.agent): c.proc.pid for c in children
-                                           if c.agent is not None}}
+                                "agents": {str(a): c.proc.pid for c in children
+                                           for a in c.agents}}
         summary["security"] = ("open (--insecure): anyone who reaches the endpoint can take "
                                "part" if self.job.insecure else
                                "closed: authenticated sessions, per-agent access control")

@@ -1,0 +1,270 @@
+"""Agent hosts (issue 20): several agents in one process over one Zenoh session.
+
+``formation launch --agents-per-process K`` and ``formation agent --id A-B``. The real-process
+tests (marked slow) launch real runs and compare them with the reference simulator bit for
+bit, read the recorder's log back with mcap's own reader, spoof another host's keys in a
+closed run, and SIGKILL a host; every process a test starts is stopped by its pid.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from collections import Counter
+
+import pytest
+from mcap.reader import make_reader
+
+from agent.options import agent_ids, distinct_ids, host_principal, id_ranges
+from tools.launch.hosts import partition, process_name
+from tools.launch.security import SecurityError, secure_configs
+from world import scenario, simulator
+from world.trajectory import Trajectory
+
+from . import procs
+from .conftest import CONFIGS, TEN, run_formation
+
+SWARM = CONFIGS / "swarm_25.toml"
+LATENCY = [
+    "latency.seed=3",
+    "latency.sense.delay=0.02", "latency.sense.jitter=0.01", "latency.sense.loss=0.05",
+    "latency.peer.delay=0.05", "latency.peer.jitter=0.03", "latency.peer.loss=0.1",
+    "latency.actuate.delay=0.01", "latency.actuate.jitter=0.02", "latency.actuate.loss=0.05",
+]
+
+
+def sets(overrides):
+    return [a for o in overrides for a in ("--set", o)]
+
+
+# --- the pieces, without processes ---------------------------------------------------------
+
+
+def test_ids_ranges_and_principals():
+    assert agent_ids("3") == [3]
+    assert agent_ids("0-4,7, 9-10") == [0, 1, 2, 3, 4, 7, 9, 10]
+    assert id_ranges([9, 0, 1, 2, 7, 10]) == "0-2,7,9-10"
+    assert host_principal([4]) == "agent-4"
+    assert host_principal([3, 1, 2, 7]) == "host-1-3_7"
+    assert distinct_ids("--id", [[0, 1], [2]]) == [0, 1, 2]
+    with pytest.raises(Exception, match="agent 1 is given twice"):
+        distinct_ids("--id", [[0, 1], [1, 2]])
+    for bad in ("", "4-2", "-1", "x", "1,,2", str(2**32), "0-99999999"):
+        with pytest.raises(Exception, match="expected an agent id"):
+            agent_ids(bad)
+
+
+def test_partition_in_the_scenarios_order():
+    ids = [5, 1, 9, 2, 7]
+    assert partition(ids, 1) == [[5], [1], [9], [2], [7]]
+    assert partition(ids, 2) == [[5, 1], [9, 2], [7]]
+    assert partition(ids, 5) == [ids]
+    assert process_name([3]) == "agent 3" and process_name([0, 1, 2]) == "host of agents 0-2"
+    with pytest.raises(ValueError):
+        partition(ids, 0)
+
+
+def _rules(acl: dict, principal: str) -> list[dict]:
+    policy = next(p for p in acl["policies"] if p["id"] == principal)
+    return [r for r in acl["rules"] if r["id"] in policy["rules"]]
+
+
+def _grants(rules) -> set:
+    return {(r["permission"], f, m, k) for r in rules for f in r["flows"]
+            for m in r["messages"] for k in r["key_exprs"]}
+
+
+def test_a_hosts_policy_is_exactly_its_agents_policies(tmp_path):
+    ids = list(range(6))
+    hears = {i: [(i + 1) % 6] for i in ids}
+    sr = secure_configs("r", ids, hears, ["recorder"], tmp_path / "c",
+                        hosts=[[0, 1, 2], [3, 4, 5]])
+    acl = sr.world["access_control"]
+    assert set(sr.hosts) == {"host-0-2", "host-3-5"}
+    for name, members in (("host-0-2", [0, 1, 2]), ("host-3-5", [3, 4, 5])):
+        mine = _grants(_rules(acl, name))
+        assert mine == set().union(*(_grants(_rules(acl, f"agent-{i}")) for i in members))
+        puts = {g[3] for g in mine if g[:3] == ("allow", "ingress", "put")}
+        assert puts == {f"formation/r/{kind}/{i}" for i in members
+                        for kind in ("hello", "beacon", "cmd", "report")}
+        assert (tmp_path / "c" / f"{name}.json5").is_file()
+        assert sr.of(name)["transport"]["auth"]["usrpwd"]["user"] == name
+    with pytest.raises(SecurityError, match="both hold agent 2"):
+        secure_configs("r", ids, hears, [], tmp_path / "d", hosts=[[0, 1, 2], [2, 3]])
+    with pytest.raises(SecurityError, match="no agent 8"):
+        secure_configs("r", ids, hears, [], tmp_path / "e", hosts=[[8, 9]])
+
+
+# --- bad values on the command line: one line, status 2 --------------------------------------
+
+
+def _one_line(r, *parts):
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    for p in parts:
+        assert p in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.mark.parametrize("k, says", [("0", "an integer >= 1"), ("-3", "an integer >= 1"),
+                                     ("11", "more than the scenario's 10 agents"),
+                                     ("x", "an integer >= 1")])
+def test_bad_agents_per_process_is_one_line(k, says, tmp_path):
+    r = run_formation("launch", TEN, "--agents-per-process", k, "--no-record", timeout=120)
+    _one_line(r, "--agents-per-process", says)
+
+
+def test_overlapping_host_lists_are_one_line(tmp_path):
+    r = run_formation("agent", "--run", "r", "--id", "0-4", "--id", "4,5", timeout=60)
+    _one_line(r, "--id", "agent 4 is given twice")
+    r = run_formation("credentials", TEN, "--out", tmp_path / "c", "--host", "0-4",
+                      "--host", "3-9", timeout=60)
+    _one_line(r, "--host", "agent 3 is given twice")
+    assert not (tmp_path / "c").exists()
+    r = run_formation("credentials", TEN, "--out", tmp_path / "c", "--host", "8-12",
+                      timeout=60)
+    _one_line(r, "--host 8-12", "no agent 11")
+
+
+# --- real runs -------------------------------------------------------------------------------
+
+
+def launch(config, overrides, tmp_path, k, *extra):
+    saved = tmp_path / f"k{k}.npz"
+    r = run_formation("launch", config, *sets(overrides), "--agents-per-process", k,
+                      "--save", saved, "--json", *extra, timeout=600)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout), saved
+
+
+def same_as_reference(config, overrides, saved):
+    reference = simulator.simulate(scenario.load(config, overrides))
+    got = Trajectory.load(saved)
+    assert got.same_as(reference), "the packed run differs from the reference"
+    return reference
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("config, k, extra", [
+    (TEN, 3, []), (TEN, 10, []),
+    (TEN, 3, LATENCY), (TEN, 10, [*LATENCY, "sensing.mode=beacons"]),
+    (SWARM, 25, LATENCY),
+], ids=["ten-k3", "ten-k10", "ten-k3-latency", "ten-k10-latency-beacons", "swarm25-k25-latency"])
+def test_a_packed_lockstep_launch_is_the_reference_bit_for_bit(config, k, extra, tmp_path):
+    overrides = [f"scenario.duration={2 if config == SWARM else 4}", *extra]
+    summary, saved = launch(config, overrides, tmp_path, k, "--no-record")
+    reference = same_as_reference(config, overrides, saved)
+    sc = scenario.load(config, overrides)
+    # the hosts were what was asked: ceil(N / K) agent processes, K agents each
+    pids = Counter(summary["processes"]["agents"].values())
+    assert len(pids) == -(-sc.n // k) and max(pids.values()) == k
+    assert set(summary["processes"]["agents"]) == {str(a) for a in sc.ids}
+    # every beacon that crossed Zenoh was counted where it was received, inside hosts too
+    assert summary["malformed_messages"] == 0
+    if extra:
+        assert summary["messages_lost"]["peer"] > 0
+        plain = simulator.simulate(scenario.load(config, overrides[:1]))
+        assert not plain.same_as(reference)  # the latency mattered: the comparison could fail
+
+
+def _channels(path):
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        return Counter(ch.topic for _, ch, _ in reader.iter_messages())
+
+
+@pytest.mark.slow
+def test_a_packed_runs_log_has_the_channels_and_counts_of_an_unpacked_one(tmp_path):
+    overrides = ["scenario.duration=2"]
+    logs = {}
+    for k in (1, 5):
+        summary, _ = launch(TEN, overrides, tmp_path, k, "--record", tmp_path / f"k{k}.mcap")
+        logs[k] = {t.replace(summary["run"], "RUN"): n
+                   for t, n in _channels(tmp_path / f"k{k}.mcap").items()}
+    assert set(logs[1]) == set(logs[5])
+    # hellos go on until the run starts, and the world's progress (status) comes every half
+    # second of wall-clock time: their counts are the machine's pace, not the hosting's
+    timed = [t for t in logs[1] if "/hello/" in t or t.endswith("/status")]
+    assert all(logs[5][t] >= 1 for t in timed)
+    assert {t: n for t, n in logs[5].items() if t not in timed} == \
+        {t: n for t, n in logs[1].items() if t not in timed}
+    assert logs[5]["formation/RUN/beacon/3"] == 200
+
+
+@pytest.mark.slow
+def test_sigkill_of_a_host_names_its_agents_and_leaves_nothing():
+    launcher = procs.start("launch", TEN, "--agents-per-process", "5", "--json", "--no-record")
+    try:
+        found = procs.run_processes(launcher, 10)
+        assert len(set(found["agents"].values())) == 2
+        procs.wait_step(found, min_step=20)
+        os.kill(found["agents"][7], signal.SIGKILL)
+        killed = time.monotonic()
+        out, err = launcher.communicate(timeout=60)
+        elapsed = time.monotonic() - killed
+    finally:
+        procs.stop(launcher)
+    assert launcher.returncode == 1, err
+    assert elapsed < 15, elapsed
+    assert "host of agents 6-10" in err and "SIGKILL" in err, err
+    assert "Traceback" not in err and out == ""
+    assert not any(procs.alive(p) for p in [found["world"], *found["agents"].values()])
+
+
+@pytest.mark.slow
+def test_a_host_cannot_put_another_hosts_agents_keys(tmp_path):
+    """A closed run of ten agents, five to a process. While it runs, a rogue session with
+    the first host's own credentials (as a compromised host would have) publishes commands
+    of agent 7, which the second host runs: plausible ones, for steps to come, that would
+    steer agent 7 if the world took them, and beacons and senses of agent 7. The world drops
+    them (its ACL: a host may put exactly its agents' keys), so the run is the reference bit
+    for bit and nothing malformed reached anyone; the rogue's own allowed put (hello/1) does
+    reach a listener, so its session really sends."""
+    import zenoh
+
+    from agent.protocol import BeaconMsg, CommandMsg, Hello, Keys, Sense
+
+    overrides = ["scenario.duration=6"]
+    saved = tmp_path / "run.npz"
+    launcher = procs.start("launch", TEN, *sets(overrides), "--agents-per-process", "5",
+                           "--save", saved, "--json", "--no-record")
+    try:
+        found = procs.run_processes(launcher, 10)
+        creds, keys = found["credentials"], Keys(found["run"])
+        assert creds is not None and os.path.isfile(os.path.join(creds, "host-1-5.json5"))
+        k = procs.wait_step(found, min_step=5)
+        seen = []
+        listener = zenoh.open(procs.client_config(found["endpoint"], creds, "recorder"))
+        rogue = zenoh.open(procs.client_config(found["endpoint"], creds, "host-1-5"))
+        try:
+            listener.declare_subscriber(f"formation/{found['run']}/**",
+                                        lambda s: seen.append(str(s.key_expr)))
+            pubs = {key: rogue.declare_publisher(key, express=True)
+                    for key in (keys.cmd(7), keys.beacon(7), keys.sense(7), keys.hello(1))}
+            procs.wait_for(lambda: all(p.matching_status.matching for p in pubs.values()),
+                           10, "subscribers the rogue's client sees")
+            for step in range(k + 20, k + 120):
+                pubs[keys.cmd(7)].put(CommandMsg(7, step, 0, (5.0, 5.0), (5.0, 5.0),
+                                                 (0.0, 0.0), False, (), step).encode())
+                pubs[keys.beacon(7)].put(BeaconMsg(7, step, step, 0, (9.0, 9.0),
+                                                   (0.0, 0.0)).encode())
+                pubs[keys.sense(7)].put(Sense(7, step, step * 0.01, 0, (9.0, 9.0),
+                                              (0.0, 0.0)).encode())
+            def fence():  # allowed, so it arrives (the first put of a key may not: again)
+                pubs[keys.hello(1)].put(Hello(1).encode())
+                return keys.hello(1) in seen
+
+            procs.wait_for(fence, 20, "the rogue's allowed hello", interval=0.2)
+        finally:
+            rogue.close()
+            listener.close()
+        out, err = launcher.communicate(timeout=300)
+    finally:
+        procs.stop(launcher)
+    assert launcher.returncode == 0, err
+    summary = json.loads(out)
+    assert summary["malformed_messages"] == 0
+    same_as_reference(TEN, overrides, saved)
