@@ -42,8 +42,10 @@ ROOMS: dict[str, set[str]] = {
     "tools": set(),  # tools/__init__.py
     "tools.__main__": {"tools.cli"},
     "tools.cli": {"tools.commands"},
-    "tools.commands": {"tools.launch", "tools.live", "tools.log", "tools.plots", "tools.sweep",
-                       "tools.progress", "tools.swarm"},
+    "tools.commands": {"tools.conformance", "tools.launch", "tools.live", "tools.log",
+                       "tools.plots", "tools.sweep", "tools.progress", "tools.swarm"},
+    # the conformance kit: a closed scene's credentials, a realtime scene's log
+    "tools.conformance": {"tools.launch", "tools.log"},
     "tools.live": {"tools.log", "tools.progress"},
     "tools.launch": {"tools.progress"},
     "tools.log": set(),

@@ -74,8 +74,18 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bus.close()
     if summary is not None and not args.events:
+        summary["security"] = _security(args)
         print(json.dumps(summary) if args.json else format_summary(summary))
     return rc
+
+
+def _security(args: argparse.Namespace) -> str:
+    """What protects a world started by hand (docs/security.md); formation launch says its own."""
+    if args.credentials:
+        return "closed: authenticated sessions, per-agent access control"
+    if args.zenoh_config:
+        return f"as configured by --zenoh-config {args.zenoh_config}"
+    return "open (--insecure): anyone who reaches the endpoint can take part"
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -8,6 +8,7 @@ from types import ModuleType
 from tools.commands import (
     agent,
     bound,
+    conformance,
     credentials,
     latency,
     launch,
@@ -27,5 +28,5 @@ COMMANDS: dict[str, ModuleType] = {
     "simulate": simulate, "launch": launch, "world": world, "record": record,
     "report": report, "agent": agent, "sweep": sweep, "replay": replay, "view": view,
     "recover": recover, "layout": layout, "credentials": credentials, "bound": bound,
-    "ring": ring, "latency": latency,
+    "ring": ring, "latency": latency, "conformance": conformance,
 }
