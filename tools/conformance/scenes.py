@@ -14,15 +14,15 @@ import copy
 from dataclasses import dataclass, field
 from typing import Any
 
-# Two agents swapping places on the x axis (configs/paper_two_agents.toml), started 2.4 m
-# apart and closing at 1.6 m/s so that they are within D after a few steps.
+# Two agents swapping places on the x axis (configs/paper_two_agents.toml), started 0.9 m
+# apart (within D) and closing at 1 m/s: the avoidance and the a_max bound act at once.
 TWO: dict[str, Any] = {
     "scenario": {"name": "conformance-two", "method": "rvf", "dt": 0.01, "duration": 0.8,
                  "seed": 0, "agent_radius": 0.2},
     "controller": {"D": 1.0, "d": 0.5, "M1": 0.9, "M2": 2.0, "eta": 1.0, "epsilon": 29.0,
                    "a_max": 2.0, "a_max_enabled": True},
-    "agents": [{"id": 1, "position": [1.2, 0.05], "velocity": [-0.8, 0.0]},
-               {"id": 2, "position": [-1.2, 0.0], "velocity": [0.8, 0.0]}],
+    "agents": [{"id": 1, "position": [0.45, 0.05], "velocity": [-0.5, 0.0]},
+               {"id": 2, "position": [-0.45, 0.0], "velocity": [0.5, 0.0]}],
     "edges": [{"from": 2, "to": 1, "c": [-4.0, 0.0]}, {"from": 1, "to": 2, "c": [4.0, 0.0]}],
 }
 
@@ -97,7 +97,7 @@ def scenes(paper_ten: dict[str, Any]) -> list[Scene]:
     hetero = _two(**{"controller.switch": "smooth", "controller.switch_band": 0.3,
                      "controller.saturation": "smooth",
                      "controller.saturation_linear_fraction": 0.7})
-    hetero["agents"][0] = {**hetero["agents"][0], "a_max": 1.5, "epsilon": 35.0, "D": 1.2}
+    hetero["agents"][0] = {**hetero["agents"][0], "a_max": 2.5, "epsilon": 35.0, "D": 1.2}
     return [
         Scene("two", "the paper's two agents, RVF, sensor mode", _two()),
         Scene("two-beacons", "two agents, beacons mode", _two(**{"sensing.mode": "beacons"})),
