@@ -586,6 +586,44 @@ def test_an_output_that_cannot_be_written_is_refused_before_the_run(args, needle
     check_one_line_error(cli(*args), *needles)
 
 
+# Issue 23, point 1: an --out that is a file or cannot be made was a traceback (sweep) or a raw
+# [Errno 17] after the whole log had been read (report).
+SWEEP = ["sweep", TWO, "--vary", "latency.peer.delay=0:0.1:0.05", "--methods", "rvf", "--set",
+         "scenario.duration=0.1"]
+
+
+@pytest.mark.parametrize("where, needles", [
+    ("file", ["--out", "is a file; give a directory"]),
+    ("/proc/nope", ["--out /proc/nope", "cannot write"]),
+    ("under-file", ["--out", "cannot write"]),
+])
+def test_sweep_out_that_is_no_directory_is_one_line(where, needles, tmp_path, cli, no_process):
+    (tmp_path / "file").write_text("kept\n")
+    out = {"file": tmp_path / "file", "under-file": tmp_path / "file" / "sub"}.get(where, where)
+    line = check_one_line_error(cli(*SWEEP, "--out", out), *needles)
+    assert str(out) in line
+    assert (tmp_path / "file").read_text() == "kept\n"
+
+
+@pytest.mark.parametrize("where", ["file", "/proc/nope"])
+def test_report_out_that_is_no_directory_is_refused_before_the_log_is_read(
+        where, tmp_path, cli, monkeypatch):
+    from tools.log import reader
+
+    (tmp_path / "file").write_text("kept\n")
+    log = tmp_path / "run.mcap"
+    r = cli("simulate", TWO, "--set", "scenario.duration=0.2", "--record", log)
+    assert r.returncode == 0, r.stderr
+
+    def refuse(*args, **kw):
+        raise AssertionError("the log was read before --out was checked")
+
+    monkeypatch.setattr(reader, "open_log", refuse)
+    out = tmp_path / "file" if where == "file" else where
+    check_one_line_error(cli("report", log, "--out", out), "--out", str(out))
+    assert (tmp_path / "file").read_text() == "kept\n"
+
+
 def test_save_into_a_directory_is_refused(tmp_path, cli):
     check_one_line_error(cli("simulate", TWO, "--save", tmp_path), "is a directory")
 

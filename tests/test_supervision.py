@@ -84,12 +84,19 @@ class Trial:
     run: str = ""
     stderr: dict[int, object] = field(default_factory=dict)  # pid -> its stderr, kept open
     agents_at_signal: int = 0
+    hold: int = 0  # > 0: the launcher holds its spawning after that many agents (held_launch)
+
+    @property
+    def held(self) -> Path:
+        """The file the held launcher writes when it holds (tests/held_launch.py)."""
+        return self.tmp.parent / f"{self.tmp.name}.held"
 
     def start(self) -> Trial:
         self.tmp.mkdir()
         env = {**procs.env(), "TMPDIR": str(self.tmp)}
+        entry = ["tests.held_launch", str(self.hold), str(self.held)] if self.hold else ["tools"]
         self.launcher = subprocess.Popen(
-            [sys.executable, "-m", "tools", "launch", *map(str, self.args)],
+            [sys.executable, "-m", *entry, "launch", *map(str, self.args)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
             start_new_session=True)
         return self
@@ -215,21 +222,22 @@ def test_a_signalled_launcher_leaves_nothing_behind(tmp_path, sig):
 
 def test_ctrl_c_while_agents_are_spawned_leaves_no_orphan(tmp_path):
     """SIGINT to the launcher while it starts the ten agents, after 1 to 9 of them exist:
-    20 of 20 leave no process of the run after 2 s (no orphan), no temporary directory."""
-    results, during = [], 0
+    20 of 20 leave no process of the run after 2 s (no orphan), no temporary directory. The
+    launcher holds its spawning after the n-th agent (tests/held_launch.py), so every signal
+    lands there, whatever the machine's load (hoping for the moment, 0 to 6 of 20 did at
+    load 20: issue 23)."""
+    results = []
     for k in range(TRIALS):
-        trial = Trial(tmp_path / f"t{k}", (TEN, "--no-record", "--json")).start()
         n = 1 + k % 9
+        trial = Trial(tmp_path / f"t{k}", (TEN, "--no-record", "--json"), hold=n).start()
         try:
-            trial.wait_for(lambda kids, n=n, t=trial: len(kids["agent"]) >= n and t.run)
+            trial.wait_for(lambda kids, t=trial: t.held.exists() and t.run)
             results.append(trial.signal(signal.SIGINT))
         finally:
             trial.abort()
-        during += trial.agents_at_signal < 10
+        assert trial.agents_at_signal == n, (n, trial.agents_at_signal)
         assert results[-1]["rc"] == 130, results[-1]["stderr"]
     judge(results, "Ctrl-C while spawning")
-    print(f"  {during} of {TRIALS} landed while agents were still being started")
-    assert during >= TRIALS // 2
 
 
 def _short_lease(creds: Path, ms: int) -> None:

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from agent.options import UsageError, add_json_flag
+from agent.options import UsageError, add_json_flag, check_output
 
 HELP = "metrics and figures of a run from its MCAP log alone"
 
@@ -24,6 +24,8 @@ def run(args: argparse.Namespace) -> int:
     from world import metrics
     from world.summary import format_summary
 
+    if args.out:  # before the whole log is read, not after
+        check_output("--out", args.out, directory=True)
     try:
         log = logread.open_log(args.log)
         traj = logread.trajectory(log)

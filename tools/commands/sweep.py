@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from agent.options import UsageError, at_least_one
+from agent.options import UsageError, at_least_one, check_output
 from agent.params import METHODS
 from world.options import warn
 
@@ -51,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from tools.sweep.grid import SweepError
 
     varies, methods = _check_grid(args)
+    check_output("--out", args.out, directory=True)  # before any run: not a traceback after
     if args.cluster is not None and args.distributed:
         raise UsageError("--cluster runs simulated chunks; --distributed runs real launches "
                          "here: drop one of them")
