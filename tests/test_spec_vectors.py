@@ -22,7 +22,7 @@ from agent.fatehash import link_hash, mix, steps, uniforms
 from agent.formation import Neighbour
 from agent.latency import LatencyModel
 from agent.params import ControlParams
-from agent.protocol import from_json
+from agent.protocol import decode_params, from_json, spec_to_json
 from agent.protocol.latency import latency_from_json
 from agent.sensing import Sensing
 from agent.spec import RunSpec
@@ -59,6 +59,35 @@ def test_every_uniform_and_its_hashes():
         u1, u2 = uniforms(c["seed"], c["code"], c["a"], c["b"], c["k"])
         assert bits((u1, u2)) == bits((c["u1"], c["u2"])), c
         assert u1 == (int(c["h1"], 16) >> 11) * 2.0**-53  # as fates.md says U1 comes out
+
+
+def test_single_messages_on_plain_links():
+    cases = FATES["messages"]
+    assert any(c["lost"] for c in cases) and any(c["from"] == -1 for c in cases)
+    assert any(c["step"] >= 2**33 for c in cases) and any("delays" in c["link"] for c in cases)
+    for c in cases:
+        code = {"sense": 1, "peer": 2, "actuate": 3}[c["channel"]]
+        u1, u2 = uniforms(c["seed"], code, c["from"], c["to"], c["step"])
+        assert bits((u1, u2)) == bits((c["u1"], c["u2"])), c
+        m = latency_from_json({"seed": c["seed"], "links": [],
+                               **{ch: c["link"] if ch == c["channel"] else
+                                  {"delay": 0.0, "jitter": 0.0, "loss": 0.0}
+                                  for ch in ("sense", "peer", "actuate")}})
+        link = m.link(c["channel"], c["from"], c["to"])
+        assert (u2 < link.loss) == c["lost"], c
+        if not c["lost"]:
+            assert bits(link.seconds(u1)) == bits(c["delay"]), c
+        assert m.delivery(c["channel"], c["from"], c["to"], c["step"], c["dt"]) == \
+            c["delivered"], c
+
+
+def test_a_whole_params_reply():
+    """The reply an agent decodes (params.json): it reads back to the spec it says."""
+    reply = json.loads((VECTORS / "params.json").read_text())
+    assert reply["version"] == 3 and reply["run"]["clock"] == "monotonic"
+    params = decode_params(json.dumps(reply).encode())
+    assert spec_to_json(params.spec) == reply["spec"]
+    assert params.spec.latency.correlated  # stalls and bursts: the parts that need the table
 
 
 def test_steps_of_a_delay_and_table_draws():

@@ -76,6 +76,52 @@ def _table_cases() -> list[dict]:
     return out
 
 
+def _message_cases() -> list[dict]:
+    """Single messages on plain links: (seed, channel, src, dst, step, the link's values) ->
+    U1, U2, the delay and the delivery step, with the edge cases: a delay of whole steps up
+    to rounding, no jitter, loss 0 and near 1, the world's id, a large seed and step."""
+    rng = random.Random(6)
+    links = [LinkModel(0.05, 0.03, 0.1), LinkModel(0.07, 0.0, 0.0), LinkModel(0.0, 0.02, 0.5),
+             LinkModel(0.0, 0.0, 0.0), LinkModel(0.01, 0.0, 0.999), LinkModel(0.3, 0.3, 0.0),
+             LinkModel(0.0, 0.0, 0.0, Table((0.0, 0.01, 0.02), (0.9, 0.08, 0.02)))]
+    out = []
+    for m in links:
+        for _ in range(12):
+            ch = rng.choice(["sense", "peer", "actuate"])
+            a, b = {"sense": (WORLD, rng.randrange(6)), "actuate": (rng.randrange(6), WORLD),
+                    "peer": (rng.randrange(6), rng.randrange(6, 12))}[ch]
+            seed = rng.choice([0, 7, 2**64 - 1, 987654321987])
+            k = rng.choice([0, 1, rng.randrange(100_000), 2**33])
+            model = LatencyModel(**{ch: m}, seed=seed)
+            u1, u2 = uniforms(seed, {"sense": 1, "peer": 2, "actuate": 3}[ch], a, b, k)
+            out.append({"seed": seed, "channel": ch, "from": a, "to": b, "step": k,
+                        "dt": 0.01, "link": m.to_dict(explicit=True), "u1": u1, "u2": u2,
+                        "lost": u2 < m.loss,
+                        "delay": None if u2 < m.loss else m.seconds(u1),
+                        "delivered": model.delivery(ch, a, b, k, 0.01)})
+    return out
+
+
+def _params_reply() -> dict:
+    """A whole params reply: the stalls-and-bursts conformance scene's."""
+    import tempfile
+
+    import tomli_w
+
+    from agent.protocol import encode_params
+    from tools.conformance.kit import all_scenes
+    from world.scenario import load
+
+    scene = next(s for s in all_scenes() if s.name == "stalls-bursts")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "scene.toml"
+        path.write_text(tomli_w.dumps(scene.data))
+        sc = load(path)
+    reply = encode_params(sc.run_spec(), {}, {"mode": "lockstep", "clock": "monotonic",
+                                              "host": "example", "time_origin_ns": 0})
+    return json.loads(reply)
+
+
 def _models() -> list[tuple[str, LatencyModel, float, list[int]]]:
     """(name, model, dt, agent ids) of the worked examples and of every part at once."""
     from world.scenario import from_data
@@ -262,7 +308,8 @@ def main() -> None:
                  "table draws, and whole latency models in the params reply's form with the "
                  "delivery step (null: lost) of every message sent at steps 0..steps-1, "
                  "every process's stalled flags and each peer link's lockstep wait",
-        "uniforms": _hash_cases(), "steps": _steps_cases(), "tables": _table_cases(),
+        "uniforms": _hash_cases(), "messages": _message_cases(), "steps": _steps_cases(),
+        "tables": _table_cases(),
         "models": [_model_case(name, m, dt, ids, 400 if len(ids) > 2 else 60)
                    for name, m, dt, ids in _models()]})
     law, counts = _law_cases()
@@ -270,6 +317,7 @@ def main() -> None:
                                 "amax; control holds every key of the params reply's "
                                 f"spec.control ({', '.join(ctl)})",
                        "counts": counts, "cases": law})
+    (HERE / "params.json").write_text(json.dumps(_params_reply(), indent=1) + "\n")
     write("sensor.json", {"about": "docs/spec/fates.md (noise) and README.md (the prior)",
                           **_sensor_cases()})
     write("messages.json", {"about": "docs/protocol.md: each message as its log JSON form "
