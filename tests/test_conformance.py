@@ -100,7 +100,8 @@ def test_the_project_agent_passes_every_scene():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("fault", "scene"), [("amax", "two"), ("hash", "latency-noise")])
+@pytest.mark.parametrize(("fault", "scene"), [("amax", "two"), ("hash", "latency-noise"),
+                                              ("hash", "realtime")])
 def test_a_broken_agent_fails_naming_scene_step_and_array(fault, scene):
     r = _kit(sys.executable, str(BROKEN), fault, *AGENT_ARGS, scenes=(scene,))
     assert r.returncode == 1, r.stdout + r.stderr

@@ -240,7 +240,11 @@ def _compare(scene: Scene, sc, tmp: Path) -> tuple[bool, str]:
         from tools.log.reader import open_log
         from world.fates import fates_from_log
 
-        ref_spec = replace(sc, latency=fates_from_log(open_log(tmp / "run.mcap")))
+        fates = fates_from_log(open_log(tmp / "run.mcap"))
+        early = _used_early(sc, fates.table)
+        if early is not None:
+            return False, early
+        ref_spec = replace(sc, latency=fates)
     want = simulate(ref_spec)
     diff = first_difference(want, got, scene.arrays)
     if diff is None:
@@ -248,17 +252,33 @@ def _compare(scene: Scene, sc, tmp: Path) -> tuple[bool, str]:
     return False, diff
 
 
+def _used_early(sc, used: dict[tuple[str, int, int, int], int]) -> str | None:
+    """Realtime: the first message an agent used before the latency model delivers it (or
+    that the model loses): its fates are not the model's."""
+    for (channel, src, dst, step), at in sorted(used.items(), key=lambda x: (x[1], x[0])):
+        if channel == "actuate":
+            continue  # the world's side
+        due = sc.latency.delivery(channel, src, dst, step, sc.dt)
+        if due is None or due > at:
+            what = "lost" if due is None else f"delivered at step {due}"
+            sender = "the world" if src < 0 else f"agent {src}"
+            return (f"differs at step {at}, array {channel}, agent {dst}: the message "
+                    f"{sender} sent at step {step}: expected {what} (the latency model), "
+                    f"received: used at step {at}")
+    return None
+
+
 def run_kit(command: Sequence[str], names: Sequence[str] = (), keep: Path | None = None,
             show: Callable[[str], None] = print) -> int:
     """Every scene (or those named) with ``command``; 0 when every one is identical."""
     chosen = [s for s in all_scenes() if not names or s.name in names]
     width = max(len(s.name) for s in chosen)
-    show(f"{'scene':<{width}}  {'mode':<8}  result")
+    show(f"{'scene':<{width}}  {'mode':<16}  result")
     failed = 0
     for scene in chosen:
         out = run_scene(scene, command, keep)
         failed += not out.ok
         mode = scene.mode + (", closed" if scene.closed else "")
-        show(f"{scene.name:<{width}}  {mode:<8}  {out.line}  [{out.seconds:.1f} s]")
+        show(f"{scene.name:<{width}}  {mode:<16}  {out.line}  [{out.seconds:.1f} s]")
     show(f"{len(chosen) - failed} of {len(chosen)} scenes identical")
     return 0 if failed == 0 else 1
