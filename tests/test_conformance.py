@@ -46,6 +46,42 @@ def test_the_minimal_agent_imports_nothing_of_the_project():
     assert imported - {"zenoh", "__future__"} <= set(sys.stdlib_module_names)
 
 
+def _minimal():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("minimal_agent", MINIMAL)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_minimal_agent_meets_the_spec_vectors():
+    """What an outsider checks first: its own hash, fates and law against docs/spec/vectors
+    (read as any program would, JSON only)."""
+    m = _minimal()
+    vectors = ROOT / "docs" / "spec" / "vectors"
+    fates = json.loads((vectors / "fates.json").read_text())
+    for c in fates["uniforms"]:
+        assert m.uniforms(c["seed"], c["code"], c["a"], c["b"], c["k"]) == (c["u1"], c["u2"])
+    for case in fates["models"]:
+        lat = m.Latency(case["latency"], case["dt"])
+        for link in case["deliveries"]:
+            if link["channel"] == "actuate":
+                continue  # the world's side: the minimal agent computes sense and peer fates
+            got = [lat.delivery(link["channel"], link["from"], link["to"], k)
+                   for k in range(case["steps"])]
+            assert got == link["delivered"], (case["name"], link["from"], link["to"])
+        for w in case["min_delay_steps"]:
+            assert lat.min_delay(w["from"], w["to"]) == w["steps"]
+    for c in json.loads((vectors / "law.json").read_text())["cases"]:
+        nbrs = [(tuple(n["z"]), tuple(n["v"]), tuple(n["c"])) for n in c["neighbours"]]
+        u, g, b, on, amax = m.law_command(c["control"], tuple(c["z"]), tuple(c["v"]), nbrs,
+                                          [tuple(o) for o in c["others"]])
+        exact = [[x.hex() for x in vec] for vec in (u, g, b, c["u"], c["gamma"], c["beta"])]
+        assert exact[:3] == exact[3:], c["note"]  # bit for bit: -0.0 is not 0.0
+        assert (on, amax) == (c["active"], c["amax"]), c["note"]
+
+
 def test_the_scenes_cover_what_the_issue_lists():
     scenes = {s.name: s for s in all_scenes()}
     assert len(scenes) >= 10

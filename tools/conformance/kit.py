@@ -45,6 +45,7 @@ class Outcome:
     ok: bool
     line: str  # "identical (N steps)" or where it differs, or why the run failed
     seconds: float
+    joined: bool  # some agent of the command became ready
 
 
 def paper_ten() -> dict:
@@ -69,6 +70,7 @@ class _Procs:
 
     def __init__(self, tmp: Path) -> None:
         self.tmp, self.procs = tmp, []
+        self.ready = 0  # the most agents the world reported ready
 
     def start(self, name: str, args: list[str], stdout=None) -> subprocess.Popen:
         err = open(self.tmp / f"{name}.stderr", "wb")
@@ -135,7 +137,7 @@ def run_scene(scene: Scene, command: Sequence[str], keep: Path | None = None) ->
         if keep is not None:
             shutil.copytree(tmp, keep / scene.name, dirs_exist_ok=True)
         shutil.rmtree(tmp, ignore_errors=True)
-    return Outcome(scene, ok, line, time.monotonic() - start)
+    return Outcome(scene, ok, line, time.monotonic() - start, procs.ready > 0)
 
 
 @dataclass
@@ -198,7 +200,9 @@ def _run(scene: Scene, command: Sequence[str], tmp: Path, procs: _Procs) -> tupl
             world.wait()
             break
         event = _event(line)
-        if event == "listening":
+        if event == "agents":
+            procs.ready = max(procs.ready, json.loads(line)["ready"])
+        elif event == "listening":
             if record:
                 recorder = procs.start("recorder", [
                     sys.executable, "-m", "tools", "record", "--run", w.run, "--connect",
@@ -280,5 +284,9 @@ def run_kit(command: Sequence[str], names: Sequence[str] = (), keep: Path | None
         failed += not out.ok
         mode = scene.mode + (", closed" if scene.closed else "")
         show(f"{scene.name:<{width}}  {mode:<16}  {out.line}  [{out.seconds:.1f} s]")
+        if not out.ok and not out.joined:
+            show(f"no agent of the command became ready in scene {scene.name}: the other "
+                 "scenes are skipped (is the command right? --keep DIR keeps their stderr)")
+            return 1
     show(f"{len(chosen) - failed} of {len(chosen)} scenes identical")
     return 0 if failed == 0 else 1
