@@ -10,7 +10,6 @@ the code that moves a single bit fails there until the spec (and these files) sa
 from __future__ import annotations
 
 import json
-import math
 import random
 import sys
 import tomllib
@@ -324,7 +323,6 @@ def main() -> None:
                                      "and its bytes on the wire (hex)",
                             "messages": _messages(), "step_counts": _step_counts()})
     print(f"wrote {HERE}/*.json; a_max: {counts}")
-    assert math.isfinite(0.0)
 
 
 if __name__ == "__main__":
