@@ -25,10 +25,10 @@ def _hold_after(n: int, marker: Path) -> None:
     spawn = supervisor.Launch._spawn
     started = 0
 
-    def held(self, name, args, stdout=None, agent=None):
+    def held(self, name, args, stdout=None, agents=()):
         nonlocal started
-        child = spawn(self, name, args, stdout, agent)
-        if agent is not None:
+        child = spawn(self, name, args, stdout, agents)
+        if agents:  # an agent's process (or a host's)
             started += 1
             if started == n:
                 marker.write_text(str(child.proc.pid))
