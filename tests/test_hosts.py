@@ -268,3 +268,47 @@ def test_a_host_cannot_put_another_hosts_agents_keys(tmp_path):
     summary = json.loads(out)
     assert summary["malformed_messages"] == 0
     same_as_reference(TEN, overrides, saved)
+
+
+# --- realtime: what the cores can carry, said before the run starts ---------------------------
+
+
+def test_realtime_advice_names_a_packing_that_fits():
+    from tools.launch.capacity import realtime_advice, realtime_cores
+
+    assert realtime_cores(50, 25, 0.01) < realtime_cores(50, 1, 0.01) / 2
+    assert realtime_advice(10, 1, 0.01, 2) is None  # ten agents fit two cores
+    said = realtime_advice(25, 1, 0.01, 2)
+    k = int(said.split("--agents-per-process ")[1].split()[0])
+    assert realtime_cores(25, k, 0.01) <= 1.5 < realtime_cores(25, k - 1, 0.01)
+    assert "one process per agent need about" in said and "this machine has 2" in said
+    assert "no packing fits" in realtime_advice(100, 1, 0.01, 2)
+    assert realtime_advice(100, 1, 0.01, 64) is None
+    assert realtime_advice(50, 1, 0.1, 2) is None  # at 10 Hz it fits
+
+
+def test_launch_says_before_it_starts_when_the_cores_cannot_carry_realtime(tmp_path):
+    """On one CPU (the launcher's affinity), a realtime swarm_25 launch says so and what K
+    would do, before anything starts: here the run then stops at a log already there."""
+    log = tmp_path / "there.mcap"
+    log.write_bytes(b"x")
+
+    from tools.launch.capacity import realtime_advice
+
+    cpus = set(sorted(os.sched_getaffinity(0))[:2])  # two CPUs, or the one there is
+
+    def few_cpus():
+        os.sched_setaffinity(0, cpus)
+
+    r = run_formation("launch", SWARM, "--mode", "realtime", "--record", log, timeout=120,
+                      preexec_fn=few_cpus)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    warning = next(line for line in lines if "realtime at 100 Hz" in line)
+    assert warning == f"formation: warning: {realtime_advice(25, 1, 0.01, len(cpus))}"
+    assert "25 agents at one process per agent need about" in warning
+    assert f"this machine has {len(cpus)}" in warning
+    assert ("--agents-per-process 7" if len(cpus) == 2 else "no packing fits") in warning
+    assert lines.index(warning) < len(lines) - 1 and "--record" in lines[-1]
+    r = run_formation("launch", SWARM, "--record", log, timeout=120, preexec_fn=few_cpus)
+    assert r.returncode == 2 and "realtime at" not in r.stderr  # lockstep: nothing to say

@@ -58,6 +58,11 @@ def run(args: argparse.Namespace) -> int:
     # a bad scenario, or one too big for this machine, is reported before any process starts
     sc = load_scenario(args, check=lambda sc: _fits(args, sc))
     warn(sc)
+    if args.mode == "realtime":
+        from tools.launch.capacity import cores, realtime_advice
+
+        if (advice := realtime_advice(sc.n, args.agents_per_process, sc.dt, cores())):
+            print(f"formation: warning: {advice}", file=sys.stderr)
     from tools.launch.load import check
 
     if (why_not := check(args.load)) is not None:

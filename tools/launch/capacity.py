@@ -42,3 +42,47 @@ def max_agents() -> tuple[int, str]:
         return os.cpu_count() * 1000 if os.cpu_count() else 1000, "no limits readable"
     n, why = min(limits)
     return max(n, 0), why
+
+
+# What a realtime run needs of the CPUs, per step: the world's share grows with N, each agent
+# process costs its session's threads and wake-ups whatever it hosts, each agent its loop and
+# messages. Fitted to lockstep launches of ten agents and swarm_50 at K = 1, 5, 10, 25, 50
+# agents a process (bench/bench_hosts.py, docs/performance.md "Agent hosts"): CPU ms per step.
+WORLD_MS = (0.5, 0.16)  # world: a + b N
+PROCESS_MS = 0.65  # per agent process
+AGENT_MS = 0.30  # per agent
+HEADROOM = 0.75  # of the cores: a realtime step must leave room for the late ones to catch up
+
+
+def realtime_cores(n: int, per_process: int, dt: float) -> float:
+    """CPUs a realtime run of n agents, ``per_process`` to a process, needs at 1/dt Hz."""
+    processes = -(-n // per_process)
+    ms = WORLD_MS[0] + WORLD_MS[1] * n + PROCESS_MS * processes + AGENT_MS * n
+    return ms / 1000.0 / dt
+
+
+def cores() -> int:
+    """The CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def realtime_advice(n: int, per_process: int, dt: float, have: int) -> str | None:
+    """What to say before a realtime run that ``have`` CPUs cannot carry (None: they can)."""
+    need = realtime_cores(n, per_process, dt)
+    room = HEADROOM * have
+    if need <= room:
+        return None
+    hz = f"{1 / dt:g} Hz"
+    how = "one process per agent" if per_process == 1 else f"{per_process} agents a process"
+    said = (f"realtime at {hz}: {n} agents at {how} need about {need:.1f} CPUs (measured "
+            f"costs), this machine has {have}: steps will be late")
+    fits = [k for k in range(per_process + 1, n + 1) if realtime_cores(n, k, dt) <= room]
+    if fits:
+        k = fits[0]
+        return said + (f"; --agents-per-process {k} would need about "
+                       f"{realtime_cores(n, k, dt):.1f}")
+    return said + (f"; no packing fits: all {n} in one process would still need about "
+                   f"{realtime_cores(n, n, dt):.1f} (fewer agents, a longer dt or more CPUs)")
