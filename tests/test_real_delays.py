@@ -141,6 +141,15 @@ def test_the_log_holds_the_delays_and_report_draws_them(realtime_run):
 
 
 @pytest.mark.slow
+def test_the_report_of_the_ten_agents_realtime_log_is_its_live_summary(realtime_run):
+    """Issue 23: 116 switches against the live 100, the a_max bound and the audit's times
+    apart, no mode, real-time factor or deadlines."""
+    from .test_realtime_report import check_report_is_the_summary
+
+    check_report_is_the_summary(realtime_run["summary"], realtime_run["dir"] / "rt.mcap")
+
+
+@pytest.mark.slow
 def test_a_realtime_run_replayed_with_its_own_fates_is_its_trajectory(realtime_run):
     d = realtime_run["dir"]
     r = run_formation("simulate", TEN, "--set", "scenario.duration=4", "--latency-from",
@@ -148,6 +157,8 @@ def test_a_realtime_run_replayed_with_its_own_fates_is_its_trajectory(realtime_r
     assert r.returncode == 0, r.stderr
     real, replayed = Trajectory.load(d / "rt.npz"), Trajectory.load(d / "replayed.npz")
     assert real.same_as(replayed)  # bit for bit, not just within rounding
+    for name in Trajectory.ARRAYS:  # and the record of what was applied (issue 23)
+        assert np.array_equal(getattr(real, name), getattr(replayed, name)), name
     # the run's own fates: a plain simulation of the scenario is another trajectory
     plain = run_formation("simulate", TEN, "--set", "scenario.duration=4", "--save",
                           d / "plain.npz")

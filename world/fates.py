@@ -49,6 +49,9 @@ class MessageFates:
     computed: dict[int, set[int]] = field(default_factory=dict)
 
     is_zero = False
+    # the run's own record: each step's terms are those of the command applied (a realtime
+    # agent computed no command at the steps it skipped; world/step.py, AppliedTerms)
+    records_applied = True
 
     def delivery(self, channel: str, src: int, dst: int, step: int, dt: float) -> int | None:
         return self.table.get((channel, src, dst, step))
@@ -92,6 +95,7 @@ class SampledFates(MessageFates):
     cdf: dict[tuple[str, int, int], list[tuple[float, int]]] = field(default_factory=dict)
     loss: dict[tuple[str, int, int], float] = field(default_factory=dict)
     draw_seed: int = 0
+    records_applied = False  # another run under those conditions: recorded as simulated
 
     def delivery(self, channel: str, src: int, dst: int, step: int, dt: float) -> int | None:
         link = (channel, src, dst)

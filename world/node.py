@@ -43,7 +43,8 @@ from agent.protocol.window import Rejections
 from world import metrics
 from world.delay_summary import channel_stats, summarize_delays
 from world.scenario import Scenario
-from world.step import StateNotFinite, WorldStep
+from world.step import AppliedTerms, StateNotFinite, WorldStep
+from world.summary import real_time_factor
 from world.trajectory import Trajectory
 
 
@@ -84,6 +85,7 @@ class WorldNode:
         self.current_step = 0
         self.traj = Trajectory.empty(self.ids, sc.steps, sc.dt)
         self.act = WorldStep(sc, self.traj)
+        self.applied = AppliedTerms(self.traj)  # realtime: the record of what was applied
         self.arrived = [Contiguous() for _ in self.ids]
         self.latest: list[CommandMsg | None] = [None] * sc.n
         self.rt = RealtimeStats()
@@ -186,7 +188,9 @@ class WorldNode:
             self.rt.late_commands += 1
         if self.latest[i] is None or msg.step > self.latest[i].step:
             self.latest[i] = msg
-        if msg.step == self.current_step:
+        if self.mode == "realtime":  # recorded once applied (the log can say which it was)
+            self.applied.keep(i, msg.step, (msg.gamma, msg.beta, msg.amax, msg.active))
+        elif msg.step == self.current_step:
             self._record(i, self.current_step, msg)
         self.act.command(msg.agent, msg.step, msg.u)
 
@@ -293,6 +297,8 @@ class WorldNode:
             self.act.advance(k, self.idle)
         except StateNotFinite as exc:
             raise RunFailed(str(exc)) from exc
+        if self.mode == "realtime":
+            self.applied.record(k, self.act.held_stamp, self.idle)
         z_next, v_next = self.act.z.tolist(), self.act.v.tolist()
         if k + 1 < self.sc.steps:
             # First what the agents wait for; the bookkeeping below happens meanwhile.
@@ -342,8 +348,8 @@ class WorldNode:
             self.poll(left)
 
     def _realtime_bookkeeping(self, k: int) -> list[int]:
-        """Realtime, at the end of step k's wait: deadlines missed, the terms of the newest
-        commands, the agents that left; returns the indices of those (zero input)."""
+        """Realtime, at the end of step k's wait: deadlines missed, the agents that left;
+        returns the indices of those (zero input)."""
         for a in self.gone:
             self.rt.dead_agents.setdefault(a, k)
         for i, a in enumerate(self.ids):
@@ -351,8 +357,6 @@ class WorldNode:
             newest = self.latest[i]
             if (newest is None or newest.step < k) and a not in self.rt.dead_agents:
                 self.rt.missed_deadline += 1
-            if newest is not None and newest.step < k:
-                self._record(i, k, newest)
         return [self.index[a] for a in self.rt.dead_agents]
 
     def _progress(self, k: int) -> None:
@@ -371,6 +375,7 @@ class WorldNode:
             info["min_distance"] = self.dmin
         if self.mode == "realtime":
             info["missed_deadline"] = self.rt.missed_deadline
+            info["overruns"] = self.rt.overruns  # the world's own clock: is it keeping up?
             # late: no command for the last 10 steps (a paused or slow agent), gone or not
             info["late_agents"] = sum(1 for m in self.latest if m is None or m.step < k - 10)
             info["delays"] = [{"channel": ch, "from": -1, **channel_stats(v)}
@@ -432,11 +437,15 @@ def serve_run(node: WorldNode, report: Callable[[dict], None],
                 "malformed_by_reason", "realtime"):
         if key in traj.stats:
             summary[key] = traj.stats[key]
+    summary["real_time_factor"] = real_time_factor(summary)
     if save:
         traj.save(save)
     done: dict[str, Any] = {}
     if summary["min_distance"] is not None:
         done["min_distance"] = summary["min_distance"]
+    # how the run went, for its log's report (formation report gives the summary's figures)
+    done.update({k: summary[k] for k in ("wall_time", "start_up") if k in summary})
+    done.update({k: v for k, v in summary.get("realtime", {}).items() if k != "dead_agents"})
     node.delays.close()  # commands that come after this never arrived, as far as it counts
     done["delays"] = node.delays.to_json()  # with the histograms, for formation report
     node.publish_status("done", sc.steps, done)

@@ -27,7 +27,7 @@ from agent.latency import WORLD
 from agent.protocol import BeaconMsg, CommandMsg, Keys, Sense, world_state
 from agent.spec import RunSpec
 from world.sensing import Reading
-from world.step import WorldStep
+from world.step import AppliedTerms, WorldStep
 from world.trajectory import Trajectory
 
 Progress = Callable[[int, int], None]
@@ -43,14 +43,22 @@ def simulate(spec: RunSpec, progress: Progress | None = None, tap: Tap | None = 
     traj = Trajectory.empty(spec.ids, spec.steps, spec.dt)
     world = WorldStep(spec, traj)
     agents = _Agents(spec, wire)
+    # a realtime run's own fates: its record, the terms of the commands applied (step.py)
+    applied = AppliedTerms(traj) if getattr(spec.latency, "records_applied", False) else None
     for k in range(spec.steps):
         zl, vl = world.z.tolist(), world.v.tolist()
         agents.sense(k, zl, vl, world.readings(k, zl))  # 1.
         agents.beacons(k)  # 2.
         for i, b, cmd, active in agents.commands():  # 3.
-            traj.record_command(k, i, cmd.gamma, cmd.beta, cmd.amax_active, active)
+            if applied is None:
+                traj.record_command(k, i, cmd.gamma, cmd.beta, cmd.amax_active, active)
+            else:
+                applied.keep(i, k, (cmd.gamma, cmd.beta, cmd.amax_active, active))
             world.command(b.id, k, cmd.u)
-        world.advance(k, spec.latency.idle(k))  # 4.
+        idle = spec.latency.idle(k)
+        world.advance(k, idle)  # 4.
+        if applied is not None:
+            applied.record(k, world.held_stamp, idle)
         if wire:
             wire.state(k, zl, vl, traj.u[k].tolist(), list(world.held_stamp))
         if progress is not None:

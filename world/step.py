@@ -74,3 +74,39 @@ class WorldStep:
             raise StateNotFinite(f"the state of agent {self.traj.ids[int(bad[0])]} is not "
                                  f"finite at step {k + 1}; the run cannot go on")
         self.traj.z[k + 1], self.traj.v[k + 1] = self.z, self.v
+
+
+Terms = tuple  # (gamma, beta, amax, active ids): what a command was made of
+
+
+class AppliedTerms:
+    """The record of a realtime run (and of its exact replay, ``--latency-from``): row k of
+    gamma, beta, active and amax holds the terms of the command the world applied at step k
+    (the held one, by its stamp), none for an agent with no command yet or one that left.
+
+    A realtime agent skips the steps it is too late for, so "the command computed at step k"
+    may not exist; the command applied does, and the log names it (every STATE's ``held``),
+    so the run, its report and its replay all keep the same rows. A lockstep run and a plain
+    simulation record the command computed at k (every agent computes every step)."""
+
+    def __init__(self, traj: Trajectory) -> None:
+        self.traj = traj
+        self.kept: list[dict[int, Terms]] = [{} for _ in traj.ids]  # index -> stamp -> terms
+
+    def keep(self, i: int, stamp: int, terms: Terms) -> None:
+        """Agent index i's command of step ``stamp`` has reached the world."""
+        self.kept[i][stamp] = terms
+
+    def record(self, k: int, held_stamp: list[int], idle: Iterable[int] = ()) -> None:
+        """Row k from the commands held at step k (after ``WorldStep.advance(k)``); what is
+        older than a held command is forgotten (it can never be held again)."""
+        idle = set(idle)
+        for i, stamp in enumerate(held_stamp):
+            kept = self.kept[i]
+            if stamp < 0:
+                continue
+            terms = kept.get(stamp)
+            if terms is not None and i not in idle:
+                self.traj.record_command(k, i, *terms)
+            for s in [s for s in kept if s < stamp]:
+                del kept[s]

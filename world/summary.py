@@ -6,6 +6,35 @@ from __future__ import annotations
 import os.path
 from typing import Any
 
+# A realtime run slower than this share of real time did not keep real time: its deadlines and
+# delays measure the machine's load as much as the run (issue 23: 0.68x, 5999 of 6000 steps
+# late, and nothing said so).
+REAL_TIME_SHARE = 0.95
+
+
+def behind_real_time(rtf: float, sim: float, overruns: int | None, steps: int) -> str | None:
+    """One line saying that a realtime run, at ``rtf`` times real time after ``sim`` seconds
+    of sim time (``steps`` steps, ``overruns`` of them begun late by the world's clock), does
+    not keep real time; None when it does."""
+    if rtf >= REAL_TIME_SHARE:
+        return None
+    late = "" if overruns is None else f", {overruns} of {steps} steps began late"
+    return (f"NOT REAL TIME: the run went at {rtf:.2f}x real time ({sim:g} s of sim time in "
+            f"{sim / max(rtf, 1e-9):.1f} s{late}): this machine could not keep up, so its "
+            "missed deadlines and delays measure its load too")
+
+
+def real_time_factor(s: dict[str, Any]) -> float:
+    """Sim time over wall-clock time of a distributed run's summary (with ``wall_time``)."""
+    return s["duration"] / max(s["wall_time"], 1e-9)
+
+
+def _behind(s: dict[str, Any]) -> str | None:
+    if s.get("mode") != "realtime" or "wall_time" not in s or "realtime" not in s:
+        return None
+    return behind_real_time(real_time_factor(s), s["duration"], s["realtime"]["overruns"],
+                            s["steps"])
+
 
 def format_summary(s: dict[str, Any]) -> str:
     lines = [*_outcome(s), *_run(s), *_notes(s)]
@@ -17,6 +46,8 @@ def format_summary(s: dict[str, Any]) -> str:
 def _outcome(s: dict[str, Any]) -> list[str]:
     lines = [f"{s['scenario']}: method {s['method']}, {s['agents']} agents, {s['steps']} steps "
              f"of {s['dt']:g} s ({s['duration']:g} s), epsilon {s['epsilon']:.4g}"]
+    if (behind := _behind(s)) is not None:
+        lines.append(f"  {behind}")
     part = (s.get("log") or {}).get("partial")
     if part:
         lines.append(f"  partial log: {part['steps']} of {part['of']} steps; what follows covers "
@@ -58,7 +89,7 @@ def _run(s: dict[str, Any]) -> list[str]:
     lines = []
     if "mode" in s:
         lines.append(f"  run               {s['run']}, {s['mode']}, {s['wall_time']:.1f} s of "
-                     f"wall-clock time ({s['duration'] / max(s['wall_time'], 1e-9):.2f}x real "
+                     f"wall-clock time ({real_time_factor(s):.2f}x real "
                      "time)" + (f" after {s['start_up']:.1f} s for every agent to be ready"
                                 if "start_up" in s else ""))
     d = s.get("deliveries")

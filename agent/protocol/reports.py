@@ -118,7 +118,8 @@ class Status(_JsonMessage):
     INFO: ClassVar[dict[str, Any]] = {
         "step": INT, "steps": INT, "t": NUM, "rtf": NUM, "min_distance": NUM,
         "missed_deadline": INT, "late_agents": INT, "error": {"type": "string"},
-        "delays": array(DELAY_STATS)}
+        "delays": array(DELAY_STATS), "overruns": INT, "late_commands": INT,
+        "wall_time": NUM, "start_up": NUM}
     SCHEMA: ClassVar[dict] = schema(NAME, {
         "state": {"type": "string", "enum": list(STATES)}, "step": INT,
         "info": {"type": "object", "properties": INFO}})

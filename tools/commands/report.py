@@ -22,7 +22,7 @@ def run(args: argparse.Namespace) -> int:
     from tools.log import reader as logread
     from tools.log.bursts import burst_structure, public
     from world import metrics
-    from world.summary import format_summary
+    from world.summary import format_summary, real_time_factor
 
     if args.out:  # before the whole log is read, not after
         check_output("--out", args.out, directory=True)
@@ -32,6 +32,9 @@ def run(args: argparse.Namespace) -> int:
     except logread.LogError as exc:
         raise UsageError(str(exc)) from exc
     summary = metrics.summarize(traj, log.scenario)
+    summary.update(logread.run_facts(log))  # mode, wall time, deadlines: as the run said them
+    if "wall_time" in summary:
+        summary["real_time_factor"] = real_time_factor(summary)
     summary["log"] = {"path": str(log.path), "mode": log.meta.get("mode"),
                       "run": log.meta.get("run"), "software_version":
                       log.meta.get("software_version"), **logread.summary_fields(log)}

@@ -282,6 +282,7 @@ class _Supervisor:
         self.summary: dict | None = None
         self.reported_dead: set[int] = set()
         self.loaded = False
+        self.said_behind = False  # the warning that a realtime run is not keeping real time
 
     def run(self, sc) -> dict:
         self.endpoint = self.job.prepare(sc)
@@ -310,6 +311,8 @@ class _Supervisor:
         kind = ev.get("event")
         if kind == "progress":
             self.progress.show(ev)
+            if self.job.mode == "realtime" and not self.said_behind:
+                self.check_real_time(ev)
         elif kind == "agents":
             self.progress.agents(ev["ready"], ev["of"])
             if ev["ready"] == ev["of"] and self.job.load and not self.loaded:
@@ -328,6 +331,19 @@ class _Supervisor:
             self.job.stop_load()  # the run is over: so is the load
         elif kind == "error":
             self.progress.clear()
+
+    def check_real_time(self, ev: dict) -> None:
+        """Say once, on stderr whether or not it is a terminal, that the run cannot keep
+        real time (after 2 s of it, or at its end; world/summary.py says when)."""
+        from world.summary import behind_real_time
+
+        if ev["t"] / max(ev["rtf"], 1e-9) < BEHIND_AFTER and ev["step"] < ev["steps"]:
+            return
+        line = behind_real_time(ev["rtf"], ev["t"], ev.get("overruns"), ev["step"])
+        if line is not None:
+            self.said_behind = True
+            self.progress.clear()
+            print(f"formation: warning: {line}", file=sys.stderr, flush=True)
 
     def check_children(self) -> None:
         """A dead agent ends a lockstep run; in realtime it is reported once and the run goes
@@ -384,6 +400,7 @@ class _Supervisor:
         return {"path": self.job.record, "error": self.recorder_failed}
 
 
+BEHIND_AFTER = 2.0  # [s] of wall-clock time before a realtime run's pace is judged
 RECORDER_STALL = 15.0  # [s] without its log growing, after which the recorder is given up
 
 

@@ -37,6 +37,7 @@ class Log:
     partial: dict | None = None  # {"steps": K, "of": M}: the log has the first K steps only
     steps_read: bool = field(default=False, repr=False)  # partial is known
     rejected: Rejections = field(default_factory=Rejections)  # logged, not of the run
+    left: dict[int, int] = field(default_factory=dict)  # realtime: agent id -> step it left
 
     @property
     def window(self) -> Window:
@@ -153,13 +154,17 @@ def measured_delays(log: Log) -> dict | None:
 
 
 def trajectory(log: Log) -> Trajectory:
-    """The run's trajectory from its STATE and COMMAND channels."""
+    """The run's trajectory from its STATE and COMMAND channels: of a realtime run, each
+    step's terms are those of the command the world applied (the STATE's ``held``), as the
+    world recorded them (world/step.py, AppliedTerms); of any other, the command of that
+    step."""
     sc = log.scenario
     ids, steps = sc.ids, sc.steps
     index = {a: k for k, a in enumerate(ids)}
     rows = logrecover.rows(log.recovery, steps)  # not more than its states: the metadata may lie
     traj = Trajectory.empty(ids, rows, sc.dt)
     seen = np.zeros(rows + 1, dtype=bool)
+    applied = _Applied(len(ids), rows) if log.meta.get("mode") == "realtime" else None
     with logrecover.misfits(log.path):
         for _topic, msg, _t in log.messages(("formation.WorldState", "formation.Command"),
                                             log_time_order=True):
@@ -172,9 +177,17 @@ def trajectory(log: Log) -> Trajectory:
                     traj.z[k, i], traj.v[k, i] = a.z, a.v
                     if k < rows:
                         traj.u[k, i] = a.u
+                        if applied is not None:
+                            applied.held[k, i] = a.held
             elif isinstance(msg, protocol.CommandMsg) and msg.step < rows:
-                traj.record_command(msg.step, index[msg.agent], msg.gamma, msg.beta,
-                                    msg.amax, msg.active)
+                if applied is not None:
+                    applied.terms[(index[msg.agent], msg.step)] = (
+                        msg.gamma, msg.beta, msg.amax, msg.active)
+                else:
+                    traj.record_command(msg.step, index[msg.agent], msg.gamma, msg.beta,
+                                        msg.amax, msg.active)
+    if applied is not None:
+        log.left = applied.record(traj, ids)
     k = logrecover.contiguous(seen)  # the trajectory ends before the first state missing
     if k < 1:
         skipped = (f"; a logged message that does not fit the scenario in the log's metadata "
@@ -186,3 +199,43 @@ def trajectory(log: Log) -> Trajectory:
     traj.stats = {"lost": lost_counts(sc.latency, ids, k, sc.dt, sc.beacon_links())}
     log.partial, log.steps_read = ({"steps": k, "of": steps} if k < steps else None), True
     return logrecover.truncate(traj, k) if k < steps else traj
+
+
+class _Applied:
+    """A realtime log's commands by (agent index, stamp) and the stamp each STATE says the
+    world held; the rows are filled once both are read (their log times interleave)."""
+
+    def __init__(self, n: int, rows: int) -> None:
+        self.held = np.full((rows, n), -1, dtype=np.int64)
+        self.terms: dict[tuple[int, int], tuple] = {}
+
+    def record(self, traj: Trajectory, ids: tuple[int, ...]) -> dict[int, int]:
+        """Fill ``traj``'s terms; the agents that left (held -2), with the step they left."""
+        left: dict[int, int] = {}
+        for k, row in enumerate(self.held.tolist()):
+            for i, stamp in enumerate(row):
+                if stamp == -2:
+                    left.setdefault(ids[i], k)
+                elif stamp >= 0 and (terms := self.terms.get((i, stamp))) is not None:
+                    traj.record_command(k, i, *terms)
+        return left
+
+
+def run_facts(log: Log) -> dict:
+    """What the world's closing status says of how the run went, as the run's summary says it
+    (``mode``, ``run``, ``wall_time``, ``start_up``, a realtime run's ``realtime`` counts); empty
+    for a log without one (a simulated run, a run cut short, a log older than these fields).
+    The agents that left are read from the states: call ``trajectory`` first."""
+    done = None
+    for _topic, msg, _t in log.messages(("formation.Status",)):
+        if isinstance(msg, protocol.Status) and msg.state == "done":
+            done = msg.info
+    if done is None or "wall_time" not in done:
+        return {}
+    out = {"mode": log.meta.get("mode"), "run": log.meta.get("run"),
+           **{k: done[k] for k in ("wall_time", "start_up") if k in done}}
+    if out["mode"] == "realtime":
+        out["realtime"] = {k: done.get(k, 0) for k in ("missed_deadline", "late_commands",
+                                                       "overruns")}
+        out["realtime"]["dead_agents"] = {str(a): k for a, k in sorted(log.left.items())}
+    return out
