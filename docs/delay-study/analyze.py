@@ -1,6 +1,6 @@
 """Numbers of docs/delay-study.md, read from the sweeps' results.csv (csv module only).
 
-    /work/venv/bin/python docs/delay-study/analyze.py docs/delay-study/two-peer [...]
+    .venv/bin/python docs/delay-study/analyze.py docs/delay-study/two-peer [...]
 
 For each sweep directory given: per method, a table per delay value (seeds pooled) and the
 thresholds the study quotes. d is the scenario's safety distance (0.5 m in both papers'

@@ -20,17 +20,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "each with its own bound (docs/heterogeneous.md); else give --D --d --M1 --M2")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="KEY=VALUE", help="with CONFIG: override a scenario key (repeatable)")
-    p.add_argument("--D", type=positive_float, help="sensing distance")
-    p.add_argument("--d", type=positive_float, help="safety distance")
-    p.add_argument("--M1", type=positive_float)
-    p.add_argument("--M2", type=positive_float)
+    # metavars of their own: argparse would show both --D and --d as "D"
+    p.add_argument("--D", type=positive_float, metavar="DIST",
+                   help="sensing distance D [m] (the RVF acts within it)")
+    p.add_argument("--d", type=positive_float, metavar="SAFE",
+                   help="safety distance d [m], below D")
+    p.add_argument("--M1", type=positive_float, metavar="M1",
+                   help="bound M1 of the inner saturation sigma_1 (the speed bound)")
+    p.add_argument("--M2", type=positive_float, metavar="M2",
+                   help="bound M2 of the outer saturation sigma_2, with 2 M1 < M2")
     p.add_argument("--alpha", type=non_negative_float, default=0.0,
                    help="M1bar = M1 + alpha (default 0)")
     p.add_argument("--rho", type=at_least_one, help="agents at risk of collision with one "
                    "agent; all rho from 1 to n-1 when omitted")
     p.add_argument("--n", type=at_least_one, default=10,
                    help="number of agents for the table of rho (default 10)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true",
+                   help="print the bounds (with CONFIG: the pairs' table) as one JSON object")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -33,13 +33,105 @@ CHANNEL_KEYS = (*LINK_KEYS, "delays", "bursts")
 BURST_KEYS = ("scope", "mean_good", "mean_bad", *LINK_KEYS, "delays", "states")
 STATE_KEYS = ("mean", "next", *LINK_KEYS, "delays")
 STALL_KEYS = ("rate", "length")
+STALLS_KEYS = (*STALL_KEYS, "world", "agent")  # [latency.stalls]: the agents', the world's
+STALL_AGENT_KEYS = ("id", *STALL_KEYS)  # [[latency.stalls.agent]]
 SHARED_KEYS = (*STALL_KEYS, "share", "world")
+TABLE_KEYS = ("values", "weights")
+EXPONENTIAL_KEYS = ("exponential", "max")
+PARETO_KEYS = ("pareto", "min", "max")
+LENGTH_KEYS = (*TABLE_KEYS, "exponential", "pareto", "min", "max")  # a stall length's forms
 # what --set may reach under latency: the path after "latency." -> the keys at its end
 SETTABLE = {**{(ch,): CHANNEL_KEYS[:-1] for ch in CHANNELS},
             **{(ch, "bursts"): BURST_KEYS[:-1] for ch in CHANNELS},
             ("stalls",): STALL_KEYS, ("stalls", "world"): STALL_KEYS,
             ("shared_stalls",): SHARED_KEYS}
 LINK_END_KEYS = ("channel", "from", "to")
+
+# Every table of [latency] and its keys, as the key reference lists them (reference.py); each
+# key's description is in DOCS (a link's delay, jitter and loss: their Field in schema.py).
+KEY_LISTS = (
+    ("latency.", LATENCY_KEYS), ("latency.<channel>.", CHANNEL_KEYS),
+    ("latency.<channel>.delays.", TABLE_KEYS), ("latency.<channel>.bursts.", BURST_KEYS),
+    ("latency.<channel>.bursts.states[].", STATE_KEYS),
+    ("latency.links[].", (*LINK_END_KEYS, *CHANNEL_KEYS)), ("latency.stalls.", STALLS_KEYS),
+    ("latency.stalls.length.", LENGTH_KEYS), ("latency.stalls.world.", STALL_KEYS),
+    ("latency.stalls.agent[].", STALL_AGENT_KEYS), ("latency.shared_stalls.", SHARED_KEYS))
+_TABLE = "{values = [...], weights = [...]}"
+_LENGTH = (f"seconds > 0, {_TABLE}, {{exponential = MEAN, max = M}} or {{pareto = ALPHA, "
+           "min = M0, max = M}")
+DOCS: dict[str, tuple[str, str, str]] = {  # path -> (what it may be, default, what it is)
+    "latency.seed": ("an integer", "`0`", "the seed every draw of the model hashes with"),
+    "latency.sense": ("a table", "no latency", "world to agent: its state and readings"),
+    "latency.peer": ("a table", "no latency", "agent to agent: the beacons"),
+    "latency.actuate": ("a table", "no latency", "agent to world: the commands"),
+    "latency.links": ("an array of tables", "none", "per-link values ([[latency.links]])"),
+    "latency.stalls": ("a table", "none", "process stalls: a process neither sends nor takes "
+                       "in messages for a while"),
+    "latency.shared_stalls": ("a table", "none", "stalls that hit many processes at the same "
+                              "steps (a busy machine)"),
+    "latency.<channel>.delays": (_TABLE, "none", "an empirical delay distribution [s], in "
+                                 "place of delay and jitter"),
+    "latency.<channel>.bursts": ("a table", "none", "a Gilbert-Elliott chain (or a K-state "
+                                 "one): each state with its own delay, jitter and loss"),
+    "latency.<channel>.delays.values": ("numbers >= 0", "required", "the delays [s]"),
+    "latency.<channel>.delays.weights": ("numbers >= 0, one per value, some > 0", "required",
+                                         "their weights"),
+    "latency.<channel>.bursts.scope": ('"link" or "channel"', '`"link"`', "one chain per link, "
+                                       "or one for the whole channel"),
+    "latency.<channel>.bursts.mean_good": ("seconds >= dt", "required", "mean time in the "
+                                           "good state (two states)"),
+    "latency.<channel>.bursts.mean_bad": ("seconds >= dt", "required", "mean time in the bad "
+                                          "state (two states)"),
+    "latency.<channel>.bursts.delay": ("a number >= 0", "`0.0`", "the bad state's delay [s] "
+                                       "(the good state's values are the channel's)"),
+    "latency.<channel>.bursts.jitter": ("a number >= 0", "`0.0`", "the bad state's jitter [s]"),
+    "latency.<channel>.bursts.loss": ("a probability in [0, 1)", "`0.0`", "the bad state's "
+                                      "loss"),
+    "latency.<channel>.bursts.delays": (_TABLE, "none", "the bad state's delay table"),
+    "latency.<channel>.bursts.states": ("an array of 2 to 16 tables", "none", "a K-state "
+                                        "chain, in place of the two-state keys"),
+    "latency.<channel>.bursts.states[].mean": ("seconds >= dt", "required", "mean time in the "
+                                               "state"),
+    "latency.<channel>.bursts.states[].next": ("K weights >= 0, its own 0", "required beyond 2 "
+                                               "states", "where the chain goes when it leaves"),
+    "latency.<channel>.bursts.states[].delays": (_TABLE, "none", "the state's delay table"),
+    "latency.links[].channel": ("sense, peer or actuate", '`"peer"`', "the link's channel"),
+    "latency.links[].from": ("an agent's id", "required for peer and actuate", "the sender"),
+    "latency.links[].to": ("an agent's id", "required for peer and sense", "the receiver"),
+    "latency.links[].delay": ("a number >= 0", "the channel's", "the link's delay [s]"),
+    "latency.links[].jitter": ("a number >= 0", "the channel's", "its uniform extra delay [s]"),
+    "latency.links[].loss": ("a probability in [0, 1)", "the channel's", "its loss"),
+    "latency.links[].delays": (_TABLE, "the channel's", "the link's delay table"),
+    "latency.links[].bursts": ("a table", "the channel's", "the link's own bursts (its "
+                               "channel must have bursts)"),
+    "latency.stalls.rate": ("stalls per second in [0, 1/dt]", "`0.0`", "every agent's own "
+                            "stalls"),
+    "latency.stalls.length": (_LENGTH, "required when rate > 0", "how long a stall lasts [s]"),
+    "latency.stalls.world": ("a table (rate, length)", "none", "the world process's stalls"),
+    "latency.stalls.agent": ("an array of tables (id, rate, length)", "none", "an agent's own "
+                             "stall values, in place of the agents'"),
+    "latency.stalls.length.values": ("seconds > 0", "required in a table", "a table's lengths"),
+    "latency.stalls.length.weights": ("numbers >= 0", "required in a table", "their weights"),
+    "latency.stalls.length.exponential": ("seconds > 0", "required for the law", "mean of an "
+                                          "exponential length"),
+    "latency.stalls.length.pareto": ("a number > 0", "required for the law", "alpha of a "
+                                     "Pareto length"),
+    "latency.stalls.length.min": ("seconds > 0", "required for Pareto", "the shortest length"),
+    "latency.stalls.length.max": ("seconds > 0, at most 10000 steps", "required for a law",
+                                  "the longest length"),
+    "latency.stalls.world.rate": ("stalls per second in [0, 1/dt]", "`0.0`", "the world's"),
+    "latency.stalls.world.length": (_LENGTH, "required when rate > 0", "the world's"),
+    "latency.stalls.agent[].id": ("an agent's id", "required", "the agent"),
+    "latency.stalls.agent[].rate": ("stalls per second in [0, 1/dt]", "`0.0`", "its rate"),
+    "latency.stalls.agent[].length": (_LENGTH, "required when rate > 0", "its lengths"),
+    "latency.shared_stalls.rate": ("events per second in [0, 1/dt]", "`0.0`", "how often the "
+                                   "machine stalls"),
+    "latency.shared_stalls.length": (_LENGTH, "required when rate > 0", "how long"),
+    "latency.shared_stalls.share": ("a probability in [0, 1]", "`1.0`", "that an event stalls "
+                                    "a given process"),
+    "latency.shared_stalls.world": ("true or false", "`true`", "whether events stall the "
+                                    "world too"),
+}
 
 
 class _At:
@@ -187,7 +279,7 @@ def _next(at: _At, t: dict, s: int, k: int, where: str) -> Table:
 
 def _table(at: _At, raw: Any, name: str, positive: bool) -> Table:
     """``{values = [...], weights = [...]}`` [s]."""
-    t = at.keys(raw, ("values", "weights"), name)
+    t = at.keys(raw, TABLE_KEYS, name)
     values, weights = t.get("values"), t.get("weights")
     ok = isinstance(values, list) and isinstance(weights, list) and \
         0 < len(values) == len(weights) <= TABLE_MAX
@@ -220,7 +312,7 @@ def _length(at: _At, raw: Any, name: str) -> Table:
     if "values" in raw or "weights" in raw:
         return _table(at, raw, name, positive=True)
     kind = "exponential" if "exponential" in raw else "pareto" if "pareto" in raw else None
-    keys = ("exponential", "max") if kind == "exponential" else ("pareto", "min", "max")
+    keys = EXPONENTIAL_KEYS if kind == "exponential" else PARETO_KEYS
     t = at.keys(raw, keys, name)
     if kind is None or any(k not in t for k in keys):
         raise at.fail(name, "a length law needs {exponential = MEAN, max = M} or "
@@ -279,7 +371,7 @@ def _stalls(at: _At, raw: dict) -> Stalls:
     t = raw.get("stalls", {})
     if not isinstance(t, dict):
         raise at.fail("latency.stalls", "must be a table")
-    agents = _stall(at, {k: v for k, v in t.items() if k not in ("world", "agent")},
+    agents = _stall(at, {k: v for k, v in t.items() if k not in STALLS_KEYS[2:]},
                     "latency.stalls")
     world = _stall(at, t["world"], "latency.stalls.world") if "world" in t else None
     by_agent = {}

@@ -163,11 +163,13 @@ SECTIONS: dict[str, dict[str, Field]] = {
     "scenario": {
         "name": Field(_text(NAME_MAX, "a short name", newlines=False), None,
                       "a short name; defaults to the file's stem"),
-        "description": Field(_text(DESCRIPTION_MAX, "a description", newlines=True), ""),
+        "description": Field(_text(DESCRIPTION_MAX, "a description", newlines=True), "",
+                             "free text, kept in the run's log"),
         "method": Field(_choice(METHODS), _LAW.method, "collision avoidance: rvf, rpa or none"),
         "dt": Field(_positive, 0.01, "control period [s]"),
         "duration": Field(_positive, REQUIRED, "simulated time [s]"),
-        "seed": Field(integer, 0),
+        "seed": Field(integer, 0, "kept in the log's metadata; the latency model draws with "
+                      "latency.seed, the sensor's noise too"),
         "agent_radius": Field(_positive, 0.2, "body radius [m], for pictures"),
     },
     "controller": {
@@ -182,9 +184,10 @@ SECTIONS: dict[str, dict[str, Field]] = {
             'epsilon = margin x Theorem 2 bound when epsilon = "auto"'),
         "alpha": Field(_non_negative, _LAW.alpha, "M1bar = M1 + alpha"),
         "a_max": Field(_positive, _LAW.a_max, "norm bound of u [m/s^2]"),
-        "a_max_enabled": Field(_boolean, _LAW.a_max_enabled),
+        "a_max_enabled": Field(_boolean, _LAW.a_max_enabled, "whether the a_max bound acts"),
         "rpa_gain": Field(_positive, _LAW.rpa_gain, "k of the repulsive potential"),
-        "saturation": Field(_choice(KINDS), _LAW.saturation),
+        "saturation": Field(_choice(KINDS), _LAW.saturation,
+                            "the linear saturations sigma_1, sigma_2 (Definition 3)"),
         "saturation_linear_fraction": Field(_fraction, _LAW.saturation_linear_fraction,
                                             "L / M of the smooth saturation"),
         "switch": Field(_choice(SWITCHES), _LAW.switch,
@@ -207,9 +210,9 @@ SECTIONS: dict[str, dict[str, Field]] = {
 
 
 AGENT_KEYS: dict[str, Field] = {
-    "id": Field(_agent_id),
-    "position": Field(vec2),
-    "velocity": Field(vec2, [0.0, 0.0]),
+    "id": Field(_agent_id, REQUIRED, "the agent's id (--set agents.ID.key=... names it)"),
+    "position": Field(vec2, REQUIRED, "its initial position z_i(0) [m]"),
+    "velocity": Field(vec2, [0.0, 0.0], "its initial velocity v_i(0) [m/s]"),
     # A heterogeneous team (docs/heterogeneous.md): what an agent sets for itself; a key it
     # leaves out is the [controller]'s (the radius: half the controller's d).
     "M1": Field(_positive, None, "its bound of sigma_1"),
