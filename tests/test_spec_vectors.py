@@ -183,6 +183,27 @@ def test_sensor_noise_and_the_prior():
         assert got == c["prior"], c
 
 
+def test_the_range_sensors_readings():
+    """What the world's sensor sends each agent (world/sensing.py), as sensor.json says."""
+    import numpy as np
+
+    from agent.spec import AgentStart
+    from world.sensing import RangeSensor
+
+    cases = SENSOR["readings"]
+    assert any(c["ranges"] for c in cases) and any(c["noise"] > 0 for c in cases)
+    assert any(r["sensed"] for c in cases for r in c["readings"])
+    for c in cases:
+        ranges = tuple((r["id"], r["range"]) for r in c["ranges"])
+        agents = tuple(AgentStart(p["id"], tuple(p["z"])) for p in c["positions"])
+        spec = RunSpec(0.01, 1.0, ControlParams(), agents, (), LatencyModel(seed=c["seed"]),
+                       Sensing("sensor", c["range"], c["noise"], ranges))
+        z = np.array([p["z"] for p in c["positions"]])
+        got = RangeSensor(spec).read(c["step"], z, z.tolist())
+        want = [tuple((s["id"], tuple(s["z"])) for s in r["sensed"]) for r in c["readings"]]
+        assert [tuple((j, tuple(q)) for j, q in r) for r in got] == want, c
+
+
 @pytest.mark.parametrize("m", MESSAGES["messages"], ids=lambda m: f'{m["name"]}')
 def test_messages_bytes_and_json(m):
     msg = from_json(m["name"], m["json"])

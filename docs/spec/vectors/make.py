@@ -250,7 +250,37 @@ def _sensor_cases() -> dict:
     prior.append({"agent": 0, "range": 1.0, "positions": [{"id": 0, "z": [0.0, 0.0]},
                                                           {"id": 1, "z": list(edge)}],
                   "prior": [{"id": 1, "z": list(edge)}]})
-    return {"noise": noise, "prior": prior}
+    return {"noise": noise, "prior": prior, "readings": _readings(rng)}
+
+
+def _readings(rng: random.Random) -> list[dict]:
+    """What the world's range sensor sends each agent at a step: the agents within its range
+    (true positions), ascending id, at the positions measured (noise included)."""
+    import numpy as np
+
+    from agent.spec import AgentStart, RunSpec
+    from world.sensing import RangeSensor
+
+    out = []
+    for case in range(6):
+        ids = sorted(rng.sample(range(40), rng.randrange(3, 9)))
+        z = [(rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5)) for _ in ids]
+        ranges = tuple((a, rng.choice([0.5, 1.4])) for a in ids[:2]) if case % 2 else ()
+        sens = sensing.Sensing(sensing.SENSOR, rng.choice([0.8, 1.0]),
+                               rng.choice([0.0, 0.03]), ranges)
+        seed, k = rng.choice([0, 7, 2**64 - 1]), rng.randrange(10_000)
+        spec = RunSpec(0.01, 1.0, ControlParams(), tuple(AgentStart(a, p) for a, p in
+                                                         zip(ids, z, strict=True)),
+                       (), LatencyModel(seed=seed), sens)
+        arr = np.array(z)
+        got = RangeSensor(spec).read(k, arr, arr.tolist())
+        out.append({"seed": seed, "step": k, "range": sens.range, "noise": sens.noise,
+                    "ranges": [{"id": a, "range": r} for a, r in ranges],
+                    "positions": [{"id": a, "z": list(p)} for a, p in zip(ids, z, strict=True)],
+                    "readings": [{"agent": a, "sensed": [{"id": j, "z": list(q)}
+                                                         for j, q in r]}
+                                 for a, r in zip(ids, got, strict=True)]})
+    return out
 
 
 # --- messages --------------------------------------------------------------------------------
