@@ -218,3 +218,16 @@ def test_step_counts():
                        Sensing())
         assert spec.steps == c["steps"], c
     assert {"duration": 0.025, "dt": 0.01, "steps": 2} in MESSAGES["step_counts"]
+
+
+def test_report_delay_bins_and_figures():
+    """README.md, "REPORT": the bins and how p50, p95, p99 are read from them."""
+    from agent.delays import BINS, LinkDelays, bin_of
+
+    assert BINS - 1 == 378  # the top bin the spec names
+    for c in MESSAGES["delay_bins"]:
+        assert bin_of(c["us"]) == c["bin"], c
+    assert {c["bin"] for c in MESSAGES["delay_bins"]} >= {0, 1, 378}
+    for d in MESSAGES["delay_figures"]:
+        link = LinkDelays.from_json(d)
+        assert link.to_json() == d  # p50, p95, p99 come from the histogram and max alone

@@ -306,6 +306,23 @@ def _messages() -> list[dict]:
             for m in msgs]
 
 
+def _delay_bins() -> dict:
+    """REPORT's delays: a delay in microseconds -> its bin; a link's delays -> its figures."""
+    from agent.delays import LinkDelays, bin_of, bin_upper_us
+
+    edges = [0.0, 0.5, 1.0, 1.0000001, 1.05, bin_upper_us(10), bin_upper_us(10) * 1.0000001,
+             86.0, 1234.5, 1e6, 1e8, 1e9, 1e12]
+    bins = [{"us": d, "bin": bin_of(d)} for d in edges]
+    rng = random.Random(7)
+    links = []
+    for n in (1, 3, 10, 57, 200):
+        d = LinkDelays()
+        for _ in range(n):
+            d.add(rng.choice([0.3, 40.0, 86.0, 900.0]) * rng.uniform(0.5, 3.0), False)
+        links.append(d.to_json())
+    return {"bins": bins, "links": links}
+
+
 def _step_counts() -> list[dict]:
     from agent.spec import RunSpec
 
@@ -351,7 +368,9 @@ def main() -> None:
                           **_sensor_cases()})
     write("messages.json", {"about": "docs/protocol.md: each message as its log JSON form "
                                      "and its bytes on the wire (hex)",
-                            "messages": _messages(), "step_counts": _step_counts()})
+                            "messages": _messages(), "step_counts": _step_counts(),
+                            "delay_bins": _delay_bins()["bins"],
+                            "delay_figures": _delay_bins()["links"]})
     print(f"wrote {HERE}/*.json; a_max: {counts}")
 
 
