@@ -183,6 +183,27 @@ def test_sensor_noise_and_the_prior():
         assert got == c["prior"], c
 
 
+def test_the_range_sensors_readings():
+    """What the world's sensor sends each agent (world/sensing.py), as sensor.json says."""
+    import numpy as np
+
+    from agent.spec import AgentStart
+    from world.sensing import RangeSensor
+
+    cases = SENSOR["readings"]
+    assert any(c["ranges"] for c in cases) and any(c["noise"] > 0 for c in cases)
+    assert any(r["sensed"] for c in cases for r in c["readings"])
+    for c in cases:
+        ranges = tuple((r["id"], r["range"]) for r in c["ranges"])
+        agents = tuple(AgentStart(p["id"], tuple(p["z"])) for p in c["positions"])
+        spec = RunSpec(0.01, 1.0, ControlParams(), agents, (), LatencyModel(seed=c["seed"]),
+                       Sensing("sensor", c["range"], c["noise"], ranges))
+        z = np.array([p["z"] for p in c["positions"]])
+        got = RangeSensor(spec).read(c["step"], z, z.tolist())
+        want = [tuple((s["id"], tuple(s["z"])) for s in r["sensed"]) for r in c["readings"]]
+        assert [tuple((j, tuple(q)) for j, q in r) for r in got] == want, c
+
+
 @pytest.mark.parametrize("m", MESSAGES["messages"], ids=lambda m: f'{m["name"]}')
 def test_messages_bytes_and_json(m):
     msg = from_json(m["name"], m["json"])
@@ -197,3 +218,16 @@ def test_step_counts():
                        Sensing())
         assert spec.steps == c["steps"], c
     assert {"duration": 0.025, "dt": 0.01, "steps": 2} in MESSAGES["step_counts"]
+
+
+def test_report_delay_bins_and_figures():
+    """README.md, "REPORT": the bins and how p50, p95, p99 are read from them."""
+    from agent.delays import BINS, LinkDelays, bin_of
+
+    assert BINS - 1 == 378  # the top bin the spec names
+    for c in MESSAGES["delay_bins"]:
+        assert bin_of(c["us"]) == c["bin"], c
+    assert {c["bin"] for c in MESSAGES["delay_bins"]} >= {0, 1, 378}
+    for d in MESSAGES["delay_figures"]:
+        link = LinkDelays.from_json(d)
+        assert link.to_json() == d  # p50, p95, p99 come from the histogram and max alone

@@ -250,7 +250,37 @@ def _sensor_cases() -> dict:
     prior.append({"agent": 0, "range": 1.0, "positions": [{"id": 0, "z": [0.0, 0.0]},
                                                           {"id": 1, "z": list(edge)}],
                   "prior": [{"id": 1, "z": list(edge)}]})
-    return {"noise": noise, "prior": prior}
+    return {"noise": noise, "prior": prior, "readings": _readings(rng)}
+
+
+def _readings(rng: random.Random) -> list[dict]:
+    """What the world's range sensor sends each agent at a step: the agents within its range
+    (true positions), ascending id, at the positions measured (noise included)."""
+    import numpy as np
+
+    from agent.spec import AgentStart, RunSpec
+    from world.sensing import RangeSensor
+
+    out = []
+    for case in range(6):
+        ids = sorted(rng.sample(range(40), rng.randrange(3, 9)))
+        z = [(rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5)) for _ in ids]
+        ranges = tuple((a, rng.choice([0.5, 1.4])) for a in ids[:2]) if case % 2 else ()
+        sens = sensing.Sensing(sensing.SENSOR, rng.choice([0.8, 1.0]),
+                               rng.choice([0.0, 0.03]), ranges)
+        seed, k = rng.choice([0, 7, 2**64 - 1]), rng.randrange(10_000)
+        spec = RunSpec(0.01, 1.0, ControlParams(), tuple(AgentStart(a, p) for a, p in
+                                                         zip(ids, z, strict=True)),
+                       (), LatencyModel(seed=seed), sens)
+        arr = np.array(z)
+        got = RangeSensor(spec).read(k, arr, arr.tolist())
+        out.append({"seed": seed, "step": k, "range": sens.range, "noise": sens.noise,
+                    "ranges": [{"id": a, "range": r} for a, r in ranges],
+                    "positions": [{"id": a, "z": list(p)} for a, p in zip(ids, z, strict=True)],
+                    "readings": [{"agent": a, "sensed": [{"id": j, "z": list(q)}
+                                                         for j, q in r]}
+                                 for a, r in zip(ids, got, strict=True)]})
+    return out
 
 
 # --- messages --------------------------------------------------------------------------------
@@ -274,6 +304,23 @@ def _messages() -> list[dict]:
     ]
     return [{"kind": m.KIND, "name": m.NAME, "json": m.to_json(), "hex": m.encode().hex()}
             for m in msgs]
+
+
+def _delay_bins() -> dict:
+    """REPORT's delays: a delay in microseconds -> its bin; a link's delays -> its figures."""
+    from agent.delays import LinkDelays, bin_of, bin_upper_us
+
+    edges = [0.0, 0.5, 1.0, 1.0000001, 1.05, bin_upper_us(10), bin_upper_us(10) * 1.0000001,
+             86.0, 1234.5, 1e6, 1e8, 1e9, 1e12]
+    bins = [{"us": d, "bin": bin_of(d)} for d in edges]
+    rng = random.Random(7)
+    links = []
+    for n in (1, 3, 10, 57, 200):
+        d = LinkDelays()
+        for _ in range(n):
+            d.add(rng.choice([0.3, 40.0, 86.0, 900.0]) * rng.uniform(0.5, 3.0), False)
+        links.append(d.to_json())
+    return {"bins": bins, "links": links}
 
 
 def _step_counts() -> list[dict]:
@@ -321,7 +368,9 @@ def main() -> None:
                           **_sensor_cases()})
     write("messages.json", {"about": "docs/protocol.md: each message as its log JSON form "
                                      "and its bytes on the wire (hex)",
-                            "messages": _messages(), "step_counts": _step_counts()})
+                            "messages": _messages(), "step_counts": _step_counts(),
+                            "delay_bins": _delay_bins()["bins"],
+                            "delay_figures": _delay_bins()["links"]})
     print(f"wrote {HERE}/*.json; a_max: {counts}")
 
 
