@@ -7,7 +7,8 @@ ids ("<PanelType>!<id>") split by "row" or "column". Every topic a layout names 
 against real logs (read with mcap's own reader), every message path against the JSON Schema the
 log embeds for its channel and against the messages themselves (the agent filter
 ``agents[:]{id==K}`` must select exactly one entry); the camera must hold every agent of the
-run, followed by its centroid, at every logged step.
+run at every logged step: fixed over the run's bounding box (the paper's scenes), or following
+its centroid (a run that spreads wider than its scene was drawn for).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from mcap.reader import make_reader
 from tools.log import layout as layout_mod
 from tools.log import reader as logread
 from tools.log import scene
-from tools.log.scene import FOLLOW_FRAME, agent_hex
+from tools.log.scene import FOLLOW_FRAME, FRAME, agent_hex
 from world import scenario as scenario_mod
 from world import simulator
 
@@ -98,7 +99,8 @@ def check_against_log(layout, log) -> None:
     for topic in topics(layout):
         assert topic in channels, topic
     three_d = layout["configById"]["3D!formation"]
-    assert three_d["followTf"] == FOLLOW_FRAME
+    assert (three_d["followTf"], three_d["followMode"]) in (
+        (FRAME, "follow-pose"), (FOLLOW_FRAME, "follow-position"))
     assert channels["/tf"].name == "foxglove.FrameTransform"
     assert channels["/scene"].name == "foxglove.SceneUpdate"
     for path in message_paths(layout):
@@ -121,20 +123,27 @@ def world_positions(log) -> np.ndarray:
     return np.array(rows)
 
 
-def check_camera(layout, log=None, *, z=None, D=None) -> None:
-    """Every agent, with its D circle, inside the view centred on the centroid, at every step
-    (of a log, or of positions z[k, i]), for any 3D panel at least as wide, relative to its
-    height, as the layout's is framed for (scene.ASPECT_MIN, ASPECT_MIN_SWARM for a swarm)."""
+def check_camera(layout, log=None, *, z=None, D=None) -> bool:
+    """Every agent, with its D circle, inside the view at every step (of a log, or of positions
+    z[k, i]), for any 3D panel at least as wide, relative to its height, as the layout's is
+    framed for (scene.ASPECT_MIN, ASPECT_MIN_SWARM for a swarm): a view fixed in "world" (whose
+    centre is the camera's target), or one centred on the centroid. True if it is fixed."""
     three_d = layout["configById"]["3D!formation"]
     cam = three_d["cameraState"]
-    assert cam["perspective"] is False and three_d["followMode"] == "follow-position"
-    assert cam["target"] == [0, 0, 0] and cam["targetOffset"] == [0, 0, 0]
+    fixed = three_d["followTf"] == FRAME
+    assert cam["perspective"] is False
+    assert three_d["followMode"] == ("follow-pose" if fixed else "follow-position")
+    assert cam["target"] == cam["targetOffset"]
     if log is not None:
         z, D = world_positions(log), logread.open_log(log).scenario.control.D
     n = z.shape[1]
     half_h = cam["distance"] / 2
     half_w = half_h * (scene.ASPECT_MIN if n <= scene.SWARM else scene.ASPECT_MIN_SWARM)
-    off = np.abs(z - z.mean(axis=1, keepdims=True))
+    if fixed:  # the whole run, where it started as where it ended
+        off = np.abs(z - np.array(cam["target"][:2]))
+    else:
+        assert cam["target"] == [0, 0, 0]
+        off = np.abs(z - z.mean(axis=1, keepdims=True))
     assert np.all(off[..., 0] + D <= half_w) and np.all(off[..., 1] + D <= half_h)
     grid = three_d["layers"]["grid"]
     cx, cy, _ = grid["position"]
@@ -142,6 +151,7 @@ def check_camera(layout, log=None, *, z=None, D=None) -> None:
     # the grid covers everywhere the agents went, and the view around them
     assert np.all(np.abs(z[..., 0] - cx) + half_h < s)
     assert np.all(np.abs(z[..., 1] - cy) + half_h < s)
+    return fixed
 
 
 def test_shipped_layout_is_the_generators_for_the_two_agent_scenario():
@@ -197,7 +207,7 @@ def test_ten_agent_launch_gets_its_layout_beside_the_log(ten_launch):
     assert ten_launch["summary"]["log"]["layout"] == str(beside)
     layout = json.loads(beside.read_text())
     check_against_log(layout, log)
-    check_camera(layout, log)
+    assert check_camera(layout, log)  # fixed over the whole run
     plots = [p for p in layout["configById"] if p.startswith("Plot!")]
     assert plots == ["Plot!distance", "Plot!formation", "Plot!u1", "Plot!u2"]
     u = layout["configById"]["Plot!u1"]["paths"] + layout["configById"]["Plot!u2"]["paths"]
@@ -211,7 +221,7 @@ def test_ten_agent_launch_gets_its_layout_beside_the_log(ten_launch):
 
 
 def test_two_agent_camera_holds_the_run(sim_log):
-    check_camera(json.loads(SHIPPED.read_text()), sim_log)
+    assert check_camera(json.loads(SHIPPED.read_text()), sim_log)  # fixed: the whole run
 
 
 def test_layout_scales_with_the_number_of_agents():
@@ -264,7 +274,9 @@ def test_every_shipped_scenario_is_framed_whole(config):
     z = simulator.simulate(sc).z
     facts = layout_mod.facts(sc, z)
     layout = layout_mod.layout(facts)
-    check_camera(layout, z=np.asarray(z).reshape(-1, sc.n, 2), D=sc.control.D)
+    fixed = check_camera(layout, z=np.asarray(z).reshape(-1, sc.n, 2), D=sc.control.D)
+    # the paper's scenes, the swarms' crossings: the whole story in view, start to end
+    assert fixed or config.name == "hetero_ten_agents.toml"
     mpp = layout["configById"]["3D!formation"]["cameraState"]["distance"] / scene.PANEL_PX
     builder = scene.SceneBuilder(sc)
     assert 2 * builder.radius / mpp >= 0.95 * scene.DISC_PX  # the start's zoom is the run's

@@ -122,11 +122,10 @@ def test_scene_of_a_real_log(sim_log):
         for k, (wx, wy) in enumerate(z):
             e = by_id[f"agent/{k + 1}"]
             assert e.timestamp.seconds * 10**9 + e.timestamp.nanos == t
-            assert e.frame_id == scene.FOLLOW_FRAME
+            assert e.frame_id == scene.FRAME
             disc = e.cylinders[0]
-            x, y = disc.pose.position.x, disc.pose.position.y  # in the frame "formation"
-            # through the frame's transform: exactly where the world had the agent
-            assert (x + tf.translation.x, y + tf.translation.y) == pytest.approx((wx, wy))
+            # in the frame "world": exactly where the world had the agent
+            assert (disc.pose.position.x, disc.pose.position.y) == (wx, wy)
             c = (disc.color.r, disc.color.g, disc.color.b)
             assert tuple(round(v, 6) for v in c) in palette
             for line in e.lines:  # circles and trail: never the disc's colour at full alpha

@@ -121,7 +121,7 @@ def test_scene_is_foxglove_scene_update(ten_log):
         assert {f"agent/{a}" for a in range(1, 11)} <= ids
         assert {"graph", "active_repulsion"} <= ids
         agent = next(e for e in scene.entities if e.id == "agent/1")
-        assert agent.frame_id == "formation"  # the frame at the centroid (tools/log/scene.py)
+        assert agent.frame_id == "world"  # where the agents are (tools/log/scene.py)
         assert agent.cylinders[0].size.x == pytest.approx(0.4)  # radius 0.2 m
         radii = sorted(max(abs(p.x - agent.cylinders[0].pose.position.x)
                            for p in line.points) for line in agent.lines[:2])

@@ -10,11 +10,15 @@ Every channel it names is one that does not depend on the run id (``/scene``, ``
 simulated, launched, replayed or live. It depends on the number of agents (one series per
 agent), on the spread (the camera's zoom), on the mode (realtime) and on how much a log holds:
 
-- a 3D panel that follows the frame "formation" (at the agents' centroid, tools/log/scene.py),
-  top-down and orthographic, zoomed out to hold every agent with its D circle and every
-  formation target at every moment (tools/scene.view_height), on a 1 m grid that covers
-  everywhere the agents went and the view around them; for a swarm, 70 % of the width; its
-  title says when the log is partial;
+- a 3D panel, top-down and orthographic, fixed in the frame "world" over the run's bounding
+  box (every position of every agent with its D circle, every formation target), so the
+  whole story stays in view: where the agents started, their trails, where they end. A run
+  that spreads wider than the view its scene was drawn for (tools/log/scene.py, VIEW_SLACK)
+  is followed instead: the panel follows the frame "formation" (at the agents' centroid),
+  zoomed out to hold every agent with its D circle and every target at every moment. Its title
+  says which, and the other is one setting away (the panel's display frame). On a 1 m grid that
+  covers everywhere the agents went and the view around them; for a swarm, 70 % of the width;
+  its title says when the log is partial;
 - the smallest pairwise distance, with the run's d and D beside it (from /plots: the extremes
   of /diagnostics, thinned so Studio draws lines, tools/log/plots.py);
 - the formation error max |ztilde_i|;
@@ -40,7 +44,18 @@ from typing import Any
 import numpy as np
 
 from tools.log.recorder import EVENTS_TOPIC, PLOTS_TOPIC, REALTIME_TOPIC, SCENE_TOPIC
-from tools.log.scene import FOLLOW_FRAME, FRAME, SWARM, agent_rgb, largest_D
+from tools.log.scene import (
+    ASPECT_MIN,
+    ASPECT_MIN_SWARM,
+    FOLLOW_FRAME,
+    FRAME,
+    MARGIN,
+    PANEL_PX,
+    SWARM,
+    agent_rgb,
+    largest_D,
+    metres_per_px,
+)
 from tools.log.scene import view_height as view_height_of
 from world.scenario import Scenario
 
@@ -71,6 +86,8 @@ class RunFacts:
     realtime: bool = False  # a realtime run: the layout shows its deadlines and delays
     held: float | None = None  # a partial log: the sim time it holds [s] (None: all of it)
     duration: float = 0.0  # the run's sim time as the scenario says [s]
+    # the height of the view the run's scene was drawn for (labels placed, discs sized) [m]
+    drawn_for: float = math.inf
 
 
 def facts(sc: Scenario, z: np.ndarray, *, realtime: bool = False,
@@ -86,7 +103,8 @@ def facts(sc: Scenario, z: np.ndarray, *, realtime: bool = False,
     return RunFacts(ids=tuple(sc.ids), D=largest_D(sc), spread=spread,
                     bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
                     name=sc.name, target_spread=target_spread, realtime=realtime,
-                    held=held, duration=sc.steps * sc.dt)
+                    held=held, duration=sc.steps * sc.dt,
+                    drawn_for=metres_per_px(sc) * PANEL_PX)
 
 
 def _targets(sc: Scenario, z: np.ndarray) -> np.ndarray:
@@ -133,8 +151,29 @@ def _agent(a: int) -> str:
 
 
 def view_height(f: RunFacts) -> float:
-    """How many metres the 3D panel shows top to bottom (tools/log/scene.py says what it holds)."""
+    """How many metres the 3D panel shows top to bottom: the whole run's bounding box when it
+    fits the view the scene was drawn for, else the view that follows the centroid."""
+    whole = whole_view(f)
+    return whole if whole <= f.drawn_for else follow_view(f)
+
+
+def follow_view(f: RunFacts) -> float:
+    """The height of a view that follows the centroid (tools/log/scene.py says what it holds)."""
     return view_height_of(f.spread, f.target_spread, f.D, len(f.ids))
+
+
+def whole_view(f: RunFacts) -> float:
+    """The height of a view that holds the run's bounding box with every D circle, for a panel
+    at least ASPECT_MIN (ASPECT_MIN_SWARM) as wide as it is high."""
+    x0, y0, x1, y1 = f.bounds
+    rim = 2 * (f.D + MARGIN)
+    aspect = ASPECT_MIN if len(f.ids) <= SWARM else ASPECT_MIN_SWARM
+    return max(y1 - y0 + rim, (x1 - x0 + rim) / aspect)
+
+
+def is_fixed(f: RunFacts) -> bool:
+    """Whether the layout's camera is fixed over the whole run (else it follows the centroid)."""
+    return whole_view(f) <= f.drawn_for
 
 
 def _three_d(f: RunFacts) -> dict[str, Any]:
@@ -146,16 +185,24 @@ def _three_d(f: RunFacts) -> dict[str, Any]:
     size += size % 2  # even: grid lines on whole metres
     centre = [float(round((x0 + x1) / 2)), float(round((y0 + y1) / 2)), 0.0]
     n = len(f.ids)
-    title = f"{n} agents, following their centroid (frame {FOLLOW_FRAME}), top-down"
+    fixed = is_fixed(f)
+    if fixed:
+        title = f"{n} agents, the whole run in view (frame {FRAME}), top-down"
+        middle = [round((x0 + x1) / 2, 3), round((y0 + y1) / 2, 3), 0]
+    else:
+        title = f"{n} agents, following their centroid (frame {FOLLOW_FRAME}), top-down"
+        middle = [0, 0, 0]
     if f.held is not None:  # a partial log says so where a user looks first
         title = f"PARTIAL LOG: {f.held:.1f} of {f.duration:g} s; " + title
     return {
         "cameraState": {"perspective": False, "distance": round(height, 2), "phi": 0.01,
-                        "thetaOffset": 0, "targetOffset": [0, 0, 0], "target": [0, 0, 0],
+                        "thetaOffset": 0, "targetOffset": middle, "target": middle,
                         "targetOrientation": [0, 0, 0, 1], "fovy": 45, "near": 0.01,
                         "far": 5000},
-        "followMode": "follow-position",
-        "followTf": FOLLOW_FRAME,
+        # fixed: the camera stays over the box in "world" (which never moves); following: it
+        # moves with the frame at the centroid
+        "followMode": "follow-pose" if fixed else "follow-position",
+        "followTf": FRAME if fixed else FOLLOW_FRAME,
         "scene": {"enableStats": False, "transforms": {"showLabel": False}},
         # no axes drawn at the frames' origins: they would cover the agents
         "transforms": {f"frame:{FRAME}": {"visible": False},

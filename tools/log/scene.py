@@ -4,13 +4,13 @@ Per agent: a disc of its radius, its sensing circle D and safety circle d (in a 
 team, docs/heterogeneous.md: its body of its own safety radius r_i, its own D, and the d_ab
 = 2 r_i it keeps from an agent of its own size), its trail, its
 formation target z_i* (eq. 5) and its id beside the disc; the formation graph's edges; the
-pairs whose repulsion is active, in metres. The frame "formation" sits at the agents' centroid,
-unrotated, in the frame "world" (a foxglove.FrameTransform on /tf at the scene's times): a 3D
-panel that follows it keeps the whole formation in view however far it drifts. The entities
-are written in "formation" (world coordinates minus the centroid of that moment), so a panel
-showing that frame draws them even before it has any transform (Studio 1.48, opening a log at
-its first instant, may draw its first frame before the /tf message is in); shown in "world"
-they land exactly where the agents were.
+pairs whose repulsion is active, in metres. The entities are written in the frame "world",
+where the agents are, so the layout's 3D panel, fixed over the run's bounding box in "world"
+(tools/log/layout.py), draws them from the log's first instant without any transform (Studio
+1.48, opening a log at its first instant, may draw before the first /tf message is in). The
+frame "formation" sits at the agents' centroid, unrotated, in "world" (a
+foxglove.FrameTransform on /tf at the scene's times), for a user who picks it in the panel's
+settings to follow the formation instead.
 
 Colours: every agent has one of ``PALETTE`` (saturated hues); circles, graph edges and
 repulsion segments use greys and red, which no agent colour comes near (tests check the
@@ -98,6 +98,13 @@ BREACH_PX, RING_PX, RING_WIDTH_PX = 5.0, 3.0, 2.5
 # with its D circle and label at every moment, for a panel at least ASPECT_MIN as wide as it
 # is high (ASPECT_MIN_SWARM beyond SWARM agents, whose layout gives the 3D panel more width)
 ASPECT_MIN, ASPECT_MIN_SWARM, SWARM = 0.75, 0.9, 10
+# The scene is drawn (labels placed, discs sized) for a view VIEW_SLACK times as high as the one
+# that holds the agents at the start: the layout, written once the run is over, shows the run's
+# whole bounding box when it fits that view (the ten agents drift 8.4 m: 1.32 times their
+# start's view) and follows the centroid otherwise. A view less high than the one drawn for
+# only moves the labels a little further from their discs. A swarm's crossing keeps its
+# extent (1.01 for swarm_25); its discs and labels stay as small as can be read.
+VIEW_SLACK, VIEW_SLACK_SWARM = 1.35, 1.05
 MARGIN = 0.6  # [m] beyond the D circles
 PANEL_PX = 800  # a 3D panel's height on a 1600 x 900 screen [px], for placing the labels
 # Heights [m] of each kind, bottom to top (discs are 0.05 m tall, centred on z = 0). Studio
@@ -213,8 +220,8 @@ def view_height(spread: float, target_spread: float, D: float, n: int) -> float:
 
 
 def metres_per_px(sc: Scenario) -> float:
-    """About how many metres a pixel of the layout's view is, from the start (the spread of
-    the shipped scenarios is largest there), near enough to place a label."""
+    """How many metres a pixel is in the view the scene is drawn for: VIEW_SLACK times the view
+    that holds the start (the layout's view is at most that high, or follows the centroid)."""
     z = [a.position for a in sc.agents]
     cx, cy = centroid(z)
     index = {a.id: k for k, a in enumerate(sc.agents)}
@@ -223,7 +230,8 @@ def metres_per_px(sc: Scenario) -> float:
         spread = max(spread, math.hypot(z[k][0] - cx, z[k][1] - cy))
         if (t := target(sc.neighbours_of(a.id), index, z)) is not None:
             target_spread = max(target_spread, math.hypot(t[0] - cx, t[1] - cy))
-    return view_height(spread, target_spread, largest_D(sc), len(z)) / PANEL_PX
+    slack = VIEW_SLACK if len(z) <= SWARM else VIEW_SLACK_SWARM
+    return slack * view_height(spread, target_spread, largest_D(sc), len(z)) / PANEL_PX
 
 
 def largest_D(sc: Scenario) -> float:
@@ -287,10 +295,9 @@ class SceneBuilder:
         pairs inside d since the last update (their closest distance), ``places``: where past
         breaches came closest (world coordinates)."""
         ts = self._stamp(t)
-        cx, cy = centroid(z)
+        z = [(p[0], p[1]) for p in z]
         for k, a in enumerate(self.ids):
-            self.trails[a].add((z[k][0], z[k][1]))
-        z = [(p[0] - cx, p[1] - cy) for p in z]  # in the frame "formation" from here on
+            self.trails[a].add(z[k])
         texts = [str(a) for a in self.ids]
         spots, placer = labels.place(z, texts, self.largest, self.label_px, self.mpp)
         entities = []
@@ -305,25 +312,25 @@ class SceneBuilder:
                                                size=Vector3(x=0.2, y=0.2, z=0.2)))
             lx, ly = spots[k]
             entities.append(SceneEntity(
-                timestamp=ts, frame_id=FOLLOW_FRAME, id=f"agent/{a}",
+                timestamp=ts, frame_id=FRAME, id=f"agent/{a}",
                 cylinders=[CylinderPrimitive(
                     pose=_pose(x, y), size=Vector3(x=2 * r, y=2 * r, z=0.05),
                     bottom_scale=1.0, top_scale=1.0, color=_color(rgb))],
                 lines=[_circle(x, y, self.D[a], _color(*D_CIRCLE)),
                        _circle(x, y, self.d[a], _color(*SAFETY_CIRCLE)),
-                       _line(LinePrimitiveLineType.LineStrip, self.trails[a].points(-cx, -cy),
+                       _line(LinePrimitiveLineType.LineStrip, self.trails[a].points(),
                              TRAIL_PX, _color(rgb, 0.6), Z_TRAIL)],
                 spheres=spheres,
                 texts=[TextPrimitive(pose=_pose(lx, ly, Z_LABEL), billboard=True,
                                      font_size=self.label_px, scale_invariant=True,
                                      color=_color(*LABEL_TEXT), text=texts[k])]))
         edges = self._segments([(e.src, e.dst) for e in self.sc.edges], z)
-        entities.append(SceneEntity(timestamp=ts, frame_id=FOLLOW_FRAME, id="graph", lines=[
+        entities.append(SceneEntity(timestamp=ts, frame_id=FRAME, id="graph", lines=[
             _line(LinePrimitiveLineType.LineList, edges, GRAPH_PX, _color(*GRAPH_EDGE), Z_GRAPH)
         ] if edges else []))
         entities.append(self._repulsion(ts, active_pairs, z))
         entities.append(self._breaches(ts, breaches or {}, z,
-                                       [(x - cx, y - cy) for x, y in places], placer))
+                                       list(places), placer))
         return SceneUpdate(entities=entities)
 
     def _segments(self, pairs, z) -> list[tuple[float, float]]:
@@ -348,7 +355,7 @@ class SceneBuilder:
                            REPULSION_PX, _color(*REPULSION), Z_REPULSION),
                      _line(LinePrimitiveLineType.LineList, rings, RING_WIDTH_PX,
                            _color(*REPULSION), Z_REPULSION)]
-        return SceneEntity(timestamp=ts, frame_id=FOLLOW_FRAME, id="active_repulsion",
+        return SceneEntity(timestamp=ts, frame_id=FRAME, id="active_repulsion",
                            lines=lines)
 
     def _breaches(self, ts: Timestamp, breaches: Mapping[tuple[int, int], float], z,
@@ -375,7 +382,7 @@ class SceneBuilder:
                    for q in ((x - s, y - s), (x + s, y + s), (x - s, y + s), (x + s, y - s))]
             lines.append(_line(LinePrimitiveLineType.LineList, pts, 2.0, _color(*BREACH),
                                Z_BREACH))
-        return SceneEntity(timestamp=ts, frame_id=FOLLOW_FRAME, id="breach", lines=lines,
+        return SceneEntity(timestamp=ts, frame_id=FRAME, id="breach", lines=lines,
                            texts=texts)
 
     def _target(self, a: int, z) -> tuple[float, float] | None:
