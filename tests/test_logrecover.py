@@ -256,7 +256,9 @@ def test_a_cut_log_is_rewritten_complete_and_indexed(sim_log, tmp_path):
     summary, msgs, meta, atts = whole(fixed)
     _, _, meta0, atts0 = whole(sim_log)
     first3 = [m for ci in c[:3] for m in chunk_messages(sim_log, ci)]
-    assert msgs == first3  # every message, byte for byte, in its order, with its times
+    # every message, byte for byte, in its order, with its times (every step is there: no
+    # note that the log is partial)
+    assert msgs == first3 and "PARTIAL" not in r.stdout
     assert summary.statistics.message_count == len(msgs) and len(summary.chunk_indexes) == 3
     assert all(ci.message_index_offsets for ci in summary.chunk_indexes)
     assert meta["formation-lab"] == meta0["formation-lab"]
@@ -277,6 +279,40 @@ def test_a_cut_log_is_rewritten_complete_and_indexed(sim_log, tmp_path):
                    "not an MCAP file")
     one_line_error(run_formation("recover", tmp_path / "missing.mcap", "--out",
                                  tmp_path / "x.mcap"), "cannot open")
+
+
+def test_a_recovered_partial_log_says_so_where_a_user_looks(sim_log, tmp_path):
+    """Issue 25: `formation recover` says how much of the run a partial log holds, writes the
+    run's layout beside the recovered file (its 3D panel's title says it), and the file itself
+    starts with that warning on /events (the layout's events panel, or any Log panel)."""
+    from mcap_protobuf.decoder import DecoderFactory
+
+    c = chunks_of(sim_log)
+    cut, fixed = tmp_path / "cut.mcap", tmp_path / "fixed.mcap"
+    cut.write_bytes(sim_log.read_bytes()[:c[2].chunk_start_offset - 5])  # two chunks whole
+    r = run_formation("recover", cut, "--out", fixed)
+    assert r.returncode == 0, r.stderr
+    held = max(logrecover.state_steps(logrecover.scan(fixed))) * 0.01
+    assert 0 < held < 2.5
+    line = f"PARTIAL LOG: it holds {held:.1f} of the run's 3 s"
+    assert f"recover: {line}" in r.stdout
+    beside = tmp_path / "fixed.layout.json"
+    assert f"layout written to {beside}" in r.stdout
+    title = json.loads(beside.read_text())["configById"]["3D!formation"]["foxglovePanelTitle"]
+    assert title.startswith(f"PARTIAL LOG: {held:.1f} of 3 s")
+    origin = logread.time_origin_ns(logread.open_log(fixed).meta)
+    with open(fixed, "rb") as f:
+        first = next(make_reader(f, decoder_factories=[DecoderFactory()])
+                     .iter_decoded_messages(topics=["/events"], log_time_order=True))
+    _, _, m, log = first
+    assert m.log_time == origin and log.message.startswith(line) and log.level == 3  # WARNING
+    # a whole log recovered: no note, a layout that does not say partial
+    r = run_formation("recover", sim_log, "--out", tmp_path / "whole.mcap", "--json")
+    assert r.returncode == 0 and "PARTIAL" not in r.stdout
+    out = json.loads(r.stdout)
+    assert out["held_s"] == out["duration_s"] == 3
+    title = json.loads(Path(out["layout"]).read_text())["configById"]["3D!formation"]
+    assert "PARTIAL" not in title["foxglovePanelTitle"]
 
 
 # --- damage ----------------------------------------------------------------------------------
@@ -313,7 +349,10 @@ def test_a_corrupt_chunk_is_skipped_and_the_rest_read(sim_log, tmp_path, footer)
     assert rc == 0 and "partial log" in err
     fixed = tmp_path / "fixed.mcap"
     assert run_formation("recover", path, "--out", fixed).returncode == 0
-    assert whole(fixed)[1] == recovered(rec)
+    msgs = whole(fixed)[1]
+    notes = [m for m in msgs if m[4].find(b"PARTIAL LOG") >= 0]
+    assert len(notes) == 1 and b"steps 0-99 of 300; 201 of 301 world states" in notes[0][4]
+    assert [m for m in msgs if m is not notes[0]] == recovered(rec)
 
 
 def test_damage_anywhere_is_never_more_than_a_one_line_error(sim1, tmp_path):
@@ -556,11 +595,18 @@ def test_sigkill_of_the_recorder_mid_launch(tmp_path):
     fixed = tmp_path / "fixed.mcap"
     r = run_formation("recover", path, "--out", fixed)
     assert r.returncode == 0, r.stderr
+    assert f"PARTIAL LOG: it holds {k * 0.01:.1f} of the run's 30 s" in r.stdout
     summary, msgs, meta, atts = whole(fixed)  # indexed, CRCs checked
-    assert summary.statistics.message_count == len(msgs) == rec.messages
-    assert len(summary.chunk_indexes) == len(rec.chunks)
+    assert summary.statistics.message_count == len(msgs) == rec.messages + 1  # and the note
+    assert len(summary.chunk_indexes) == len(rec.chunks) + 1
     assert meta["formation-lab"]["run"] == found["run"] and atts
-    assert msgs == recovered(rec)
+    old = recovered(rec)
+    notes = [m for m in msgs if m not in old]
+    assert len(notes) == 1 and notes[0][0] == "/events"
+    assert [m for m in msgs if m is not notes[0]] == old
+    layout = json.loads(fixed.with_name("fixed.layout.json").read_text())  # written beside it
+    assert layout["configById"]["3D!formation"]["foxglovePanelTitle"].startswith(
+        f"PARTIAL LOG: {k * 0.01:.1f} of 30 s")
     fixed_rep, _ = report(fixed)
     assert fixed_rep["log"]["complete"] is True and fixed_rep["log"]["partial"] == {
         "steps": k, "of": 3000}

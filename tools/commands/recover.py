@@ -18,6 +18,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import json
+
+    from tools.commands.layout import beside
     from tools.log import reader as logread
     from tools.log import recover as logrecover
 
@@ -25,10 +28,18 @@ def run(args: argparse.Namespace) -> int:
         try:  # the run's window, to count only the world states that are messages of the run
             log = logread.open_log(args.log)
             window, rec = log.window, log.recovery
+            run_of = (log.scenario.steps, log.scenario.dt, logread.time_origin_ns(log.meta))
         except logread.LogError:  # no usable metadata: what can be read is rewritten all the same
-            window, rec = None, None
-        print(logrecover.recover_command(args.log, args.out, overwrite=args.overwrite,
-                                         as_json=args.json, window=window, rec=rec))
+            window, rec, run_of = None, None, None
+        text = logrecover.recover_command(args.log, args.out, overwrite=args.overwrite,
+                                          as_json=args.json, window=window, rec=rec, run=run_of)
     except logrecover.LogError as exc:
         raise UsageError(str(exc)) from exc
+    # the recovered run's layout beside it (its 3D panel's title says when the log is partial)
+    where = beside(args.out) if run_of is not None else {}
+    if args.json:
+        text = json.dumps({**json.loads(text), **where})
+    elif where:
+        text += f"\nrecover: its Foxglove layout written to {where['layout']}"
+    print(text)
     return 0

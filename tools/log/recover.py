@@ -62,17 +62,20 @@ from tools.log.scan import scan
 RECOVERY_META = "formation-lab-recovery"  # metadata record added by rewrite()
 
 __all__ = ["LogError", "RECOVERY_META", "Recovery", "contiguous", "fields", "misfits",
-           "recover_command", "rewrite", "rows", "scan", "state_steps", "truncate", "warnings"]
+           "held_note", "recover_command", "rewrite", "rows", "scan", "state_steps", "truncate", "warnings"]
 
 
 # --- rewriting ------------------------------------------------------------------------------
 
 
-def rewrite(rec: Recovery, out: str | Path, *, overwrite: bool = False) -> dict[str, Any]:
+def rewrite(rec: Recovery, out: str | Path, *, overwrite: bool = False,
+            note: tuple[int, str] | None = None) -> dict[str, Any]:
     """Write what ``rec`` recovered to ``out`` as a complete, indexed MCAP (ZSTD chunks, one per
     recovered chunk; summary, indexes, statistics), with a '{RECOVERY_META}' metadata record
-    saying where it came from. The file appears whole or not at all (written next to ``out``,
-    then renamed). LogError if ``out`` exists (unless ``overwrite``) or cannot be written."""
+    saying where it came from. ``note``: (log time [ns], text) of a warning on ``/events``
+    (foxglove.Log), written first, that a user reads in the layout's events panel (a partial
+    log says so there). The file appears whole or not at all (written next to ``out``, then
+    renamed). LogError if ``out`` exists (unless ``overwrite``) or cannot be written."""
     from mcap.reader import make_reader
 
     out = Path(out)
@@ -87,7 +90,7 @@ def rewrite(rec: Recovery, out: str | Path, *, overwrite: bool = False) -> dict[
         raise LogError(f"{out}: cannot write: {exc.strerror}") from None
     try:
         with os.fdopen(fd, "wb") as stream:
-            counts = _write_recovered(rec, stream)
+            counts = _write_recovered(rec, stream, note)
         with open(tmp, "rb") as f:  # it must open as an indexed MCAP, with every message
             summary = make_reader(f, validate_crcs=True).get_summary()
         if summary is None or summary.statistics.message_count != counts["messages"]:
@@ -102,8 +105,10 @@ def rewrite(rec: Recovery, out: str | Path, *, overwrite: bool = False) -> dict[
             "attachments": len(rec.attachments), "bytes": out.stat().st_size}
 
 
-def _write_recovered(rec: Recovery, stream: BinaryIO) -> dict[str, int]:
-    """Every recovered record into ``stream`` as a new MCAP; the counts written."""
+def _write_recovered(rec: Recovery, stream: BinaryIO,
+                     note: tuple[int, str] | None = None) -> dict[str, int]:
+    """Every recovered record into ``stream`` as a new MCAP (and ``note``: see rewrite); the
+    counts written."""
     from mcap.writer import CompressionType, Writer
 
     w = Writer(stream, chunk_size=4 * 1024 * 1024, compression=CompressionType.ZSTD)
@@ -126,6 +131,8 @@ def _write_recovered(rec: Recovery, stream: BinaryIO) -> dict[str, int]:
         schema_id=schema_ids.get(c.schema_id, 0), metadata=dict(c.metadata))
         for cid, c in sorted(rec.channels.items())}
     written = chunks = 0
+    if note is not None:
+        written, chunks = _write_note(w, rec, channel_ids, schema_ids, note), 1
     for msgs in rec.iter_chunks():
         for m in msgs:
             w.add_message(channel_id=channel_ids[m.channel_id], log_time=m.log_time,
@@ -139,6 +146,34 @@ def _write_recovered(rec: Recovery, stream: BinaryIO) -> dict[str, int]:
     os.fsync(stream.fileno())
     return {"messages": written, "chunks": chunks, "channels": len(channel_ids),
             "schemas": len(schema_ids)}
+
+
+def _write_note(w, rec: Recovery, channel_ids: dict[int, int], schema_ids: dict[int, int],
+                note: tuple[int, str]) -> int:
+    """The note as a foxglove.Log warning on /events (registered if the log had none), in a
+    chunk of its own; the messages written (1)."""
+    from foxglove.messages import Log, LogLevel, Timestamp
+
+    from tools.log.breaches import EVENT_SOURCE
+    from tools.log.recorder import EVENTS_TOPIC
+    from tools.log.scene import protobuf_schema
+
+    t, text = note
+    topic = {c.topic: cid for cid, c in rec.channels.items()}
+    if EVENTS_TOPIC in topic:
+        channel = channel_ids[topic[EVENTS_TOPIC]]
+    else:
+        s = protobuf_schema("foxglove.Log")
+        sid = next((schema_ids[i] for i, x in rec.schemas.items() if x.name == s.name), None)
+        if sid is None:
+            sid = w.register_schema(name=s.name, encoding=s.encoding, data=s.data)
+        channel = w.register_channel(topic=EVENTS_TOPIC, message_encoding="protobuf",
+                                     schema_id=sid)
+    msg = Log(timestamp=Timestamp(sec=t // 10**9, nsec=t % 10**9), level=LogLevel.Warning,
+              message=text, name=EVENT_SOURCE, file="", line=0)
+    w.add_message(channel_id=channel, log_time=t, data=msg.encode(), publish_time=t)
+    w.flush()
+    return 1
 
 
 def _put_in_place(tmp: Path, out: Path, overwrite: bool) -> None:
@@ -231,18 +266,44 @@ def fields(rec: Recovery, partial: dict | None) -> dict[str, Any]:
     return out
 
 
+def held_note(steps: list[int], run: tuple[int, float, int]) -> tuple[float, str] | None:
+    """How much of its run a log holds, and the line that says so, for a partial one (None when
+    every step is there). ``steps``: its world states' steps; ``run``: the scenario's steps, dt
+    and the log's time origin [ns]."""
+    total, dt, _origin = run
+    present = set(steps)
+    last = -1
+    while last + 1 in present:
+        last += 1
+    if last >= total:
+        return None
+    held = max(last, 0) * dt
+    return held, (f"PARTIAL LOG: it holds {held:.1f} of the run's {total * dt:g} s without a "
+                  f"gap (steps 0-{max(last, 0)} of {total}; {len(present)} of {total + 1} "
+                  "world states)")
+
+
 def recover_command(log: str | Path, out: str | Path, *, overwrite: bool = False,
-                    as_json: bool = False, window=None, rec: Recovery | None = None) -> str:
+                    as_json: bool = False, window=None, rec: Recovery | None = None,
+                    run: tuple[int, float, int] | None = None) -> str:
     """``formation recover``: rewrite a log whole; returns what to print. LogError.
     ``window``: the run's, to count only the world states that are messages of the run;
-    ``rec``: the log, scanned already."""
+    ``rec``: the log, scanned already; ``run`` (the scenario's steps, dt and the log's time
+    origin [ns]): a partial log then says how much of the run it holds, in the lines printed
+    and as a warning at its start on /events."""
     rec = scan(log) if rec is None else rec
     steps = sorted(state_steps(rec, window))  # before: ``out`` may be the log itself
-    stats = rewrite(rec, out, overwrite=overwrite)
+    partial = held_note(steps, run) if run is not None else None
+    note = (run[2], partial[1]) if partial is not None and run is not None else None
+    stats = rewrite(rec, out, overwrite=overwrite, note=note)
     stats["source"] = rec.as_dict()
     stats["states"] = len(steps)
+    if run is not None:
+        stats["held_s"] = partial[0] if partial else run[0] * run[1]
+        stats["duration_s"] = run[0] * run[1]
     if as_json:
         return json.dumps(stats)
     return (f"recover: {log}: {rec.describe()}\n"
             f"recover: wrote {stats['messages']} messages in {stats['chunks']} chunks "
-            f"({len(steps)} world states) to {out}, complete and indexed")
+            f"({len(steps)} world states) to {out}, complete and indexed"
+            + (f"\nrecover: {partial[1]}" if partial else ""))
