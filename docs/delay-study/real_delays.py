@@ -5,6 +5,7 @@ replayed through the simulator with its own fates (exact), with draws of its fit
 model could do before it had bursts).
 
     python docs/delay-study/real_delays.py OUT_DIR [--loads 0,1,2] [--seeds 20] [--draws 20]
+    python docs/delay-study/real_delays.py OUT_DIR --launch-only      # launches alone, quiet
     python docs/delay-study/real_delays.py OUT_DIR --analyse-only     # the logs already there
 
 Writes, in OUT_DIR: one log per launch (SCENARIO-METHOD-loadL.mcap), results.json (one record
@@ -173,6 +174,9 @@ def main() -> int:
     ap.add_argument("--scenarios", default="two,ten")
     ap.add_argument("--analyse-only", action="store_true",
                     help="no launch: fit and replay the logs already in OUT_DIR")
+    ap.add_argument("--launch-only", action="store_true",
+                    help="launch and record only (all launches first, on a quiet machine); "
+                         "fit and replay later with --analyse-only")
     a = ap.parse_args()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -189,8 +193,10 @@ def main() -> int:
                     rec = _from_log(name, method, load, log, launched.get((name, method, load)))
                 else:
                     rec = launch(name, method, load, log)
-                records.append(analyse(rec, log, a.seeds, a.draws))
+                records.append(rec if a.launch_only else analyse(rec, log, a.seeds, a.draws))
                 path.write_text(json.dumps(records, indent=1))
+    if a.launch_only:
+        return 0
     (out / "real_delays.md").write_text(tables(records) + "\n")
     figure(records, out / "real_delays.png")
     print(tables(records))
