@@ -4,7 +4,8 @@ replayed through the simulator with its own fates (exact), with draws of its fit
 (sampled: stalls and bursts) and with independent per-message draws (independent: what the
 model could do before it had bursts).
 
-    python docs/delay-study/real_delays.py OUT_DIR [--loads 0,1,2] [--seeds 20] [--draws 20]
+    python docs/delay-study/real_delays.py OUT_DIR [--loads 0,1,2] [--seeds 20] [--fit-seeds 100]
+                                               [--draws 20]
     python docs/delay-study/real_delays.py OUT_DIR --launch-only      # launches alone, quiet
     python docs/delay-study/real_delays.py OUT_DIR --analyse-only     # the logs already there
 
@@ -54,8 +55,9 @@ def launch(name: str, method: str, load: float, log: Path) -> dict:
                          "convergence_time": s["convergence_time"]}}
 
 
-def analyse(rec: dict, log: Path, seeds: int, draws: int) -> dict:
-    """Fit, and replay: exact, sampled (the fit's draws) and independent, ``seeds`` each."""
+def analyse(rec: dict, log: Path, seeds: int, draws: int, fit_seeds: int) -> dict:
+    """Fit, and replay: exact, sampled (``fit_seeds`` draws of the fit, on the batched
+    engine) and independent (``seeds`` draws, on the reference)."""
     from tools.log.reader import open_log
     from world import metrics, scenario, simulator
     from world.batch import summarize_batch
@@ -72,7 +74,7 @@ def analyse(rec: dict, log: Path, seeds: int, draws: int) -> dict:
     model = scenario.from_dict({**dict(sc.resolved), "latency": fit["latency"]},
                                where=str(log)).latency
     fitted = [dataclasses.replace(sc, latency=dataclasses.replace(model, seed=s, _memo={}))
-              for s in range(seeds)]
+              for s in range(fit_seeds)]
     rec["sampled"] = [_outcome(x) for x in summarize_batch(fitted)]
     rec["independent"] = [_outcome(metrics.summarize(simulator.simulate(
         dataclasses.replace(sc, latency=sampled(fates, sc.ids, s))), sc)) for s in range(seeds)]
@@ -89,6 +91,13 @@ def _spread(xs: list[dict]) -> tuple[float, float, float]:
     return d[0], d[len(d) // 2], d[-1]
 
 
+def rank(real: float, draws: list[dict]) -> float:
+    """Where the real run's min distance falls among the draws': the share below it (ties
+    count half). Uniform over runs when the model is calibrated."""
+    d = [x["min_distance"] for x in draws]
+    return (sum(x < real for x in d) + 0.5 * sum(x == real for x in d)) / len(d)
+
+
 def within(real: float, draws: list[float]) -> bool:
     """The draws' median within FACTOR of the real value (both 0 counts as within)."""
     med = sorted(draws)[len(draws) // 2]
@@ -100,8 +109,9 @@ def within(real: float, draws: list[float]) -> bool:
 def tables(records: list[dict]) -> str:
     out = ["| scenario | method | --load | load avg before, after | missed deadlines "
            "| real min d (m) | exact replay | fitted model, draws: min - max (median) "
-           "| real inside? | independent draws: min - max (median) | real inside? |",
-           "|" + "---|" * 11]
+           "| real inside? | real's rank among them | independent draws: min - max (median) "
+           "| real inside? | real's rank among them |",
+           "|" + "---|" * 13]
     for r in records:
         real = r["exact"]["min_distance"]
         f, i = _spread(r["sampled"]), _spread(r["independent"])
@@ -110,8 +120,17 @@ def tables(records: list[dict]) -> str:
                    f"{r['realtime']['missed_deadline']} | "
                    f"{r['real_run']['min_distance']:.4f} | {real:.4f} | {f[0]:.4f} - {f[2]:.4f}"
                    f" ({f[1]:.4f}) | {'yes' if f[0] <= real <= f[2] else '**no**'} | "
+                   f"{rank(real, r['sampled']):.2f} | "
                    f"{i[0]:.4f} - {i[2]:.4f} ({i[1]:.4f}) | "
-                   f"{'yes' if i[0] <= real <= i[2] else 'no'} |")
+                   f"{'yes' if i[0] <= real <= i[2] else 'no'} | "
+                   f"{rank(real, r['independent']):.2f} |")
+    n_f, n_i = (len(records[0][k]) if records else 0 for k in ("sampled", "independent"))
+    inside = [sum(_inside(r, k) for r in records) for k in ("sampled", "independent")]
+    out += ["", f"Real inside the spread: fitted {inside[0]} of {len(records)} ({n_f} draws "
+            f"each), independent {inside[1]} of {len(records)} ({n_i} draws each). A "
+            f"calibrated model leaves a run outside the [min, max] of S draws with probability "
+            f"2 / (S + 1): {len(records) * 2 / (n_f + 1):.2f} and "
+            f"{len(records) * 2 / (n_i + 1):.2f} of {len(records)} expected outside."]
     out += ["", "| scenario | method | --load | " + " | ".join(
         f"{k.replace('_', ' ')}: real / fitted draws median (min - max)" for k in BURSTS)
         + " | all within 1.5x? |", "|" + "---|" * (4 + len(BURSTS))]
@@ -126,6 +145,11 @@ def tables(records: list[dict]) -> str:
         out.append(f"| {r['scenario']} | {r['method']} | {r['load']:g} | " + " | ".join(cells)
                    + f" | {'yes' if ok else '**no**'} |")
     return "\n".join(out)
+
+
+def _inside(r: dict, key: str) -> bool:
+    lo, _, hi = _spread(r[key])
+    return lo <= r["exact"]["min_distance"] <= hi
 
 
 def _f(x) -> str:
@@ -169,7 +193,10 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("out")
     ap.add_argument("--loads", default="0,1,2")
-    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--seeds", type=int, default=20,
+                    help="independent draws per launch (reference simulator)")
+    ap.add_argument("--fit-seeds", type=int, default=100,
+                    help="draws of the fitted model per launch (batched engine)")
     ap.add_argument("--draws", type=int, default=20)
     ap.add_argument("--scenarios", default="two,ten")
     ap.add_argument("--analyse-only", action="store_true",
@@ -193,7 +220,8 @@ def main() -> int:
                     rec = _from_log(name, method, load, log, launched.get((name, method, load)))
                 else:
                     rec = launch(name, method, load, log)
-                records.append(rec if a.launch_only else analyse(rec, log, a.seeds, a.draws))
+                records.append(rec if a.launch_only else
+                               analyse(rec, log, a.seeds, a.draws, a.fit_seeds))
                 path.write_text(json.dumps(records, indent=1))
     if a.launch_only:
         return 0
@@ -208,6 +236,7 @@ def _from_log(name: str, method: str, load: float, log: Path, before: dict | Non
     keys = ("scenario", "method", "load", "loadavg_before", "wall", "realtime")
     if before is not None:
         return {**{k: before[k] for k in keys},
+                "loadavg_after": before.get("loadavg_after", float("nan")),
                 "real_run": before.get("real_run", before.get("real"))}
     s = formation("report", str(log))
     return {"scenario": name, "method": method, "load": load,
