@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from agent.options import UsageError, add_json_flag
+from agent.options import UsageError, add_json_flag, check_output
 
 HELP = "metrics and figures of a run from its MCAP log alone"
 
@@ -22,14 +22,19 @@ def run(args: argparse.Namespace) -> int:
     from tools.log import reader as logread
     from tools.log.bursts import burst_structure, public
     from world import metrics
-    from world.summary import format_summary
+    from world.summary import format_summary, real_time_factor
 
+    if args.out:  # before the whole log is read, not after
+        check_output("--out", args.out, directory=True)
     try:
         log = logread.open_log(args.log)
         traj = logread.trajectory(log)
     except logread.LogError as exc:
         raise UsageError(str(exc)) from exc
     summary = metrics.summarize(traj, log.scenario)
+    summary.update(logread.run_facts(log))  # mode, wall time, deadlines: as the run said them
+    if "wall_time" in summary:
+        summary["real_time_factor"] = real_time_factor(summary)
     summary["log"] = {"path": str(log.path), "mode": log.meta.get("mode"),
                       "run": log.meta.get("run"), "software_version":
                       log.meta.get("software_version"), **logread.summary_fields(log)}
