@@ -58,6 +58,9 @@ class Host:
                              f"ids are {', '.join(map(str, spec.ids))}")
         self.nodes = [AgentNode(bus.share(), keys, i, spec, mode, log, timing, clock,
                                 shared=True) for i in ids]
+        memo: dict = {}  # a status is decoded once for all (AgentNode._status)
+        for node in self.nodes:
+            node.status_memo = memo
         self.statuses: dict[int, int] = {}
         self.ended = threading.Condition()
         self.closing = False

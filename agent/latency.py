@@ -23,6 +23,7 @@ docs/latency.md states the model with worked examples.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 from agent.fatehash import CODES, STEP_TOL, link_hash, mix, steps, uniforms
@@ -57,13 +58,13 @@ class LatencyModel:
     # the stall schedules and burst chains computed so far, per dt (not part of the model)
     _memo: dict = field(default_factory=dict, compare=False, repr=False)
 
-    @property
+    @cached_property  # frozen: asked for every message, computed once
     def is_zero(self) -> bool:
         return (self.sense.is_zero and self.peer.is_zero and self.actuate.is_zero
                 and all(m.is_zero for m in self.links.values())
                 and all(m.is_zero for m in self.ends.values()) and not self.correlated)
 
-    @property
+    @cached_property  # frozen: asked for every message, computed once
     def correlated(self) -> bool:
         """Whether stalls or bursts are on: then a message's fate depends on more than its
         own link's values."""

@@ -10,6 +10,7 @@ as it computes a message's fate, and every process gets the same states.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 from agent.fatehash import uniforms
 from agent.tables import Table
@@ -29,7 +30,7 @@ class LinkModel:
     loss: float = 0.0  # probability in [0, 1)
     delays: Table | None = None  # [s], an empirical distribution instead of delay + jitter
 
-    @property
+    @cached_property  # frozen: asked for every message, computed once
     def is_zero(self) -> bool:
         return (self.delay == 0.0 and self.jitter == 0.0 and self.loss == 0.0
                 and self.delays is None)

@@ -99,6 +99,7 @@ class AgentNode:
         # which must then be delivered in the session too; in beacons mode it comes back to us
         self.shared = shared
         self.echo = keys.beacon(agent_id) if shared else None
+        self.status_memo: dict | None = None  # shared by a host's agents (agent/host.py)
 
     def declare(self) -> None:
         k, bus = self.keys, self.bus
@@ -215,9 +216,8 @@ class AgentNode:
                     return 0  # the world finished; its "done" may have been overtaken
                 raise AgentError(self._gone())
         elif event.tag == "status":
-            try:
-                st = self._receive(event.key, event.data, Status)
-            except ProtocolError:
+            st = self._status(event.key, event.data)
+            if st is None:
                 self._malformed(event.key, "status")
                 return None
             if st.state == "done":
@@ -227,6 +227,21 @@ class AgentNode:
                          f"{st.info.get('error', '')}")
                 return 1
         return None
+
+    def _status(self, key: str, data: bytes) -> Status | None:
+        """A status, decoded once for all the agents of a host (``status_memo``: the world's
+        "done" carries every link's delays, which 50 agents decoding each cost seconds)."""
+        memo = self.status_memo
+        if memo is not None and (st := memo.get((key, data))) is not None:
+            return st
+        try:
+            st = self._receive(key, data, Status)
+        except ProtocolError:
+            return None
+        if memo is not None:
+            memo.clear()  # the newest only: a host's agents get the same statuses together
+            memo[(key, data)] = st
+        return st
 
     def report(self, final: bool = True) -> Report:
         """What this agent received, sent and measured, for the world's summary and the log."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 from array import array
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 from agent.fatehash import CODES, steps, uniforms
@@ -28,7 +29,7 @@ class StallModel:
     rate: float = 0.0  # [1/s] stalls starting per second of sim time
     lengths: Table = Table()
 
-    @property
+    @cached_property  # frozen: asked for every message, computed once
     def is_zero(self) -> bool:
         return self.rate == 0.0
 
@@ -43,7 +44,7 @@ class SharedStalls(StallModel):
     share: float = 1.0  # probability that an event stalls a given process
     world: bool = True  # whether the events can stall the world too
 
-    @property
+    @cached_property  # frozen: asked for every message, computed once
     def is_zero(self) -> bool:
         return self.rate == 0.0 or self.share == 0.0
 
@@ -69,7 +70,7 @@ class Stalls:
             return self.agents if self.world is None else self.world
         return self.by_agent.get(process, self.agents)
 
-    @property
+    @cached_property  # frozen: asked for every message, computed once
     def is_zero(self) -> bool:
         return (self.agents.is_zero and (self.world is None or self.world.is_zero)
                 and all(m.is_zero for m in self.by_agent.values()) and self.shared.is_zero)
