@@ -46,7 +46,7 @@ CASES = {
     "missing-key": (edit("D = 1.0 ", "# no D "), ["controller.D", "missing key"]),
     "wrong-type": (edit("M1 = 0.9", 'M1 = "fast"'), ["controller.M1", "must be a number"]),
     "wrong-type-vector": (edit("position = [3.0, 0.0]", "position = [3.0]"),
-                          ["agents[0].position", "two numbers"]),
+                          ["agents.1.position", "two numbers"]),
     "D-non-positive": (edit("D = 1.0 ", "D = 0.0 "), ["controller.D", "> 0"]),
     "d-non-positive": (edit("d = 0.5 ", "d = -0.5 "), ["controller.d", "> 0"]),
     "dt-non-positive": (edit("dt = 0.01", "dt = 0"), ["scenario.dt", "> 0"]),
@@ -268,7 +268,7 @@ def test_nesting_at_any_depth_is_one_line(depth, tmp_path, cli):
     path = write(tmp_path, edit("position = [3.0, 0.0]", f"position = {deep}"))
     for args in (["simulate", path], ["simulate", TWO, "--set", f"agents.1.position={deep}"]):
         line = check_one_line_error(cli(*args))
-        assert "agents[0].position" in line or (depth >= 100 and "nested too deeply" in line), \
+        assert "agents.1.position" in line or (depth >= 100 and "nested too deeply" in line), \
             line
 
 
@@ -547,8 +547,11 @@ def test_a_byte_order_mark_is_no_key(tmp_path, cli):
     ("controller.eta=[1", ["controller.eta", "must be a number > 0", "'[1'"]),
     ("controller.eta={a=1}", ["controller.eta", "must be a number > 0"]),
     ("controller.eta=\0", ["controller.eta", r"'\x00'"]),
-    ("agents.1.position=[nan, 0]", ["agents[0].position", "two numbers"]),
-    ("agents.1.position=[inf, 0]", ["agents[0].position", "two numbers"]),
+    # named by the id typed, not by the table's place (issue 23)
+    ("agents.1.position=[3.0]", ["agents.1.position", "two numbers"]),
+    ("agents.2.position=[3.0]", ["agents.2.position", "two numbers"]),
+    ("agents.1.position=[nan, 0]", ["agents.1.position", "two numbers"]),
+    ("agents.1.position=[inf, 0]", ["agents.1.position", "two numbers"]),
     ("agents.x.position=[1,0]", ["no agent with id x; ids are 1, 2"]),
     ("agents.1.position.x=1", ["unknown key 'agents.1.position.x'"]),
     ("agents.1.id=7", ["unknown key 'agents.1.id'"]),

@@ -18,7 +18,7 @@ def test_a_position_beyond_a_million_kilometres_is_one_line(command, tmp_path):
     bad.write_text(text.replace("position = [3.0, 0.0]", "position = [1e200, 0.0]", 1))
     extra = ["--no-record"] if command == "launch" else []
     line = check_one_line_error(run_formation(command, bad, *extra), str(bad),
-                                "agents[0].position", "1e+09")
+                                "agents.1.position", "1e+09")
     assert "RuntimeWarning" not in line
     over = run_formation(command, TWO, "--set", "agents.1.velocity=[0.0, -1e12]", *extra)
     check_one_line_error(over, "velocity", "1e+09")

@@ -155,7 +155,7 @@ def test_a_bad_per_agent_value_is_one_line_naming_the_agent_and_key(key, value, 
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
-    assert f".{key} (agent 3)" in lines[0] and says in lines[0], lines[0]
+    assert f"agents.3.{key}:" in lines[0] and says in lines[0], lines[0]
 
 
 def test_a_pair_that_breaks_assumptions_2_and_3_with_its_own_sizes_is_warned_and_audited():

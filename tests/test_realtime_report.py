@@ -18,7 +18,7 @@ from .conftest import TWO, run_formation
 # What only the live run knows (counted in its processes) or says of its own files
 LIVE_ONLY = ("deliveries", "delays", "processes", "security", "log", "load",
              "malformed_messages", "malformed_by_key", "malformed_by_reason",
-             "malformed_at_agents", "trajectory", "plots")
+             "malformed_at_agents", "trajectory", "plots", "overrides")
 
 # The applied command is then seldom the one of its step, nor the newest that reached the
 # world: the record of a realtime run must say which one was applied (world/step.py).

@@ -73,3 +73,12 @@ def test_every_key_of_the_shipped_scenarios_is_in_the_reference():
         data = tomllib.loads(config.read_text())
         missing = [p for p in _paths(data) if p not in keys]
         assert missing == [], (config.name, missing)
+
+
+@pytest.mark.parametrize("key, label", [
+    ("latency.peer.delay", "latency.peer.delay [s]"), ("controller.D", "controller.D [m]"),
+    ("latency.stalls.rate", "latency.stalls.rate [1/s]"), ("agents.3.a_max",
+                                                           "agents.3.a_max [m/s^2]"),
+    ("controller.epsilon", "controller.epsilon"), ("launch.load", "launch.load")])
+def test_a_sweep_axis_has_the_unit_the_reference_gives(key, label):
+    assert reference.axis_label(key) == label

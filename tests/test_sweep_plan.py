@@ -82,3 +82,25 @@ def test_a_chunk_runs_to_the_rows_of_its_points(tmp_path):
     assert seen == [1, 2, 3, 4]
     assert rows == [[*k, *grid.metric_cells(s)] for k, s in zip(keys, ref, strict=True)]
     assert len(rows[0]) == len(pl.cols)
+
+
+def test_a_resumed_sweep_ends_with_its_rows_in_grid_order(tmp_path, capsys):
+    """Rows are written as chunks come back (and a resumed sweep appends): once it is over,
+    results.csv is in the grid's order (issue 23), whatever order they came in."""
+    import csv
+
+    from tools import cli
+
+    def sweep(vary: str) -> list[tuple[str, str, str]]:
+        rc = cli.main(["sweep", str(TWO), "--vary", vary, "--methods", "rvf,rpa", "--seeds",
+                       "2", "--set", "scenario.duration=0.2", "--engine", "reference",
+                       "--out", str(tmp_path)])
+        assert rc == 0, capsys.readouterr().err
+        with open(tmp_path / "results.csv", newline="") as f:
+            return [(r["controller.eta"], r["method"], r["seed"]) for r in csv.DictReader(f)]
+
+    assert sweep("controller.eta=2:2:1") == [("2.0", m, s) for m in ("rvf", "rpa")
+                                             for s in ("0", "1")]
+    rows = sweep("controller.eta=1:3:1")  # eta = 2's rows were there first
+    assert rows == [(e, m, s) for e in ("1.0", "2.0", "3.0") for m in ("rvf", "rpa")
+                    for s in ("0", "1")]

@@ -6,6 +6,8 @@ from __future__ import annotations
 import os.path
 from typing import Any
 
+from world.scenario.schema import clip
+
 # A realtime run slower than this share of real time did not keep real time: its deadlines and
 # delays measure the machine's load as much as the run (issue 23: 0.68x, 5999 of 6000 steps
 # late, and nothing said so).
@@ -87,6 +89,9 @@ def _outcome(s: dict[str, Any]) -> list[str]:
 def _run(s: dict[str, Any]) -> list[str]:
     """How a distributed run went, and where its log and figures are."""
     lines = []
+    if s.get("overrides"):
+        lines.append("  overrides         " + " ".join(f"--set {clip(o, 120)}"
+                                                   for o in s["overrides"]))
     if "mode" in s:
         lines.append(f"  run               {s['run']}, {s['mode']}, {s['wall_time']:.1f} s of "
                      f"wall-clock time ({real_time_factor(s):.2f}x real "
@@ -140,10 +145,22 @@ def _run(s: dict[str, Any]) -> list[str]:
 
 
 def _notes(s: dict[str, Any]) -> list[str]:
-    """The scenario's warnings and the guarantee audit."""
-    lines = [f"  warning: {w}" for w in s["warnings"]]
+    """The scenario's warnings and the guarantee audit, each fact once: a warning that the
+    audit states with its moment (Theorem 2's bound), and Theorem 3's entry when its rho is 1
+    (its bound is then Theorem 2's, stated by that entry), are left to the audit's line. The
+    JSON keeps every entry (a sweep's columns)."""
+    broken = s.get("audit", {}).get("broken", [])
+    said = {b["assumption"] for b in broken}
+    lines = [f"  warning: {w}" for w in s["warnings"]
+             if not (w.startswith("Theorem 2:") and "eps_below_theorem2" in said)]
     if "audit" in s:
         lines.append(f"  guarantee audit   {s['audit']['verdict']}")
-        for b in s["audit"]["broken"]:
-            lines.append(f"    - {b['assumption']}: {b['detail']}")
+        met = ""
+        for b in broken:
+            if b["assumption"] == "eps_below_theorem3" and "eps_below_theorem2" in said \
+                    and "for the rho = 1 agent" in b["detail"]:
+                met = " (Theorem 3: rho met " + b["detail"].rsplit("(rho met: ", 1)[-1]
+                continue
+            lines.append(f"    - {b['assumption']}: {b['detail']}"
+                         + (met if b["assumption"] == "eps_below_theorem2" else ""))
     return lines

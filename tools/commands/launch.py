@@ -97,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
         return 130
     if save:
         summary["trajectory"] = save
+    if args.overrides:  # what the run was, beside the file it names
+        summary["overrides"] = list(args.overrides)
     if record is not None and summary.get("log") and "error" not in summary["log"]:
         from tools.commands.layout import beside
 

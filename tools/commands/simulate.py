@@ -65,12 +65,15 @@ def run(args: argparse.Namespace) -> int:
         if writer is not None:
             log_stats = writer.close()
     summary = metrics.summarize(traj, sc)
+    if args.overrides:  # what the run was, beside the file it names
+        summary["overrides"] = list(args.overrides)
     if writer is not None:
         from tools.commands.layout import beside
 
         summary["log"] = {**log_stats, **beside(args.record)}
     if args.save:
         traj.save(args.save)
+        summary["trajectory"] = args.save  # the summary's `trajectory` line, as launch's
     if args.plots:
         summary["plots"] = write_plots(traj, sc, args.plots, "--plots")
     print(json.dumps(summary) if args.json else format_summary(summary))

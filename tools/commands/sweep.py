@@ -78,7 +78,7 @@ def _sweep(args: argparse.Namespace, varies, methods, sc, client) -> int:
     from tools.progress import bar
     from tools.sweep import grid, plan
     from tools.sweep.plots import write_sweep_figures
-    from tools.sweep.run import sweep
+    from tools.sweep.run import in_grid_order, sweep
 
     pl = plan.plan(args.config, varies, methods=methods, seeds=args.seeds, out=Path(args.out),
                  base_overrides=args.overrides, distributed=args.distributed, mode=args.mode)
@@ -100,6 +100,7 @@ def _sweep(args: argparse.Namespace, varies, methods, sc, client) -> int:
 
         result = sweep(pl, engine=engine, jobs=args.jobs, progress=progress,
                        mode=args.mode, cluster=client, max_batch=args.max_batch)
+    in_grid_order(pl, [p.key() for p in grid.grid(varies, methods, args.seeds)])
     figures = write_sweep_figures(Path(result["results"]), Path(args.out),
                                   [v.key for v in varies], sc.control.d, _eps_marks(sc))
     print(f"sweep: {result['ran']} runs done, {result['skipped']} already in "

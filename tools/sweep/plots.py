@@ -16,6 +16,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from world.scenario.reference import axis_label  # noqa: E402
+
 
 def _read(path: Path) -> tuple[list[str], list[dict[str, str]]]:
     with open(path, newline="") as f:
@@ -55,7 +57,7 @@ def _curves(rows: list[dict[str, str]], out: Path, varied: list[str], d: float) 
             ax.fill_between(xs, [np.nanmin(v) if v else np.nan for v in vals],
                             [np.nanmax(v) if v else np.nan for v in vals], alpha=0.2)
         ax.axhline(d, color="m", ls="--", label=f"d = {d:g} m")
-        ax.set(xlabel=key, ylabel="min distance [m]", title="Minimum distance (band: spread)")
+        ax.set(xlabel=axis_label(key), ylabel="min distance [m]", title="Minimum distance (band: spread)")
         ax.legend()
         written.append(_save(fig, out / f"min_distance_vs_{name}.png"))
 
@@ -64,7 +66,7 @@ def _curves(rows: list[dict[str, str]], out: Path, varied: list[str], d: float) 
             rate = [np.mean([json.loads(r["collisions"]) != [] for r in groups[(m, x)]])
                     if groups.get((m, x)) else np.nan for x in xs]
             ax.plot(xs, rate, marker="o", label=m)
-        ax.set(xlabel=key, ylabel="fraction of runs", ylim=(-0.05, 1.05),
+        ax.set(xlabel=axis_label(key), ylabel="fraction of runs", ylim=(-0.05, 1.05),
                title="Collision rate (some pair within d)")
         ax.legend()
         written.append(_save(fig, out / f"collision_rate_vs_{name}.png"))
@@ -80,7 +82,7 @@ def _curves(rows: list[dict[str, str]], out: Path, varied: list[str], d: float) 
                     if groups.get((m, x)) else np.nan for x in xs]
             a2.plot(xs, rate, marker="o", label=m)
         a1.set(ylabel="convergence time [s]", title="Convergence (converged runs only)")
-        a2.set(xlabel=key, ylabel="convergence rate", ylim=(-0.05, 1.05))
+        a2.set(xlabel=axis_label(key), ylabel="convergence rate", ylim=(-0.05, 1.05))
         a1.legend()
         written.append(_save(fig, out / f"convergence_vs_{name}.png"))
     return written
@@ -146,11 +148,11 @@ def write_heatmaps(rows: list[dict[str, str]], key_x: str, key_y: str, d: float,
             if metric == "min_distance" and len(xs) > 1 and len(ys) > 1:
                 ax.contour(xs, ys, z, levels=[d], colors="k", linewidths=1.2)
             _mark_eps(ax, key_x, key_y, eps_marks, _edges(xs), _edges(ys))
-            ax.set(xlabel=key_x, title=f"{m}: {title}")
+            ax.set(xlabel=axis_label(key_x), title=f"{m}: {title}")
             bar = fig.colorbar(mesh, ax=ax, label=label)
             if metric == "min_distance":
                 bar.ax.axhline(d, color="k", lw=1.2)
-        axes[0][0].set_ylabel(key_y)
+        axes[0][0].set_ylabel(axis_label(key_y))
         fig.suptitle(f"{seeds} seed{'s' if seeds != 1 else ''} per cell"
                      + (f"; black line: min distance = d = {d:g} m"
                         if metric == "min_distance" else ""), fontsize=9)

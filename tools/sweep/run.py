@@ -98,6 +98,26 @@ def sweep(pl: Plan, *, engine: str, jobs: int, progress: Progress | None = None,
             "failed_runs": rows.finished - len(rows.written), "results": str(pl.path)}
 
 
+def in_grid_order(pl: Plan, order: Sequence[tuple[str, ...]]) -> None:
+    """Rewrite results.csv with its rows in ``order`` (the grid's points' keys; rows of no
+    such point last), once the sweep is over: they were written as chunks came back, so that
+    an interrupted sweep keeps them. The new file replaces the old at once (os.replace)."""
+    import os
+
+    n_key = pl.cols.index(METRICS[0])
+    with open(pl.path, newline="") as f:
+        head, *body = list(csv.reader(f)) or [pl.cols]
+    at = {key: k for k, key in enumerate(order)}
+    body.sort(key=lambda cells: at.get(tuple(cells[:n_key]), len(at)))
+    tmp = pl.path.with_name(pl.path.name + ".sorting")
+    try:
+        with open(tmp, "w", newline="") as f:
+            csv.writer(f).writerows([head, *body])
+        os.replace(tmp, pl.path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def _describe(pl: Plan, p: Point) -> str:
     return f"{', '.join(p.overrides(pl.varies))}, {p.method}"
 

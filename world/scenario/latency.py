@@ -105,7 +105,7 @@ DOCS: dict[str, tuple[str, str, str]] = {  # path -> (what it may be, default, w
     "latency.links[].bursts": ("a table", "the channel's", "the link's own bursts (its "
                                "channel must have bursts)"),
     "latency.stalls.rate": ("stalls per second in [0, 1/dt]", "`0.0`", "every agent's own "
-                            "stalls"),
+                            "stalls [1/s]"),
     "latency.stalls.length": (_LENGTH, "required when rate > 0", "how long a stall lasts [s]"),
     "latency.stalls.world": ("a table (rate, length)", "none", "the world process's stalls"),
     "latency.stalls.agent": ("an array of tables (id, rate, length)", "none", "an agent's own "
@@ -119,13 +119,15 @@ DOCS: dict[str, tuple[str, str, str]] = {  # path -> (what it may be, default, w
     "latency.stalls.length.min": ("seconds > 0", "required for Pareto", "the shortest length"),
     "latency.stalls.length.max": ("seconds > 0, at most 10000 steps", "required for a law",
                                   "the longest length"),
-    "latency.stalls.world.rate": ("stalls per second in [0, 1/dt]", "`0.0`", "the world's"),
+    "latency.stalls.world.rate": ("stalls per second in [0, 1/dt]", "`0.0`", "the world's "
+                                  "[1/s]"),
     "latency.stalls.world.length": (_LENGTH, "required when rate > 0", "the world's"),
     "latency.stalls.agent[].id": ("an agent's id", "required", "the agent"),
-    "latency.stalls.agent[].rate": ("stalls per second in [0, 1/dt]", "`0.0`", "its rate"),
+    "latency.stalls.agent[].rate": ("stalls per second in [0, 1/dt]", "`0.0`", "its rate "
+                                    "[1/s]"),
     "latency.stalls.agent[].length": (_LENGTH, "required when rate > 0", "its lengths"),
     "latency.shared_stalls.rate": ("events per second in [0, 1/dt]", "`0.0`", "how often the "
-                                   "machine stalls"),
+                                   "machine stalls [1/s]"),
     "latency.shared_stalls.length": (_LENGTH, "required when rate > 0", "how long"),
     "latency.shared_stalls.share": ("a probability in [0, 1]", "`1.0`", "that an event stalls "
                                     "a given process"),

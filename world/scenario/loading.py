@@ -24,6 +24,7 @@ from world.scenario import assumptions, team
 from world.scenario.latency import check_latency
 from world.scenario.overrides import apply_overrides, table
 from world.scenario.schema import (
+    AGENT_ID_LIMIT,
     AGENT_KEYS,
     EDGE_KEYS,
     MAX_STEPS,
@@ -259,9 +260,10 @@ def _check_agents(agents_raw: Any, where: str) -> list[dict]:
     seen: set[int] = set()
     for k, raw in enumerate(agents_raw):
         ident = raw.get("id") if isinstance(raw, dict) else None
-        who = f" (agent {ident})" if isinstance(ident, int) and not isinstance(ident, bool) \
-            else ""
-        a = check_table(raw, AGENT_KEYS, where, f"agents[{k}]", who)
+        # by its id, as --set agents.ID.key names it (issue 23); by its place without one
+        valid = isinstance(ident, int) and not isinstance(ident, bool) \
+            and 0 <= ident < AGENT_ID_LIMIT
+        a = check_table(raw, AGENT_KEYS, where, f"agents.{ident}" if valid else f"agents[{k}]")
         if a["id"] in seen:
             raise ScenarioError(
                 f"{where}: agents[{k}].id: agent id {a['id']} is used twice; ids must be unique")

@@ -90,6 +90,33 @@ def sections() -> Iterator[tuple[str, str, list[Row]]]:
            list(latency_rows()))
 
 
+def unit_of(key: str) -> str | None:
+    """The unit of a scenario key as the reference writes it ("[s]" in its description), for
+    an axis: ``latency.peer.delay`` -> "s"; None when it has none or is no key."""
+    import re
+
+    from agent.latency import CHANNELS
+
+    parts = key.split(".")
+    if parts[0] == "latency" and len(parts) > 1 and parts[1] in CHANNELS:
+        parts[1] = "<channel>"
+    elif parts[0] == "agents" and len(parts) == 3:
+        parts = ["agents[]", parts[2]]
+    name = ".".join(parts)
+    for _, _, rows in sections():
+        for k, _, _, what in rows:
+            if k == name:
+                found = re.search(r"\[([^\]]+)\]", what)
+                return found.group(1) if found else None
+    return None
+
+
+def axis_label(key: str) -> str:
+    """``key [unit]``, or the key alone."""
+    unit = unit_of(key)
+    return f"{key} [{unit}]" if unit else key
+
+
 def _cell(text: str) -> str:
     return text.replace("|", "\\|").replace("\n", " ")
 

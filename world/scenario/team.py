@@ -56,7 +56,7 @@ class _Member:
         return 0.5 * c["d"] if key == "radius" else c[key]
 
     def where(self, where: str, key: str) -> str:
-        return f"{where}: agents[{self.k}].{key} (agent {self.id})"
+        return f"{where}: agents.{self.id}.{key}"  # as --set agents.ID.key names it
 
 
 def resolve(tables: Sequence[dict], c: dict, control: ControlParams, range_given: bool,
