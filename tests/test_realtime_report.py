@@ -139,3 +139,21 @@ def test_the_launcher_says_it_once_while_the_run_goes(capsys):
     lockstep.on_line(json.dumps({"event": "progress", "step": 150, "steps": 6000, "t": 1.5,
                                  "rtf": 0.5}))
     assert capsys.readouterr().err == ""
+
+
+def test_a_launch_whose_stderr_is_no_terminal_says_where_it_is_every_5_s(capsys):
+    """Piped, a launch printed nothing for minutes (issue 23): a plain line each time the
+    run passes a multiple of 5 s of sim time (capsys is no terminal)."""
+    from tools.launch.supervisor import _Progress
+
+    p = _Progress(enabled=True)
+    said = []
+    for step in (100, 400, 515, 700, 1041, 1100):
+        p.show({"step": step, "steps": 1200, "t": step / 100, "rtf": 1.2,
+                "min_distance": 0.9})
+        said.append(capsys.readouterr().err)
+    p.clear()
+    assert said[0] == said[1] == said[3] == said[5] == ""
+    assert said[2] == "formation: step 515 of 1200 (t = 5.15 s), rtf 1.20x, min distance " \
+        "0.900 m\n"
+    assert said[4].startswith("formation: step 1041 of 1200 (t = 10.41 s)")

@@ -1,5 +1,6 @@
 """Progress of long work on stderr, through tqdm: a bar with rate and time left when stderr is
-a terminal, nothing otherwise (logs and pipes stay clean)."""
+a terminal; otherwise nothing (logs and pipes stay clean), or, for a launch, a plain line now
+and then (``Lines``: a run of minutes is not silent)."""
 
 from __future__ import annotations
 
@@ -29,3 +30,21 @@ def counter(b: tqdm) -> Callable[[int, int], None]:
         b.update(done - b.n)
 
     return show
+
+
+class Lines:
+    """Plain progress lines on stderr when it is not a terminal (where a bar shows instead):
+    one each time the work passes a multiple of ``every`` (its own units: seconds of sim
+    time, say)."""
+
+    def __init__(self, every: float) -> None:
+        self.every, self.next = every, every
+
+    def due(self, at: float) -> bool:
+        if at < self.next or sys.stderr.isatty():
+            return False
+        self.next = (at // self.every + 1) * self.every
+        return True
+
+    def say(self, text: str) -> None:
+        print(f"formation: {text}", file=sys.stderr, flush=True)

@@ -452,7 +452,10 @@ class _Progress:
     the closest approach so far), when stderr is a terminal."""
 
     def __init__(self, enabled: bool) -> None:
+        from tools.progress import Lines
+
         self.enabled = enabled
+        self.lines = Lines(every=5.0)  # [s] of sim time, when stderr is no terminal
         self.bar = None
         self.starting = None  # the bar of agents coming up, before the run
 
@@ -485,6 +488,9 @@ class _Progress:
             post["late agents"] = ev["late_agents"]
         self.bar.set_postfix(post, refresh=False)
         self.bar.update(ev["step"] - self.bar.n)
+        if self.lines.due(ev["t"]):  # a pipe or a log: a plain line now and then
+            self.lines.say(f"step {ev['step']} of {ev['steps']} (t = {ev['t']:g} s), "
+                           + ", ".join(f"{k} {v}" for k, v in post.items()))
 
     def clear(self) -> None:
         for b in (self.starting, self.bar):

@@ -57,7 +57,8 @@ def _curves(rows: list[dict[str, str]], out: Path, varied: list[str], d: float) 
             ax.fill_between(xs, [np.nanmin(v) if v else np.nan for v in vals],
                             [np.nanmax(v) if v else np.nan for v in vals], alpha=0.2)
         ax.axhline(d, color="m", ls="--", label=f"d = {d:g} m")
-        ax.set(xlabel=axis_label(key), ylabel="min distance [m]", title="Minimum distance (band: spread)")
+        ax.set(xlabel=axis_label(key), ylabel="min distance [m]",
+               title="Minimum distance (band: spread)")
         ax.legend()
         written.append(_save(fig, out / f"min_distance_vs_{name}.png"))
 
