@@ -84,3 +84,29 @@ def test_one_agent_and_many_agents(tmp_path, n):
     sc = _ring(n) if n > 1 else _scenario(
         "alone", [{"id": 1, "position": [0.0, 0.0], "velocity": [0.5, 0.0]}], [])
     _check_pngs(write_figures(simulate(sc), sc, tmp_path), tmp_path)
+
+
+def test_distances_of_ten_agents_name_the_closest_pairs_and_d_and_D_apart():
+    """45 pairs looked alike (issue 23): the five that came closest in colour, named with
+    their minimum and closest first, the others grey; d and D black, named on the plot and
+    not in the legend, so that neither reads as a pair."""
+    from tools.plots import paper
+    from world import metrics
+
+    sc = scenario_mod.load(ROOT / "configs" / "paper_ten_agents.toml",
+                           ["scenario.duration=5"])
+    traj = simulate(sc)
+    fig = paper._distances(traj, sc)
+    try:
+        ax = fig.axes[0]
+        _, labels = ax.get_legend_handles_labels()
+        lows = metrics.pairwise_distances(traj.z).min(axis=0)
+        prs = metrics.pairs(sc.n)
+        want = [f"{sc.ids[prs[q][0]]}-{sc.ids[prs[q][1]]} (min {lows[q]:.3f} m)"
+                for q in np.argsort(lows, kind="stable")[:5]]
+        assert labels == ["the other 40 pairs", *want]
+        assert {t.get_text() for t in ax.texts} == {"D = 1 m", "d = 0.5 m"}
+        bounds = [ln for ln in ax.lines if ln.get_linestyle() == "-."]
+        assert len(bounds) == 2 and all(ln.get_color() == "black" for ln in bounds)
+    finally:
+        plt.close(fig)

@@ -12,7 +12,8 @@
 - position_errors.png Figures 4 and 8: the x and y components of ztilde (eq. 6) over time, with
                       the convergence tolerance and the convergence time marked.
 - control_inputs.png  Figures 5 and 10: u_x and u_y over time, with +-a_max.
-- distances.png       Figure 9: every pairwise distance over time, with d and D.
+- distances.png       Figure 9: every pairwise distance over time, with d and D (beyond ten
+                      pairs, the five closest in colour, the others grey).
 """
 
 from __future__ import annotations
@@ -262,24 +263,42 @@ def _control_inputs(traj: Trajectory, scenario: Scenario) -> plt.Figure:
     return fig
 
 
+CLOSEST_PAIRS = 5  # drawn in colour, beyond MAX_LEGEND_PAIRS pairs; the others in grey
+
+
 def _distances(traj: Trajectory, scenario: Scenario) -> plt.Figure:
+    """Every pair's distance; beyond MAX_LEGEND_PAIRS pairs (ten agents have 45 curves that
+    look alike) the CLOSEST_PAIRS that came closest in colour, named with their minimum,
+    the others thin and grey. d and D are thick black dash-dot lines named on the plot, so
+    that neither can be taken for a pair."""
     fig, ax = _new()
     t, ids, p = traj.t, traj.ids, scenario.control
     dist = metrics.pairwise_distances(traj.z)
     prs = metrics.pairs(len(ids))
-    cmap = plt.get_cmap("tab10" if len(prs) <= 10 else "turbo")
     labelled = len(prs) <= MAX_LEGEND_PAIRS
-    for q, (a, b) in enumerate(prs):
-        colour = cmap(q) if labelled else cmap(q / max(len(prs) - 1, 1))
-        ax.plot(t, dist[:, q], color=colour, lw=0.9,
-                label=f"{ids[a]}-{ids[b]}" if labelled else None)
-    ax.axhline(p.D, color="red", ls="--", lw=1.2, label=f"D = {p.D:g} m")
-    ax.axhline(p.d, color="magenta", ls="--", lw=1.2, label=f"d = {p.d:g} m")
+    lows = dist.min(axis=0) if dist.size else np.zeros(len(prs))
+    shown = range(len(prs)) if labelled else \
+        sorted(np.argsort(lows, kind="stable")[:CLOSEST_PAIRS], key=lambda q: lows[q])
+    if not labelled:
+        ax.plot(t, dist, color="0.75", lw=0.5, zorder=1)
+        ax.plot([], [], color="0.75", lw=0.5, label=f"the other {len(prs) - len(shown)} pairs")
+    cmap = plt.get_cmap("tab10")
+    for c, q in enumerate(shown):
+        a, b = prs[q]
+        ax.plot(t, dist[:, q], color=cmap(c % 10), lw=0.9 if labelled else 1.4, zorder=2,
+                label=f"{ids[a]}-{ids[b]}" + ("" if labelled else f" (min {lows[q]:.3f} m)"))
+    for value, name in ((p.D, "D"), (p.d, "d")):
+        ax.axhline(value, color="black", ls="-.", lw=2.0, zorder=3)
+        ax.annotate(f"{name} = {value:g} m", (0.995, value), xycoords=("axes fraction", "data"),
+                    xytext=(0, 3), textcoords="offset points", fontsize="small",
+                    fontweight="bold", ha="right")  # at the end, where the pairs have settled
     ax.set_ylim(bottom=0.0)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("$d_{ij}$ [m]")
     low = f", min {dist.min():.3g} m" if dist.size else ""
     ax.set_title(_title(scenario, f"Distances among agents{low}"))
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small", ncol=1 if labelled and len(prs) <= 4 else 2, loc="upper right")
+    if prs:  # one agent: no pair to name
+        ax.legend(fontsize="small", ncol=1 if labelled and len(prs) <= 4 else 2,
+                  loc="upper right")
     return fig
