@@ -43,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         bus = ZenohBus.open(conf, args.wait)
         params = fetch_params(bus, keys, args.wait)
+        if not args.credentials:  # (a closed run's credentials keep hosts apart already)
+            _not_taken(bus, keys, ids)
         mode = params.run.get("mode", "lockstep")
         if mode not in MODES:
             raise AgentError(f"the world of run '{args.run}' runs in mode {mode!r}, which this "
@@ -59,6 +61,19 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if bus is not None:
             bus.close()
+
+
+def _not_taken(bus, keys, ids) -> None:
+    """A UsageError if another process of the run already declared one of ``ids`` (two
+    hosts whose id lists overlap): an agent runs in one process only."""
+    prefix = keys.agent_alive("")
+    taken = {int(k[len(prefix):]) for k in bus.present(keys.agent_alive("*"), 5.0)
+             if k[len(prefix):].isdigit()}
+    if clash := sorted(taken & set(ids)):
+        raise options.UsageError(
+            f"--id {options.id_ranges(ids)}: agent {', '.join(map(str, clash))} of run "
+            f"'{keys.run}' is already taking part in another process (an agent runs in one "
+            "process only)")
 
 
 def _log(line: str) -> None:

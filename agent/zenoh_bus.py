@@ -261,6 +261,11 @@ class ZenohBus:
                 out.append(f"an error reply: {reply.err.payload.to_string()}")
         return out
 
+    def present(self, key: str, timeout: float) -> list[str]:
+        """The keys of the liveliness tokens declared now on ``key`` (a key expression)."""
+        return [str(reply.ok.key_expr) for reply in
+                self.session.liveliness().get(key, timeout=timeout) if reply.ok is not None]
+
     # --- receiving ------------------------------------------------------------------------
 
     def try_recv(self, channel: _Channel) -> tuple[str, bytes] | None:

@@ -312,3 +312,48 @@ def test_launch_says_before_it_starts_when_the_cores_cannot_carry_realtime(tmp_p
     assert lines.index(warning) < len(lines) - 1 and "--record" in lines[-1]
     r = run_formation("launch", SWARM, "--record", log, timeout=120, preexec_fn=few_cpus)
     assert r.returncode == 2 and "realtime at" not in r.stderr  # lockstep: nothing to say
+
+
+@pytest.mark.slow
+def test_hosts_started_by_hand_share_a_run_and_an_overlap_is_refused(tmp_path):
+    """An open run by hand: the world, a host of agents 1-5; a second host asking for 5-10
+    is refused (one line, status 2: agent 5 is taken) and leaves the run as it was; a host
+    of 6-10 then completes it, and the run is the reference bit for bit."""
+    from agent.zenoh_bus import free_port, loopback
+
+    endpoint, saved = loopback(free_port()), tmp_path / "run.npz"
+    overrides = ["scenario.duration=3"]
+    world = procs.start("world", TEN, *sets(overrides), "--run", "byhand", "--listen", endpoint,
+                        "--events", "--save", saved)
+    started = []
+    try:
+        procs.wait_for(lambda: '"listening"' in world.stdout.readline(), 60, "the world")
+        first = procs.start("agent", "--run", "byhand", "--id", "1-5", "--connect", endpoint)
+        started.append(first)
+        procs.wait_for(lambda: procs.cmdline(first.pid) and _declared(endpoint, 5), 60,
+                       "agents 1-5 declared")
+        clash = procs.start("agent", "--run", "byhand", "--id", "5-10", "--connect", endpoint)
+        started.append(clash)
+        _, err = clash.communicate(timeout=60)
+        assert clash.returncode == 2, err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and "agent 5 of run 'byhand' is already taking part" in lines[0]
+        second = procs.start("agent", "--run", "byhand", "--id", "6-10", "--connect", endpoint)
+        started.append(second)
+        for host in (first, second):
+            _, err = host.communicate(timeout=120)
+            assert host.returncode == 0, err
+        world.communicate(timeout=60)
+        assert world.returncode == 0
+    finally:
+        for p in [*started, world]:
+            procs.stop(p)
+    same_as_reference(TEN, overrides, saved)
+
+
+def _declared(endpoint: str, n: int) -> bool:
+    import zenoh
+
+    with zenoh.open(procs.client_config(endpoint)) as s:
+        return len([r for r in s.liveliness().get("formation/byhand/alive/agent/*",
+                                                  timeout=2.0) if r.ok is not None]) >= n
