@@ -61,8 +61,9 @@ from tools.log.scan import scan
 
 RECOVERY_META = "formation-lab-recovery"  # metadata record added by rewrite()
 
-__all__ = ["LogError", "RECOVERY_META", "Recovery", "contiguous", "fields", "misfits",
-           "held_note", "recover_command", "rewrite", "rows", "scan", "state_steps", "truncate", "warnings"]
+__all__ = ["LogError", "RECOVERY_META", "Recovery", "contiguous", "fields", "held_note",
+           "misfits", "recover_command", "rewrite", "rows", "scan", "state_steps", "truncate",
+           "warnings"]
 
 
 # --- rewriting ------------------------------------------------------------------------------
