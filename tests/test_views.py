@@ -5,7 +5,7 @@
 - the id labels of the paper's scenes cover no disc at the layout's zoom, at any moment of the
   run, and a breach's text none either;
 - every legend entry of every plot has room at 1600 x 900 (the plot's height in the layout's
-  column against what its legend needs);
+  column against what its legend needs), and its title gives the time axis' unit;
 - a realtime run's layout shows its deadlines and delays, a partial log says it is partial;
 - breaches of d are marked in the scene and listed on /events, and the last scene of a run whose
   repulsion acts to the end shows it.
@@ -93,6 +93,7 @@ def test_every_legend_entry_has_room_at_1600_by_900(name, layout):
         assert all(7 * len(p["label"]) + 40 <= cfg["sidebarDimension"] for p in cfg["paths"])
         colours = [p["color"] for p in cfg["paths"]]
         assert len(set(colours)) == len(colours)
+        assert cfg["foxglovePanelTitle"].endswith("over t [s]")  # the time axis' unit
 
 
 def test_a_realtime_run_shows_its_deadlines_and_a_partial_log_says_so():
@@ -178,7 +179,8 @@ def test_breaches_are_marked_and_listed(tmp_path):
                       "scenario.duration=6", "--record", log)
     assert r.returncode == 0, r.stderr
     events = [m.message for _, m in _messages(log, "/events")]
-    assert events[0].startswith("breaches of the safety distance d = 0.5 m")
+    assert events[0] == scene.KEY  # the key to the scene, first
+    assert events[1].startswith("breaches of the safety distance d = 0.5 m")
     assert any(e.startswith("breach of d: agents 7 and 9") for e in events), events
     assert any(e.startswith("breach of d over: agents 7 and 9") for e in events), events
     assert events[-1].startswith("end of the log") and "breach" in events[-1]

@@ -258,14 +258,14 @@ def layout(f: RunFacts) -> dict[str, Any]:
     # d and D come from the log, not from the layout: one layout fits any values
     # the constant lines first: Foxglove draws the first series on top, and a swarm's min
     # distance runs along D for most of the run (it hid the D line)
-    plots["Plot!distance"] = _plot("Smallest distance between two agents [m]", [
+    plots["Plot!distance"] = _plot("Smallest distance between two agents [m] over t [s]", [
         _path(f"{PLOTS_TOPIC}.safety_distance", "d (safety)",
               plot_colour((0.85, 0.05, 0.05))),
         _path(f"{PLOTS_TOPIC}.sensing_distance", "D (sensing)",
               plot_colour((0.9, 0.5, 0.0))),
         _path(f"{PLOTS_TOPIC}.min_distance", "min distance",
               plot_colour((0.1, 0.35, 0.9)))], min_y=0)
-    plots["Plot!formation"] = _plot("Formation error max |ztilde_i| [m]", [
+    plots["Plot!formation"] = _plot("Formation error max |ztilde_i| [m] over t [s]", [
         _path(f"{PLOTS_TOPIC}.formation_error", "max |ztilde_i|",
               plot_colour((0.1, 0.6, 0.15)))], min_y=0)
     if per_agent:
@@ -275,16 +275,16 @@ def layout(f: RunFacts) -> dict[str, Any]:
         for g, group in enumerate(groups):
             who = f", agents {group[0][1]}-{group[-1][1]}" if len(groups) > 1 else " per agent"
             plots["Plot!u" + (f"{g + 1}" if len(groups) > 1 else "")] = _plot(
-                f"Applied input |u_i|{who} [m/s^2]",
+                f"Applied input |u_i|{who} [m/s^2] over t [s]",
                 [_path(f"{_agent(a)}.u_norm", f"agent {a}", plot_colour(agent_rgb(k)))
                  for k, a in group], min_y=0)
     else:
         # short: a swarm's plots are narrow (its 3D panel takes 70 % of the width)
-        plots["Plot!umax"] = _plot(f"Largest |u_x|, |u_y| of {n} agents [m/s^2]", [
+        plots["Plot!umax"] = _plot(f"Largest |u_x|, |u_y| of {n} agents [m/s^2] over t [s]", [
             _path(f"{PLOTS_TOPIC}.max_abs_u", "max |u_x|, |u_y|",
                   plot_colour((0.5, 0.3, 0.75)))], min_y=0)
     if f.realtime:  # what makes a realtime run one (tools/log/recorder.py, /realtime)
-        plots["Plot!realtime"] = _plot("Realtime: deadlines missed [%], late agents, delay", [
+        plots["Plot!realtime"] = _plot("Realtime: deadlines missed [%], late agents, delay, over t [s]", [
             _path(f"{REALTIME_TOPIC}.missed_share", "missed [%]",
                   plot_colour((0.85, 0.05, 0.05))),
             _path(f"{REALTIME_TOPIC}.late_agents", "late agents", plot_colour((0.9, 0.5, 0.0))),

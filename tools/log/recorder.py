@@ -53,7 +53,7 @@ from agent.protocol.window import Rejections
 from tools.log import diagnostics, plots
 from tools.log import scene as scene_mod
 from tools.log import schema as log_schema
-from tools.log.breaches import Breaches
+from tools.log.breaches import Breaches, Event
 from tools.log.scene import SceneBuilder
 from world.scenario import Scenario, formation_offsets, laplacian
 
@@ -239,7 +239,8 @@ class Transcriber:
             if sample is not None:
                 self._write(PLOTS_TOPIC, "formation.Plots", "json", protocol.dumps(sample),
                             st.t, recv_ns)
-        if not self.scenes:
+        if not self.scenes:  # the key to the scene, then what /events lists
+            self._event(Event(st.t, "info", scene_mod.KEY), recv_ns)
             self._event(self.breaches.opening(st.t), recv_ns)
         for ev in self.breaches.step(st.t, z):
             self._event(ev, recv_ns)

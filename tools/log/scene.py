@@ -115,6 +115,12 @@ PANEL_PX = 800  # a 3D panel's height on a 1600 x 900 screen [px], for placing t
 # showed only as two hairlines beside it.
 # A breach's ring lies above the discs (their top is at 0.025 m): nothing hides it.
 Z_TRAIL, Z_GRAPH, Z_REPULSION, Z_BREACH, Z_LABEL = 0.0, 0.005, 0.012, 0.04, 0.3
+# The key to what the scene draws, the first line of /events (the layout's events panel)
+KEY = ("key to the 3D panel: light grey circle: an agent's sensing distance D; dark grey "
+       "circle: its safety distance d; faint grey lines: the formation graph; red segment and "
+       "red rings: a pair whose repulsion acts; thick black ring: a pair inside d (a black "
+       "cross: where a breach came closest); small dot in an agent's colour: its formation "
+       "target z_i*; line in its colour: its trail since t = 0")
 
 
 def agent_rgb(k: int) -> RGB:
