@@ -284,7 +284,8 @@ def layout(f: RunFacts) -> dict[str, Any]:
             _path(f"{PLOTS_TOPIC}.max_abs_u", "max |u_x|, |u_y|",
                   plot_colour((0.5, 0.3, 0.75)))], min_y=0)
     if f.realtime:  # what makes a realtime run one (tools/log/recorder.py, /realtime)
-        plots["Plot!realtime"] = _plot("Realtime: deadlines missed [%], late agents, delay, over t [s]", [
+        plots["Plot!realtime"] = _plot(
+            "Realtime: deadlines missed [%], late agents, delay, over t [s]", [
             _path(f"{REALTIME_TOPIC}.missed_share", "missed [%]",
                   plot_colour((0.85, 0.05, 0.05))),
             _path(f"{REALTIME_TOPIC}.late_agents", "late agents", plot_colour((0.9, 0.5, 0.0))),
