@@ -210,3 +210,28 @@ def test_the_last_scene_keeps_the_repulsion_that_acts(tmp_path):
     rep = next(e for e in last.entities if e.id == "active_repulsion")
     assert rep.lines and len(rep.lines[0].points) == 2  # the pair's segment
     assert len(rep.lines[1].points) == 2 * 2 * 24  # a ring round each of the two discs
+
+
+def test_a_swarm_scene_message_stays_light():
+    """swarm_100's /scene messages weighed 630-700 kB (every agent's 300-point trail and
+    48-point circles, ten times a second): a swarm's scene draws trails of at most
+    TRAIL_POINTS_SWARM points and circles of CIRCLE_POINTS_SWARM, under 300 kB a message
+    with every trail full, each still reaching back to the start."""
+    sc = scenario_mod.load(CONFIGS / "swarm_100.toml", [])
+    builder = scene.SceneBuilder(sc)
+    z = np.array([a.position for a in sc.agents], dtype=float)
+    for k in range(2000):  # full trails: a straight walk of every agent from its start
+        for i, a in enumerate(sc.ids):
+            builder.trails[a].add((z[i, 0] + 0.01 * k, z[i, 1]))
+    update = builder.update(20.0, (z + [20.0, 0.0]).tolist(), [])
+    size = len(update.encode())
+    assert size < 300_000, size
+    decoded = _decode(update)
+    for e in decoded.entities:
+        if e.id.startswith("agent/"):
+            trail = e.lines[2]
+            assert len(trail.points) <= scene.TRAIL_POINTS_SWARM + 1
+            assert trail.points[0].x == pytest.approx(e.cylinders[0].pose.position.x - 20.0)
+            assert [len(c.points) for c in e.lines[:2]] == [scene.CIRCLE_POINTS_SWARM] * 2
+    ten = scene.SceneBuilder(scenario_mod.load(CONFIGS / "paper_ten_agents.toml", []))
+    assert ten.trails[1].most == scene.TRAIL_POINTS  # the paper's scenes keep their detail

@@ -50,6 +50,11 @@ from world.scenario import Scenario
 FRAME = "world"
 FOLLOW_FRAME = "formation"  # child of FRAME at the agents' centroid
 TRAIL_POINTS = 300  # at most this many points per trail; it always reaches back to t = 0
+# A swarm's scene is lighter: every /scene message holds every agent's trail and circles, and
+# with 100 agents at the paper scenes' 300 trail points and 48 per circle a message weighed
+# 700 kB (a 400 MB log whose plots Studio loaded slowly). At a swarm's zoom (~0.1 m a pixel)
+# a trail point every metre or so and a 1 m circle of 24 points still draw smooth lines.
+TRAIL_POINTS_SWARM, CIRCLE_POINTS, CIRCLE_POINTS_SWARM = 60, 48, 24
 _IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
 RGB = tuple[float, float, float]
 
@@ -158,7 +163,8 @@ def _ring(x: float, y: float, radius: float, n: int) -> list[tuple[float, float]
             for k in range(n)]
 
 
-def _circle(x: float, y: float, radius: float, color: Color, n: int = 48) -> LinePrimitive:
+def _circle(x: float, y: float, radius: float, color: Color,
+            n: int = CIRCLE_POINTS) -> LinePrimitive:
     return _line(LinePrimitiveLineType.LineLoop, _ring(x, y, radius, n), CIRCLE_PX, color, Z_TRAIL)
 
 
@@ -186,11 +192,12 @@ def centroid(z: Sequence[Sequence[float]]) -> tuple[float, float]:
 
 
 class Trail:
-    """Where an agent has been since the start, in at most TRAIL_POINTS points: when full,
+    """Where an agent has been since the start, in at most ``most`` points: when full,
     every other point goes and only every second update is kept from then on. (A trail of the
     last few seconds would vanish under a formation that has converged.)"""
 
-    def __init__(self) -> None:
+    def __init__(self, most: int = TRAIL_POINTS) -> None:
+        self.most = most
         self.pts: list[tuple[float, float]] = []
         self.stride = 1
         self.seen = 0
@@ -199,7 +206,7 @@ class Trail:
     def add(self, p: tuple[float, float]) -> None:
         if self.seen % self.stride == 0:
             self.pts.append(p)
-            if len(self.pts) > TRAIL_POINTS:
+            if len(self.pts) > self.most:
                 self.pts = self.pts[::2]
                 self.stride *= 2
         self.seen += 1
@@ -267,7 +274,9 @@ class SceneBuilder:
         self.origin = time_origin_ns
         self.ids = scenario.ids
         self.index = {a: k for k, a in enumerate(self.ids)}
-        self.trails = {a: Trail() for a in self.ids}
+        swarm = len(self.ids) > SWARM
+        self.trails = {a: Trail(TRAIL_POINTS_SWARM if swarm else TRAIL_POINTS) for a in self.ids}
+        self.circle_points = CIRCLE_POINTS_SWARM if swarm else CIRCLE_POINTS
         self.neighbours = {a: scenario.neighbours_of(a) for a in self.ids}
         # at the layout's zoom: a disc at least DISC_PX across; labels are placed around the
         # discs in metres of that zoom (tools/log/labels.py)
@@ -322,8 +331,8 @@ class SceneBuilder:
                 cylinders=[CylinderPrimitive(
                     pose=_pose(x, y), size=Vector3(x=2 * r, y=2 * r, z=0.05),
                     bottom_scale=1.0, top_scale=1.0, color=_color(rgb))],
-                lines=[_circle(x, y, self.D[a], _color(*D_CIRCLE)),
-                       _circle(x, y, self.d[a], _color(*SAFETY_CIRCLE)),
+                lines=[_circle(x, y, self.D[a], _color(*D_CIRCLE), self.circle_points),
+                       _circle(x, y, self.d[a], _color(*SAFETY_CIRCLE), self.circle_points),
                        _line(LinePrimitiveLineType.LineStrip, self.trails[a].points(),
                              TRAIL_PX, _color(rgb, 0.6), Z_TRAIL)],
                 spheres=spheres,
