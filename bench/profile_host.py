@@ -31,7 +31,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=4.0)
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--no-profile", action="store_true", help="thread CPU only")
-    args = ap.parse_args(argv)
+    ap.add_argument("--world", action="store_true",
+                    help="profile the world process's main thread instead of the agents")
+    ap.add_argument("--role", help=argparse.SUPPRESS)
+    ap.add_argument("--out", help=argparse.SUPPRESS)
+    args, rest = ap.parse_known_args(argv)
+    if args.role == "world":
+        return _world(args.out, rest)
 
     from agent.discovery import fetch_params
     from agent.host import Host
@@ -39,7 +45,9 @@ def main(argv: list[str] | None = None) -> int:
     from agent.zenoh_bus import ZenohBus, free_port, loopback, make_config
 
     endpoint, run = loopback(free_port()), f"prof-{os.getpid()}"
-    world = subprocess.Popen([sys.executable, "-m", "world", args.config, "--run", run,
+    wprof = f"/tmp/profile-world-{os.getpid()}.prof"
+    role = [__file__, "--role", "world", "--out", wprof] if args.world else ["-m", "world"]
+    world = subprocess.Popen([sys.executable, *role, args.config, "--run", run,
                               "--listen", endpoint, "--set", f"scenario.duration={args.duration}",
                               "--events", "--json"], stdout=subprocess.PIPE,
                              stderr=subprocess.DEVNULL, text=True, cwd=ROOT)
@@ -57,7 +65,8 @@ def main(argv: list[str] | None = None) -> int:
         host = Host(bus, keys, params.spec.ids, params.spec, "lockstep", print)
         lock = threading.Lock()
         for node in host.nodes:
-            node.run = _measured(node.run, profiles, cpu, lock, not args.no_profile)
+            node.run = _measured(node.run, profiles, cpu, lock,
+                                 not (args.no_profile or args.world))
         t0 = time.perf_counter()
         status = host.run()
         wall = time.perf_counter() - t0
@@ -73,18 +82,35 @@ def main(argv: list[str] | None = None) -> int:
           f"{wall:.1f} s from the host's start; load average {os.getloadavg()[0]:.1f}")
     print(f"agents' threads: {1e3 * sum(cpu) / (n * steps):.3f} ms CPU per agent-step "
           f"(start-up included{', under cProfile' if profiles else ''})")
-    if profiles:
+    if args.world:
+        stats, n = pstats.Stats(wprof), 1
+        os.unlink(wprof)
+        print("the world's main thread:")
+    elif profiles:
         stats = pstats.Stats(profiles[0])
         for p in profiles[1:]:
             stats.add(p)
+    if args.world or profiles:
         rows = sorted(stats.stats.items(), key=lambda kv: -kv[1][2])[:args.top]
         total = sum(v[2] for v in stats.stats.values())
-        print(f"\n{'own us/agent-step':>18} {'share':>6} {'calls/agent-step':>17}  function")
+        print(f"\n{'own us/step':>18} {'share':>6} {'calls/step':>17}  function (per "
+              f"{'world' if args.world else 'agent'}-step)")
         for (path, line, name), (_, calls, tt, _, _) in rows:
             where = f"{Path(path).name}:{line}" if line else path
             print(f"{1e6 * tt / (n * steps):>18.2f} {100 * tt / total:>5.1f}% "
                   f"{calls / (n * steps):>17.2f}  {name} ({where})")
     return 0
+
+
+def _world(out: str, argv: list[str]) -> int:
+    """The world process, its main thread under cProfile (CPU time), the stats to ``out``."""
+    from world.main import main as world_main
+
+    prof = cProfile.Profile(time.thread_time)
+    try:
+        return prof.runcall(world_main, argv)
+    finally:
+        prof.dump_stats(out)
 
 
 def _measured(run, profiles, cpu, lock, profile: bool):
