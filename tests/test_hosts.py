@@ -357,3 +357,49 @@ def _declared(endpoint: str, n: int) -> bool:
     with zenoh.open(procs.client_config(endpoint)) as s:
         return len([r for r in s.liveliness().get("formation/byhand/alive/agent/*",
                                                   timeout=2.0) if r.ok is not None]) >= n
+
+
+@pytest.mark.slow
+def test_ctrl_c_of_a_packed_launch_stops_everything():
+    launcher = procs.start("launch", TEN, "--agents-per-process", "5", "--json", "--no-record")
+    try:
+        found = procs.run_processes(launcher, 10)
+        procs.wait_step(found, min_step=20)
+        os.kill(launcher.pid, signal.SIGINT)
+        sent = time.monotonic()
+        _, err = launcher.communicate(timeout=30)
+        every = [found["world"], *found["agents"].values()]
+        procs.wait_for(lambda: not any(procs.alive(p) for p in every), 5.0,
+                       "every child to exit")
+        elapsed = time.monotonic() - sent
+    finally:
+        procs.stop(launcher)
+    assert launcher.returncode == 130, err
+    assert elapsed < 5, elapsed
+
+
+@pytest.mark.slow
+def test_sigterm_of_a_host_unwinds_it_at_once_with_one_line(tmp_path):
+    """A host's main thread waits on its agents' threads, not on a channel: SIGTERM must
+    still end it at once, and the threads it leaves, blocked in their receives as the
+    session closes under them, must say nothing: one line, status 130."""
+    from agent.zenoh_bus import free_port, loopback
+
+    endpoint = loopback(free_port())
+    world = procs.start("world", TEN, "--run", "term", "--listen", endpoint, "--events")
+    host = None
+    try:
+        procs.wait_for(lambda: '"listening"' in world.stdout.readline(), 60, "the world")
+        host = procs.start("agent", "--run", "term", "--id", "1-10", "--connect", endpoint)
+        procs.wait_running(endpoint, "term", min_step=20)
+        os.kill(host.pid, signal.SIGTERM)
+        sent = time.monotonic()
+        _, err = host.communicate(timeout=30)
+        elapsed = time.monotonic() - sent
+    finally:
+        for p in (host, world):
+            if p is not None:
+                procs.stop(p)
+    assert host.returncode == 130, err
+    assert err.strip().splitlines() == ["formation: interrupted"], err
+    assert elapsed < 2, elapsed
