@@ -403,3 +403,25 @@ def test_sigterm_of_a_host_unwinds_it_at_once_with_one_line(tmp_path):
     assert host.returncode == 130, err
     assert err.strip().splitlines() == ["formation: interrupted"], err
     assert elapsed < 2, elapsed
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["sensor", "beacons"])
+def test_a_packed_realtime_launch_runs_on_the_wall_clock(mode):
+    """Realtime, five agents a process: the run completes on the wall clock, no agent dies,
+    and every agent's beacons reached the agents that hear it, inside hosts and across them
+    (in beacons mode each agent hears its own beacon back through its host's session and
+    must not count it, as a peer's or as malformed)."""
+    r = run_formation("launch", TEN, "--mode", "realtime", "--agents-per-process", "5",
+                      "--set", "scenario.duration=3", "--set", f"sensing.mode={mode}",
+                      "--json", "--no-record", timeout=120)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["mode"] == "realtime" and s["steps"] == 300 and s["wall_time"] >= 2.9
+    assert s["realtime"]["dead_agents"] == {}
+    assert s["malformed_messages"] == 0 and not s.get("malformed_at_agents")
+    sc = scenario.load(TEN, [f"sensing.mode={mode}"])
+    heard = s["deliveries"]["beacons_by_receiver"]
+    for a in sc.ids:
+        assert {int(j) for j in heard[str(a)]} == set(sc.hears(a)), a
+        assert all(n > 0 for n in heard[str(a)].values()), (a, heard[str(a)])
