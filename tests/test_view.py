@@ -132,6 +132,26 @@ def test_bad_port_and_run_are_one_line(formation):
             assert text in r.stderr and "Traceback" not in r.stderr
 
 
+def test_a_viewer_with_credentials_says_which_endpoint_it_waits_for(formation, tmp_path):
+    """Issue 25: with --credentials it said "waiting for ... at the endpoints in
+    .../viewer.json5", a file where it meant an endpoint."""
+    ep = loopback(free_port())  # nothing listens there
+    r = formation("credentials", "configs/paper_two_agents.toml", "--out", tmp_path / "cr",
+                  "--run", "demo", "--endpoint", ep)
+    assert r.returncode == 0, r.stderr
+    proc = procs.start("view", "--run", "demo", "--credentials", tmp_path / "cr", "--port", "0")
+    try:
+        line = ""
+        while "waiting for" not in line:
+            line = proc.stderr.readline()
+            assert line, "the viewer ended without saying what it waits for"
+        assert f"waiting for a Zenoh peer or router at {ep} " in line and "json5" not in line
+        os.kill(proc.pid, signal.SIGINT)
+        proc.communicate(timeout=30)
+    finally:
+        procs.stop(proc)
+
+
 class FakeServer:
     def __init__(self) -> None:
         self.sessions = 0

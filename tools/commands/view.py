@@ -27,8 +27,7 @@ def run(args: argparse.Namespace) -> int:
     conf = options.client_setup(args)
     try:
         run_view(conf, port=args.port, run=args.run, wait=args.wait,
-                 where=", ".join(args.connect) or (
-                     f"the endpoints in {args.zenoh_config}" if args.zenoh_config else ""))
+                 where=", ".join(args.connect) or endpoints(conf, args.zenoh_config))
     except ViewError as exc:
         raise options.UsageError(str(exc)) from exc
     except BusError as exc:
@@ -37,3 +36,17 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the way a viewer ends
         print("view: stopped", file=sys.stderr)
     return 0
+
+
+def endpoints(conf, path: str | None) -> str:
+    """The endpoints a configuration connects to, as a user types them (issue 25: the viewer
+    said it waited "at .../viewer.json5", a file, where it meant an endpoint)."""
+    import json
+
+    try:
+        found = json.loads(conf.get_json("connect/endpoints"))
+    except (ValueError, TypeError, AttributeError):
+        found = None
+    if isinstance(found, list) and found and all(isinstance(e, str) for e in found):
+        return ", ".join(found)
+    return f"the endpoints in {path}" if path else ""
