@@ -425,3 +425,26 @@ def test_a_packed_realtime_launch_runs_on_the_wall_clock(mode):
     for a in sc.ids:
         assert {int(j) for j in heard[str(a)]} == set(sc.hears(a)), a
         assert all(n > 0 for n in heard[str(a)].values()), (a, heard[str(a)])
+
+
+@pytest.mark.slow
+def test_a_dead_host_is_its_agents_deaths_in_a_realtime_run():
+    """Realtime, five agents a process: SIGKILL of the host of agents 6-10 is each of its
+    agents' death (the world integrates each with zero input from then on, and says which),
+    the other host's agents live on, and the launcher names the host by its agents."""
+    launcher = procs.start("launch", TEN, "--mode", "realtime", "--agents-per-process", "5",
+                           "--set", "scenario.duration=5", "--json", "--no-record")
+    try:
+        found = procs.run_processes(launcher, 10)
+        procs.wait_step(found, min_step=100)
+        os.kill(found["agents"][8], signal.SIGKILL)
+        out, err = launcher.communicate(timeout=60)
+    finally:
+        procs.stop(launcher)
+    assert launcher.returncode == 0, err
+    assert "host of agents 6-10" in err and "each of its agents with zero input" in err, err
+    s = json.loads(out)
+    assert s["steps"] == 500
+    dead = s["realtime"]["dead_agents"]
+    assert sorted(map(int, dead)) == [6, 7, 8, 9, 10], dead
+    assert all(step >= 100 for step in dead.values())
