@@ -187,7 +187,8 @@ def _three_d(f: RunFacts) -> dict[str, Any]:
     n = len(f.ids)
     fixed = is_fixed(f)
     if fixed:
-        title = f"{n} agents, the whole run in view (frame {FRAME}), top-down"
+        what = "run" if f.held is None else "log"  # a partial log: all of what it holds
+        title = f"{n} agents, the whole {what} in view (frame {FRAME}), top-down"
         middle = [round((x0 + x1) / 2, 3), round((y0 + y1) / 2, 3), 0]
     else:
         title = f"{n} agents, following their centroid (frame {FOLLOW_FRAME}), top-down"
