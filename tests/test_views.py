@@ -235,3 +235,30 @@ def test_a_swarm_scene_message_stays_light():
             assert [len(c.points) for c in e.lines[:2]] == [scene.CIRCLE_POINTS_SWARM] * 2
     ten = scene.SceneBuilder(scenario_mod.load(CONFIGS / "paper_ten_agents.toml", []))
     assert ten.trails[1].most == scene.TRAIL_POINTS  # the paper's scenes keep their detail
+
+
+@pytest.mark.slow  # a real process
+def test_a_swarms_plots_are_read_without_its_scene(tmp_path):
+    """Studio preloads the plots' and the events' channels whole: in a swarm's log they sit in
+    chunks of their own, so reading them decompresses none of the scene's bytes."""
+    from .conftest import run_formation
+
+    log = tmp_path / "swarm.mcap"
+    r = run_formation("simulate", CONFIGS / "swarm_25.toml", "--set", "scenario.duration=3",
+                      "--record", log)
+    assert r.returncode == 0, r.stderr
+    with open(log, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    light = {cid for cid, c in summary.channels.items()
+             if c.topic in ("/plots", "/events", "/realtime")}
+    assert light
+    chunks = summary.chunk_indexes
+    mine = [c for c in chunks if set(c.message_index_offsets) & light]
+    assert mine and all(set(c.message_index_offsets) <= light for c in mine)
+    total = sum(c.uncompressed_size for c in chunks)
+    assert sum(c.uncompressed_size for c in mine) < 0.01 * total
+    counts = summary.statistics.channel_message_counts
+    with open(log, "rb") as fh:  # every message still there, read back in order
+        plots = [m.log_time for _, ch, m in make_reader(fh).iter_messages(topics=["/plots"])]
+    assert len(plots) == counts[next(c for c in light if summary.channels[c].topic == "/plots")]
+    assert plots == sorted(plots)

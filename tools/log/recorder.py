@@ -274,6 +274,14 @@ def scene_schema():
     return scene_mod.protobuf_schema("foxglove.SceneUpdate")
 
 
+# The channels the layout's plots and events panel read whole (Studio preloads them): in a
+# swarm's log (more than scene.SWARM agents) each second's messages of these go in a chunk of
+# their own after that second's chunk, so a viewer reads them without decompressing the scene
+# (swarm_100's chunks hold 2.7 MB of scene a second: Studio's plots of it took minutes to fill,
+# reading every chunk for /plots). A smaller run's chunks are read whole in a moment.
+LIGHT_TOPICS = frozenset({PLOTS_TOPIC, REALTIME_TOPIC, EVENTS_TOPIC})
+
+
 class McapSink:
     """Channels into one MCAP file, with the run's metadata and the scenario attached."""
 
@@ -292,6 +300,8 @@ class McapSink:
         self.schema_ids: dict[str, int] = {}
         self.channels: dict[str, int] = {}
         self.sequence: dict[int, int] = {}
+        self.light: list[dict[str, Any]] = []  # LIGHT_TOPICS messages since the last flush
+        self.split_light = scenario.n > scene_mod.SWARM
         self.closed = False
         from importlib.metadata import PackageNotFoundError, version
 
@@ -343,11 +353,24 @@ class McapSink:
                 topic=topic, message_encoding=encoding, schema_id=sid)
         seq = self.sequence.get(cid, 0)
         self.sequence[cid] = seq + 1
-        self.writer.add_message(channel_id=cid, log_time=log_time, data=data,
-                                publish_time=publish_time, sequence=seq)
+        msg = {"channel_id": cid, "log_time": log_time, "data": data,
+               "publish_time": publish_time, "sequence": seq}
+        if self.split_light and topic in LIGHT_TOPICS:
+            self.light.append(msg)
+        else:
+            self.writer.add_message(**msg)
+
+    def _light_chunk(self) -> None:
+        """Close the chunk in progress, then write the light channels' messages in their own."""
+        if self.light:
+            self.writer.flush()
+            for msg in self.light:
+                self.writer.add_message(**msg)
+            self.light = []
 
     def flush(self) -> None:
-        """Close the chunk in progress and push it to disk."""
+        """Close the chunk in progress (and one of the light channels) and push it to disk."""
+        self._light_chunk()
         self.writer.flush()
         try:
             os.fsync(self.stream.fileno())
@@ -356,6 +379,7 @@ class McapSink:
 
     def close(self) -> None:
         if not self.closed:
+            self._light_chunk()
             self.writer.finish()
             self.stream.close()
             self.closed = True
