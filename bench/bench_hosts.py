@@ -30,7 +30,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import bench_distributed as bd  # noqa: E402
+from baselines import measure_floor  # noqa: E402
+from launch_run import LAST_SUMMARY, launch_once  # noqa: E402
 from machine import quiet_start  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,9 +66,9 @@ def lockstep(name: str, k: int, scale: float) -> dict:
     config, n, duration = SCENARIOS[name]
     load = os.getloadavg()[0]
     label = f"{name} K={k}"
-    r = bd.launch_once(label, config, [f"scenario.duration={duration * scale}"],
-                       dict(os.environ), 900, args=("--agents-per-process", str(k)),
-                       processes=-(-n // k))
+    r = launch_once(label, config, [f"scenario.duration={duration * scale}"],
+                    dict(os.environ), 900, args=("--agents-per-process", str(k)),
+                    processes=-(-n // k))
     return {"name": name, "k": k, "n": n, "load": load, "rtf": r.duration / r.loop_s,
             "ms_step": 1000 * r.loop_s / r.steps, "world": r.cpu_world_ms,
             "agents": r.cpu_agents_ms, "rss": r.rss_max_mb, "rss_agent": r.rss_max_mb * -(-n // k)
@@ -78,10 +79,10 @@ def realtime(name: str, k: int, seconds: float) -> dict:
     config, n, _ = SCENARIOS[name]
     load = os.getloadavg()[0]
     label = f"{name} realtime K={k}"
-    r = bd.launch_once(label, config, [f"scenario.duration={seconds}"], dict(os.environ), 900,
-                       args=("--mode", "realtime", "--agents-per-process", str(k)),
-                       processes=-(-n // k))
-    rts = bd.LAST_SUMMARY.get(label, {}).get("realtime") or {}
+    r = launch_once(label, config, [f"scenario.duration={seconds}"], dict(os.environ), 900,
+                    args=("--mode", "realtime", "--agents-per-process", str(k)),
+                    processes=-(-n // k))
+    rts = LAST_SUMMARY.get(label, {}).get("realtime") or {}
     missed = rts.get("missed_deadline")
     return {"name": f"rt {name}", "k": k, "n": n, "load": load, "steps": r.steps,
             "missed": missed, "late": None if missed is None else missed / (n * r.steps),
@@ -105,8 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         if not any(SCENARIOS[s][1] == n for s in only):
             continue
         load = os.getloadavg()[0]
-        m = bd.measure_floor(n, 300 if args.quick else 600, 1 if args.quick else 2,
-                             dict(os.environ), peers=2)
+        m = measure_floor(n, 300 if args.quick else 600, 1 if args.quick else 2,
+                          dict(os.environ), peers=2)
         floors[n] = m if isinstance(m, dict) else {"rtf": float("nan")}
         print(f"{n:>4} {floors[n]['rtf']:>7.2f} {_f(floors[n].get('world_cpu_ms')):>14} "
               f"{_f(floors[n].get('agents_cpu_ms')):>15} {load:>6.1f}", flush=True)

@@ -35,8 +35,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import bench_distributed as bd  # noqa: E402
+from launch_run import formation_cmd  # noqa: E402
 from machine import cpu_model, git_state  # noqa: E402
+from procwatch import children_of, cmdline, read_status, stop_pid  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "paper_ten_agents.toml"
@@ -76,23 +77,23 @@ class Sampler:
 
     def run(self) -> None:
         while not self.stop.wait(self.every):
-            for c in bd.children_of(self.launcher):
+            for c in children_of(self.launcher):
                 if c not in self.procs:
-                    args = bd.cmdline(c)
+                    args = cmdline(c)
                     k = kind_of(args)
                     if k:
                         self.procs[c] = (k, args)
             t = time.monotonic() - self.t0
             for pid, (k, args) in self.procs.items():
-                st, fd = bd.read_status(pid, ("VmRSS", "RssAnon")), fds(pid)
-                if st and fd is not None and bd.cmdline(pid) == args:
+                st, fd = read_status(pid, ("VmRSS", "RssAnon")), fds(pid)
+                if st and fd is not None and cmdline(pid) == args:
                     self.rows.append({"t": round(t, 1), "process": k, "pid": pid,
                                       "rss_kb": st.get("VmRSS", 0),
                                       "anon_kb": st.get("RssAnon", 0), "fds": fd})
 
 
 def run_launch(minutes: float, every: float, tmp: Path) -> tuple[Sampler, str]:
-    cmd = [*bd.formation_cmd(), "launch", str(CONFIG), "--mode", "realtime", "--json",
+    cmd = [*formation_cmd(), "launch", str(CONFIG), "--mode", "realtime", "--json",
            "--set", f"scenario.duration={minutes * 60:g}", "--record", str(tmp / "long.mcap"),
            "--overwrite"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -103,7 +104,7 @@ def run_launch(minutes: float, every: float, tmp: Path) -> tuple[Sampler, str]:
     try:
         out, err = proc.communicate(timeout=minutes * 60 + 300)
     except subprocess.TimeoutExpired:
-        bd.stop_pid(proc, signal.SIGINT, grace=10.0)
+        stop_pid(proc, signal.SIGINT, grace=10.0)
         raise SystemExit("bench_longrun: the launch did not end in time") from None
     finally:
         s.stop.set()

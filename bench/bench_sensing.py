@@ -32,7 +32,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import bench_distributed as bd  # noqa: E402
+from baselines import measure_floor  # noqa: E402
+from launch_run import LAST_SUMMARY, launch_once  # noqa: E402
 from machine import quiet_start  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,13 +57,13 @@ def launch(label: str, config: Path, duration: float, mode: str, record: bool, r
     best = None
     for k in range(repeat):
         log = tmp / f"{label.replace(' ', '_')}-{k}.mcap" if record else None
-        r = bd.launch_once(label, config, [f"scenario.duration={duration}",
-                                           f"sensing.mode={mode}"], dict(os.environ), 900,
-                           record=log)
+        r = launch_once(label, config, [f"scenario.duration={duration}",
+                                        f"sensing.mode={mode}"], dict(os.environ), 900,
+                        record=log)
         if best is None or r.loop_s < best[0].loop_s:
             best = (r, log)
     r, log = best
-    summary = bd.LAST_SUMMARY.get(label, {})
+    summary = LAST_SUMMARY.get(label, {})
     return {"label": label, "rtf": r.duration / r.loop_s, "ms_step": 1000 * r.loop_s / r.steps,
             "deliveries": summary.get("deliveries", {}).get("per_step"),
             "start_up": summary.get("start_up"), "cpu_world": r.cpu_world_ms,
@@ -75,7 +76,7 @@ def floors(ns: list[int], steps: int, repeat: int) -> list[dict]:
     out = []
     for n in ns:
         for peers in (None, 2):
-            m = bd.measure_floor(n, steps, repeat, dict(os.environ), peers=peers)
+            m = measure_floor(n, steps, repeat, dict(os.environ), peers=peers)
             out.append({"n": n, "peers": "all" if peers is None else peers,
                         **(m if isinstance(m, dict) else {"rtf": float("nan"), "note": m})})
     return out
@@ -133,10 +134,10 @@ def main(argv: list[str] | None = None) -> int:
                   f"{_f(r['deliveries'], '.0f'):>10} {_f(r['cpu_world']):>7} "
                   f"{_f(r['cpu_agents']):>7} {_f(r['cpu_recorder']):>6} "
                   f"{r['rss_mean']:>9.1f} {r['rss_max']:>8.1f} {_f(r['start_up'], '.1f'):>8}")
-        rt = bd.launch_once("swarm_50 realtime", SCENARIOS["swarm_50"][0],
-                            [f"scenario.duration={10 * scale}"], dict(os.environ), 900,
-                            args=("--mode", "realtime"))
-        rts = bd.LAST_SUMMARY.get("swarm_50 realtime", {}).get("realtime")
+        rt = launch_once("swarm_50 realtime", SCENARIOS["swarm_50"][0],
+                         [f"scenario.duration={10 * scale}"], dict(os.environ), 900,
+                         args=("--mode", "realtime"))
+        rts = LAST_SUMMARY.get("swarm_50 realtime", {}).get("realtime")
         rec = next(r for r in rows if r["label"] == "swarm_100 sensor +rec")
         counts = log_counts(rec["log"]) if rec["log"] else Counter()
     print_rest(rows, rt, rts, rec, counts, fl)
