@@ -171,14 +171,18 @@ def test_report_from_the_log_alone_equals_the_live_run(ten_launch, tmp_path):
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"
 
 
-def test_simulate_record_writes_the_same_channels(tmp_path, ten_launch):
+def test_simulate_record_writes_the_same_channels(tmp_path, ten_log):
+    # 2 s of the scenario, not its 60: every channel has its first message within the first
+    # step or two (a 60 s and a 2 s simulation write the same topics), and the full run cost
+    # half a minute of CPU recording 190,000 messages nothing here reads.
     path = tmp_path / "sim.mcap"
-    r = run_formation("simulate", TEN, "--record", path, "--json")
+    r = run_formation("simulate", TEN, "--set", "scenario.duration=2", "--record", path,
+                      "--json")
     assert r.returncode == 0, r.stderr
     _, messages, meta, _ = read_all(path)
     sim_topics = {ch.topic.replace("paper_ten_agents", "RUN") for _, ch, _ in messages}
+    ten_launch, _, live_messages, _, _ = ten_log  # the live log, read once for the module
     live_run = ten_launch["summary"]["run"]
-    _, live_messages, _, _ = read_all(ten_launch["mcap"])
     live_topics = {ch.topic.replace(live_run, "RUN") for _, ch, _ in live_messages}
     # the simulator has no hellos, status or reports, and no real delays; every other channel
     # is the same

@@ -166,7 +166,7 @@ def test_cluster_sweep_writes_the_local_csv(cluster, tmp_path, formation):
 def test_a_worker_killed_mid_sweep_has_its_chunk_redone(cluster, tmp_path, formation):
     address, helper = cluster
     grid = ["--vary", "latency.peer.delay=0:0.35:0.05", "--methods", "rvf,rpa", "--seeds", "2",
-            "--set", "scenario.duration=8", "--set", "latency.peer.jitter=0.02",
+            "--set", "scenario.duration=4", "--set", "latency.peer.jitter=0.02",
             "--max-batch", "2"]  # 32 runs in chunks of at most 2: both workers stay busy
     out = tmp_path / "kill"
     p = procs.start("sweep", TEN, *grid, "--cluster", address, "--out", out)

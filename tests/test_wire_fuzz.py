@@ -5,7 +5,7 @@ while the run goes on. Afterwards: every process exited 0, the summary is there 
 each payload the world was sent, the log counts each one on /rejected and passes `formation
 report` and Foxglove's JS reader, and the trajectory is the reference bit for bit.
 
-About a minute by default; longer by hand:
+Under a minute by default; longer by hand:
     FORMATION_FUZZ_SECONDS=600 .venv/bin/python -m pytest tests/test_wire_fuzz.py -s
 (the fuzzer stops earlier if the run nears its end: give it a longer run with
 FORMATION_FUZZ_DURATION, in sim seconds).
@@ -27,8 +27,13 @@ from .conftest import ROOT, TWO, run_formation
 
 pytestmark = pytest.mark.slow
 
-SECONDS = float(os.environ.get("FORMATION_FUZZ_SECONDS", "40"))
-DURATION = os.environ.get("FORMATION_FUZZ_DURATION", "120")  # sim seconds: 12000 steps
+# 20 s of fuzzing in a run of 6000 steps (the fuzzer stops at 80% of the run, so on a quiet
+# machine it sends for a few seconds): over a thousand payloads of every kind on all four keys
+# (2,500 in 15 s at load 15), each of which must be counted and change nothing. The defaults
+# were 40 s and 12000 steps, a minute and a half of the suite's CPU; a longer fuzz is one
+# variable away (the docstring).
+SECONDS = float(os.environ.get("FORMATION_FUZZ_SECONDS", "20"))
+DURATION = os.environ.get("FORMATION_FUZZ_DURATION", "60")  # sim seconds: 6000 steps
 SETS = [f"scenario.duration={DURATION}"]
 NODE_CHECK = "/work/shared/checks/mcap-node/run.sh"
 
