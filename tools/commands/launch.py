@@ -58,6 +58,11 @@ def run(args: argparse.Namespace) -> int:
     # a bad scenario, or one too big for this machine, is reported before any process starts
     sc = load_scenario(args, check=lambda sc: _fits(args, sc))
     warn(sc)
+    if args.mode == "realtime":
+        from tools.launch.capacity import cores, realtime_advice
+
+        if (advice := realtime_advice(sc.n, args.agents_per_process, sc.dt, cores())):
+            print(f"formation: warning: {advice}", file=sys.stderr)
     from tools.launch.load import check
 
     if (why_not := check(args.load)) is not None:
@@ -95,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
         return 130
     if save:
         summary["trajectory"] = save
+    if args.overrides:  # what the run was, beside the file it names
+        summary["overrides"] = list(args.overrides)
     if record is not None and summary.get("log") and "error" not in summary["log"]:
         from tools.commands.layout import beside
 
