@@ -28,10 +28,10 @@ from .conftest import ROOT, TWO, run_formation
 pytestmark = pytest.mark.slow
 
 # 20 s of fuzzing in a run of 6000 steps (the fuzzer stops at 80% of the run, so on a quiet
-# machine it sends for a few seconds): over a thousand payloads of every kind on all four keys
-# (2,500 in 15 s at load 15), each of which must be counted and change nothing. The defaults
-# were 40 s and 12000 steps, a minute and a half of the suite's CPU; a longer fuzz is one
-# variable away (the docstring).
+# machine it sends for a few seconds): thousands of payloads of every kind on all four keys
+# (2,500 in 20 s at load 18), each of which must be counted and change nothing. The defaults
+# were 40 s and 12000 steps (3,600 payloads): 89 s of CPU for the test, now 47; a longer fuzz
+# is one variable away (the docstring).
 SECONDS = float(os.environ.get("FORMATION_FUZZ_SECONDS", "20"))
 DURATION = os.environ.get("FORMATION_FUZZ_DURATION", "60")  # sim seconds: 6000 steps
 SETS = [f"scenario.duration={DURATION}"]
