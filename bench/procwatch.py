@@ -105,6 +105,7 @@ def cmdline(pid: int) -> list[str]:
         return []
 
 
+@dataclass
 class Proc:
     pid: int
     kind: str  # "world" or "agent"
