@@ -395,7 +395,8 @@ class _Supervisor:
                                            for a in c.agents}}
         summary["security"] = ("open (--insecure): anyone who reaches the endpoint can take "
                                "part" if self.job.insecure else
-                               "closed: authenticated sessions, per-agent access control")
+                               "closed: authenticated sessions, per-agent access control"
+                             + ("; a host: its agents' keys" if self.job.per_process > 1 else ""))
         if self.job.load:
             summary["load"] = self.job.load
         return summary
