@@ -43,7 +43,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         bus = ZenohBus.open(conf, args.wait)
         params = fetch_params(bus, keys, args.wait)
-        if not args.credentials:  # (a closed run's credentials keep hosts apart already)
+        # (a closed run's credentials keep hosts apart already, and its access control may
+        # not answer the question: only where the project made the session's configuration)
+        if not args.credentials and not args.zenoh_config:
             _not_taken(bus, keys, ids)
         mode = params.run.get("mode", "lockstep")
         if mode not in MODES:
