@@ -304,8 +304,12 @@ def test_a_recovered_partial_log_says_so_where_a_user_looks(sim_log, tmp_path):
     with open(fixed, "rb") as f:
         first = next(make_reader(f, decoder_factories=[DecoderFactory()])
                      .iter_decoded_messages(topics=["/events"], log_time_order=True))
+    with open(fixed, "rb") as f:
+        *_, (_, _, end, last) = make_reader(f, decoder_factories=[DecoderFactory()]) \
+            .iter_decoded_messages(topics=["/events"], log_time_order=True)
     _, _, m, log = first
     assert m.log_time == origin and log.message.startswith(line) and log.level == 3  # WARNING
+    assert end.log_time > origin and last.message == log.message  # and the last line too
     # a whole log recovered: no note, a layout that does not say partial
     r = run_formation("recover", sim_log, "--out", tmp_path / "whole.mcap", "--json")
     assert r.returncode == 0 and "PARTIAL" not in r.stdout
@@ -351,8 +355,8 @@ def test_a_corrupt_chunk_is_skipped_and_the_rest_read(sim_log, tmp_path, footer)
     assert run_formation("recover", path, "--out", fixed).returncode == 0
     msgs = whole(fixed)[1]
     notes = [m for m in msgs if m[4].find(b"PARTIAL LOG") >= 0]
-    assert len(notes) == 1 and b"steps 0-99 of 300; 201 of 301 world states" in notes[0][4]
-    assert [m for m in msgs if m is not notes[0]] == recovered(rec)
+    assert len(notes) == 2 and b"steps 0-99 of 300; 201 of 301 world states" in notes[0][4]
+    assert [m for m in msgs if m not in notes] == recovered(rec)
 
 
 def test_damage_anywhere_is_never_more_than_a_one_line_error(sim1, tmp_path):
@@ -597,13 +601,13 @@ def test_sigkill_of_the_recorder_mid_launch(tmp_path):
     assert r.returncode == 0, r.stderr
     assert f"PARTIAL LOG: it holds {k * 0.01:.1f} of the run's 30 s" in r.stdout
     summary, msgs, meta, atts = whole(fixed)  # indexed, CRCs checked
-    assert summary.statistics.message_count == len(msgs) == rec.messages + 1  # and the note
-    assert len(summary.chunk_indexes) == len(rec.chunks) + 1
+    assert summary.statistics.message_count == len(msgs) == rec.messages + 2  # and the notes
+    assert len(summary.chunk_indexes) == len(rec.chunks) + 2
     assert meta["formation-lab"]["run"] == found["run"] and atts
     old = recovered(rec)
     notes = [m for m in msgs if m not in old]
-    assert len(notes) == 1 and notes[0][0] == "/events"
-    assert [m for m in msgs if m is not notes[0]] == old
+    assert len(notes) == 2 and {n[0] for n in notes} == {"/events"}
+    assert [m for m in msgs if m not in notes] == old
     layout = json.loads(fixed.with_name("fixed.layout.json").read_text())  # written beside it
     assert layout["configById"]["3D!formation"]["foxglovePanelTitle"].startswith(
         f"PARTIAL LOG: {k * 0.01:.1f} of 30 s")

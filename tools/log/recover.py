@@ -74,8 +74,8 @@ def rewrite(rec: Recovery, out: str | Path, *, overwrite: bool = False,
     """Write what ``rec`` recovered to ``out`` as a complete, indexed MCAP (ZSTD chunks, one per
     recovered chunk; summary, indexes, statistics), with a '{RECOVERY_META}' metadata record
     saying where it came from. ``note``: (log time [ns], text) of a warning on ``/events``
-    (foxglove.Log), written first, that a user reads in the layout's events panel (a partial
-    log says so there). The file appears whole or not at all (written next to ``out``, then
+    (foxglove.Log), written at that time and again at the log's last, that a user reads in the
+    layout's events panel (a partial log says so there, at its start and at its end). The file appears whole or not at all (written next to ``out``, then
     renamed). LogError if ``out`` exists (unless ``overwrite``) or cannot be written."""
     from mcap.reader import make_reader
 
@@ -131,17 +131,21 @@ def _write_recovered(rec: Recovery, stream: BinaryIO,
         topic=c.topic, message_encoding=c.message_encoding,
         schema_id=schema_ids.get(c.schema_id, 0), metadata=dict(c.metadata))
         for cid, c in sorted(rec.channels.items())}
-    written = chunks = 0
+    written = chunks = last = 0
     if note is not None:
         written, chunks = _write_note(w, rec, channel_ids, schema_ids, note), 1
     for msgs in rec.iter_chunks():
         for m in msgs:
             w.add_message(channel_id=channel_ids[m.channel_id], log_time=m.log_time,
                           data=m.data, publish_time=m.publish_time, sequence=m.sequence)
+            last = max(last, m.log_time)
         written += len(msgs)
         if msgs:
             chunks += 1
             w.flush()  # keep the original chunk boundaries (a second of sim time)
+    if note is not None and last > note[0]:  # and at its end: the last line a Log panel shows
+        written += _write_note(w, rec, channel_ids, schema_ids, (last, note[1]))
+        chunks += 1
     w.finish()
     stream.flush()
     os.fsync(stream.fileno())
@@ -152,7 +156,8 @@ def _write_recovered(rec: Recovery, stream: BinaryIO,
 def _write_note(w, rec: Recovery, channel_ids: dict[int, int], schema_ids: dict[int, int],
                 note: tuple[int, str]) -> int:
     """The note as a foxglove.Log warning on /events (registered if the log had none), in a
-    chunk of its own; the messages written (1)."""
+    chunk of its own; the messages written (1). ``channel_ids`` maps the log's channel ids (and
+    /events, once registered here) to the new file's."""
     from foxglove.messages import Log, LogLevel, Timestamp
 
     from tools.log.breaches import EVENT_SOURCE
@@ -163,13 +168,15 @@ def _write_note(w, rec: Recovery, channel_ids: dict[int, int], schema_ids: dict[
     topic = {c.topic: cid for cid, c in rec.channels.items()}
     if EVENTS_TOPIC in topic:
         channel = channel_ids[topic[EVENTS_TOPIC]]
+    elif EVENTS_TOPIC in channel_ids:  # registered by the first note
+        channel = channel_ids[EVENTS_TOPIC]
     else:
         s = protobuf_schema("foxglove.Log")
         sid = next((schema_ids[i] for i, x in rec.schemas.items() if x.name == s.name), None)
         if sid is None:
             sid = w.register_schema(name=s.name, encoding=s.encoding, data=s.data)
-        channel = w.register_channel(topic=EVENTS_TOPIC, message_encoding="protobuf",
-                                     schema_id=sid)
+        channel = channel_ids[EVENTS_TOPIC] = w.register_channel(
+            topic=EVENTS_TOPIC, message_encoding="protobuf", schema_id=sid)
     msg = Log(timestamp=Timestamp(sec=t // 10**9, nsec=t % 10**9), level=LogLevel.Warning,
               message=text, name=EVENT_SOURCE, file="", line=0)
     w.add_message(channel_id=channel, log_time=t, data=msg.encode(), publish_time=t)
