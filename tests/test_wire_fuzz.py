@@ -28,8 +28,8 @@ from .conftest import ROOT, TWO, run_formation
 pytestmark = pytest.mark.slow
 
 # 20 s of fuzzing in a run of 6000 steps (the fuzzer stops at 80% of the run, so on a quiet
-# machine it sends for a few seconds): thousands of payloads of every kind on all four keys
-# (2,500 in 20 s at load 18), each of which must be counted and change nothing. The defaults
+# machine it sends for a few seconds): payloads of every kind on all four keys, well over the
+# 500 it asserts (2,500 in 20 s at load 18), each to be counted and change nothing. The defaults
 # were 40 s and 12000 steps (3,600 payloads): 89 s of CPU for the test, now 47; a longer fuzz
 # is one variable away (the docstring).
 SECONDS = float(os.environ.get("FORMATION_FUZZ_SECONDS", "20"))
