@@ -27,11 +27,21 @@ if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
 # check (bench/ does those). A quick test takes a few seconds alone, but on a two-core machine
 # at load average 25-30 several of them took over 30 s and failed for nothing but the load.
 FAST_TIMEOUT = 180
+# [s] for a test of the shared ten-agent launch (ten_launch): the first test to need it runs
+# the launch in its own setup, which the timeout counts, and the launch alone may take up to
+# LAUNCH_TIMEOUT; the test's own work comes after. With the 300 s of any slow test, one such
+# test timed out in the full suite beside two busy processes (issue 23).
+LAUNCH_TIMEOUT = 900
+SHARED_LAUNCH_TIMEOUT = LAUNCH_TIMEOUT + 300
 
 
 def pytest_collection_modifyitems(items):
     for item in items:
-        if item.get_closest_marker("slow") is None and item.get_closest_marker("timeout") is None:
+        if item.get_closest_marker("timeout") is not None:
+            continue
+        if "ten_launch" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.timeout(SHARED_LAUNCH_TIMEOUT))
+        elif item.get_closest_marker("slow") is None:
             item.add_marker(pytest.mark.timeout(FAST_TIMEOUT))
 
 
@@ -69,7 +79,7 @@ def ten_launch(tmp_path_factory):
             shutil.rmtree(d, ignore_errors=True)
             d.mkdir()
             r = run_formation("launch", TEN, "--save", d / "traj.npz", "--record",
-                              d / "run.mcap", "--json", timeout=900)
+                              d / "run.mcap", "--json", timeout=LAUNCH_TIMEOUT)
             assert r.returncode == 0, r.stderr
             done.write_text(r.stdout)
     return {"summary": json.loads(done.read_text()), "npz": d / "traj.npz",
