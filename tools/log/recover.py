@@ -75,8 +75,9 @@ def rewrite(rec: Recovery, out: str | Path, *, overwrite: bool = False,
     recovered chunk; summary, indexes, statistics), with a '{RECOVERY_META}' metadata record
     saying where it came from. ``note``: (log time [ns], text) of a warning on ``/events``
     (foxglove.Log), written at that time and again at the log's last, that a user reads in the
-    layout's events panel (a partial log says so there, at its start and at its end). The file appears whole or not at all (written next to ``out``, then
-    renamed). LogError if ``out`` exists (unless ``overwrite``) or cannot be written."""
+    layout's events panel (a partial log says so there, at its start and at its end). The file
+    appears whole or not at all (written next to ``out``, then renamed). LogError if ``out``
+    exists (unless ``overwrite``) or cannot be written."""
     from mcap.reader import make_reader
 
     out = Path(out)
