@@ -239,8 +239,9 @@ def test_a_swarm_scene_message_stays_light():
 
 @pytest.mark.slow  # a real process
 def test_a_swarms_plots_are_read_without_its_scene(tmp_path):
-    """Studio preloads the plots' and the events' channels whole: in a swarm's log they sit in
-    chunks of their own, so reading them decompresses none of the scene's bytes."""
+    """Studio preloads the plots', the events' and the transforms' channels whole: in a swarm's
+    log they sit in chunks of their own, so reading them decompresses none of the scene's
+    bytes (with /tf in the scene's chunks, Studio read 246 MB to fill swarm_100's plots)."""
     from .conftest import run_formation
 
     log = tmp_path / "swarm.mcap"
@@ -250,7 +251,7 @@ def test_a_swarms_plots_are_read_without_its_scene(tmp_path):
     with open(log, "rb") as fh:
         summary = make_reader(fh).get_summary()
     light = {cid for cid, c in summary.channels.items()
-             if c.topic in ("/plots", "/events", "/realtime")}
+             if c.topic in ("/plots", "/events", "/realtime", "/tf")}
     assert light
     chunks = summary.chunk_indexes
     mine = [c for c in chunks if set(c.message_index_offsets) & light]

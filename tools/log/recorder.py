@@ -274,12 +274,13 @@ def scene_schema():
     return scene_mod.protobuf_schema("foxglove.SceneUpdate")
 
 
-# The channels the layout's plots and events panel read whole (Studio preloads them): in a
+# The channels the layout's plots, events and 3D panels read whole (Studio preloads them): in a
 # swarm's log (more than scene.SWARM agents) each second's messages of these go in a chunk of
 # their own after that second's chunk, so a viewer reads them without decompressing the scene
 # (swarm_100's chunks hold 2.7 MB of scene a second: Studio's plots of it took minutes to fill,
 # reading every chunk for /plots). A smaller run's chunks are read whole in a moment.
-LIGHT_TOPICS = frozenset({PLOTS_TOPIC, REALTIME_TOPIC, EVENTS_TOPIC})
+# /tf too: Studio's 3D panel preloads every transform of the log.
+LIGHT_TOPICS = frozenset({PLOTS_TOPIC, REALTIME_TOPIC, EVENTS_TOPIC, TF_TOPIC})
 
 
 class McapSink:
