@@ -17,7 +17,7 @@ agent), on the spread (the camera's zoom), on the mode (realtime) and on how muc
   is followed instead: the panel follows the frame "formation" (at the agents' centroid),
   zoomed out to hold every agent with its D circle and every target at every moment. Its title
   says which, and the other is one setting away (the panel's display frame). On a 1 m grid that
-  covers everywhere the agents went and the view around them; for a swarm, 70 % of the width;
+  covers everywhere the agents went and the view around them; for a swarm, 60 % of the width;
   its title says when the log is partial;
 - the smallest pairwise distance, with the run's d and D beside it (from /plots: the extremes
   of /diagnostics, thinned so Studio draws lines, tools/log/plots.py);
@@ -65,7 +65,10 @@ PER_AGENT_MAX = SWARM  # more agents than this: plots of aggregates, not one ser
 PER_PLOT = 5
 # the 3D panel's share of the width: more for a swarm, which has three plots and fills the
 # view with its ring
-THREE_D_SHARE, THREE_D_SHARE_SWARM = 55, 70
+# (a swarm's at 70 % left its plots 190 px wide, where Studio's darker points of the 61
+# samples covered the d and D lines: the Studio check read 10 px of them; at 60 % the 3D panel
+# is still 0.92 as wide as high, ASPECT_MIN_SWARM 0.9)
+THREE_D_SHARE, THREE_D_SHARE_SWARM = 55, 60
 LAYOUT_SUFFIX = ".layout.json"
 
 
@@ -280,7 +283,7 @@ def layout(f: RunFacts) -> dict[str, Any]:
                 [_path(f"{_agent(a)}.u_norm", f"agent {a}", plot_colour(agent_rgb(k)))
                  for k, a in group], min_y=0)
     else:
-        # short: a swarm's plots are narrow (its 3D panel takes 70 % of the width)
+        # short: a swarm's plots are narrower (its 3D panel takes 60 % of the width)
         plots["Plot!umax"] = _plot(f"Largest |u_x|, |u_y| of {n} agents [m/s^2] over t [s]", [
             _path(f"{PLOTS_TOPIC}.max_abs_u", "max |u_x|, |u_y|",
                   plot_colour((0.5, 0.3, 0.75)))], min_y=0)
