@@ -328,13 +328,16 @@ def _mask(pid: int, field: str) -> int:
                 if line.startswith(field + ":"))
 
 
-def _interpreter_up(pid: int) -> bool:
-    """Python has initialised: it ignores SIGPIPE then (Popen's child starts with the
-    default), as it installs its own handlers, before it runs any of the program."""
-    return bool(_mask(pid, "SigIgn") >> (signal.SIGPIPE - 1) & 1)
+def _program_started(pid: int) -> bool:
+    """The program's first line has run: it handles SIGTERM then (tools/__main__.py's first
+    act). Before, the interpreter is still starting (its site imports take longer the busier
+    the machine), no line of the program has run and the signal's default action is all
+    there is, so the moments under test are counted from here, not from the interpreter's
+    start: a precondition that does not depend on the machine's load."""
+    return bool(_mask(pid, "SigCgt") >> (signal.SIGTERM - 1) & 1)
 
 
-START_UP = (0.1, 0.15, 0.25, 0.35, 0.5, 0.65, 0.9)  # [s] after the interpreter is up, while
+START_UP = (0.1, 0.15, 0.25, 0.35, 0.5, 0.65, 0.9)  # [s] after the program's first line, while
 # the launcher imports, parses, makes its temporary directory and credentials, starts the world
 EARLY_DIR = 5  # SIGKILL trials the moment its temporary directory appears
 
@@ -345,8 +348,8 @@ def test_a_signal_at_any_moment_of_start_up_ends_the_launch_with_its_line(tmp_pa
     """Issue 24, item 8: SIGKILL of the launcher after it made its temporary directory but
     before its first child left the run's passwords behind (4 of 5 trials aimed at that
     moment); SIGTERM in the first half second exited 143 with no message; SIGINT from a
-    shell that ignores it was lost. At each moment of start-up (counted from when the
-    interpreter is up: before, it has made nothing and runs none of the program), the
+    shell that ignores it was lost. At each moment of start-up (counted from the program's
+    first line: before, it has made nothing and runs none of the program), the
     temporary directory is gone once every process is, and SIGTERM and SIGINT end it with
     "formation: interrupted" and 130."""
     results = []
@@ -367,8 +370,8 @@ def test_a_signal_at_any_moment_of_start_up_ends_the_launch_with_its_line(tmp_pa
                 procs.wait_for(lambda tmp=tmp: any(tmp.iterdir()), 60,
                                "the launcher's temporary directory", interval=0.0005)
             else:
-                procs.wait_for(lambda pid=pid: _interpreter_up(pid), 30, "the interpreter",
-                               interval=0.001)
+                procs.wait_for(lambda pid=pid: _program_started(pid), 30,
+                               "the program's first line", interval=0.001)
                 time.sleep(after)  # the moment under test, not a wait for readiness
             kids = procs.children(pid)
             os.kill(pid, sig)
