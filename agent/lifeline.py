@@ -199,7 +199,21 @@ def signals_deferred() -> Iterator[None]:
 def enter(module: str) -> NoReturn:
     """The body of an entry point (``python -m agent|world|tools``): import ``module`` and exit
     with what its ``main()`` returns."""
-    run_and_leave(lambda: importlib.import_module(module).main())
+
+    def body() -> int | None:
+        try:
+            return importlib.import_module(module).main()
+        except Exception:
+            # A signal that lands inside an import can come out as another error: numpy's C
+            # extension turns the KeyboardInterrupt into an ImportError ("PyCapsule_Import
+            # could not import module "datetime""), a traceback a launcher interrupted as it
+            # started its children showed (1 in 20 SIGTERMs). After a signal it is the
+            # signal's: the process ends quietly with 130, as it would have.
+            if not _signalled:
+                raise
+            return 130
+
+    run_and_leave(body)
 
 
 def enter_command(main: Callable[[], int | None], name: str) -> NoReturn:

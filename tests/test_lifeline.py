@@ -4,6 +4,7 @@ unless a non-daemon thread still runs. Each case is a real child interpreter."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -64,6 +65,32 @@ def test_an_interrupt_or_an_argparse_exit_becomes_the_status():
     assert r.returncode == 2
     assert "invalid int value" in r.stderr and "Traceback" not in r.stderr
     assert r.stdout == "atexit ran\n"
+
+
+def test_an_import_that_a_signal_broke_ends_an_entry_point_quietly(tmp_path):
+    """A SIGTERM that lands inside numpy's import comes out of it as an ImportError
+    ("PyCapsule_Import could not import module "datetime""), and a child of a launcher
+    stopped as it started showed that traceback (1 of 20 SIGTERMs in
+    test_supervision). After a signal, an entry point (``enter``) ends with 130 and no
+    traceback; with no signal, the same error is the error it is."""
+    (tmp_path / "broken_import.py").write_text(
+        "import os, signal\n"
+        "if os.environ.get('SIGNAL_FIRST'):\n"
+        "    try:\n"
+        "        os.kill(os.getpid(), signal.SIGTERM)  # _unwind: a KeyboardInterrupt here\n"
+        "    except KeyboardInterrupt:\n"
+        "        pass\n"
+        "raise ImportError('PyCapsule_Import could not import module \"datetime\"')\n")
+    code = ("import sys; sys.path.insert(0, sys.argv[1])\n"
+            "from agent import lifeline\n"
+            "lifeline.unwind_on_signals()\n"
+            "lifeline.enter('broken_import')\n")
+    for first, want in (("1", 130), ("", 1)):
+        env = {**os.environ, "SIGNAL_FIRST": first}
+        r = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True,
+                           text=True, cwd=ROOT, timeout=60, env=env)
+        assert r.returncode == want, r.stderr
+        assert ("Traceback" in r.stderr) == (want == 1), r.stderr
 
 
 def test_a_running_non_daemon_thread_gets_the_normal_exit_which_joins_it():
