@@ -32,6 +32,7 @@ from agent.protocol import run_id_for
 from agent.zenoh_bus import free_port, loopback
 from tools.conformance.compare import first_difference
 from tools.conformance.scenes import Scene, scenes
+from tools.launch.children import pump_lines, signal_child
 
 PLACEHOLDERS = ("{id}", "{run}", "{connect}", "{credentials}")
 SCENE_TIMEOUT = 60.0  # [s] of wall time for one scene, start-up included
@@ -101,29 +102,18 @@ class _Procs:
     def stop(self) -> None:
         for _, proc in self.procs:
             if proc.poll() is None:
-                _kill(proc, signal.SIGTERM)
+                signal_child(proc, signal.SIGTERM)
         deadline = time.monotonic() + STOP_GRACE
         for _, proc in self.procs:
             try:
                 proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                _kill(proc, signal.SIGKILL)
+                signal_child(proc, signal.SIGKILL)
                 proc.wait()
             if proc.stdout is not None:
                 proc.stdout.close()
 
 
-def _kill(proc: subprocess.Popen, sig: int) -> None:
-    try:
-        os.kill(proc.pid, sig)
-    except ProcessLookupError:
-        pass
-
-
-def _lines(stream, out: queue.Queue) -> None:
-    for line in stream:
-        out.put(line)
-    out.put(None)
 
 
 def run_scene(scene: Scene, command: Sequence[str], keep: Path | None = None) -> Outcome:
@@ -181,7 +171,7 @@ def _run(scene: Scene, command: Sequence[str], tmp: Path, procs: _Procs) -> tupl
     w = _start_world(scene, tmp, procs)
     world, sc, record = w.proc, w.sc, scene.mode == "realtime"
     lines: queue.Queue = queue.Queue()
-    threading.Thread(target=_lines, args=(world.stdout, lines), daemon=True).start()
+    threading.Thread(target=pump_lines, args=(world.stdout, lines), daemon=True).start()
 
     def agents() -> None:
         for a in sc.ids:

@@ -38,6 +38,7 @@ from agent.lifeline import signals_deferred, unwind_on_signals
 from agent.options import id_ranges
 from agent.protocol import run_id_for
 from agent.zenoh_bus import free_port, loopback
+from tools.launch.children import pump_lines, signal_child
 from tools.launch.hosts import partition, process_name
 
 STOP_GRACE = 3.0  # [s] between SIGTERM and SIGKILL
@@ -173,7 +174,7 @@ class Launch:
     def stop_load(self) -> None:
         for c in self.children:
             if c.name.startswith("load ") and c.proc.poll() is None:
-                _signal(c.proc, signal.SIGKILL)  # it holds nothing: no need to ask nicely
+                signal_child(c.proc, signal.SIGKILL)  # it holds nothing: no need to ask nicely
                 c.proc.wait()
 
     def start_agents(self, ids: Sequence[int], endpoint: str) -> None:
@@ -193,13 +194,13 @@ class Launch:
         for group in (first, last):
             for c in group:
                 if c.proc.poll() is None:
-                    _signal(c.proc, signal.SIGTERM)
+                    signal_child(c.proc, signal.SIGTERM)
             deadline = time.monotonic() + STOP_GRACE
             for c in group:
                 try:
                     c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
-                    _signal(c.proc, signal.SIGKILL)
+                    signal_child(c.proc, signal.SIGKILL)
                     c.proc.wait()
         for c in self.children:
             if c.proc.stdout is not None:
@@ -233,7 +234,7 @@ class Launch:
                 try:
                     self.janitor.wait(timeout=STOP_GRACE)
                 except subprocess.TimeoutExpired:
-                    _signal(self.janitor, signal.SIGKILL)
+                    signal_child(self.janitor, signal.SIGKILL)
                     self.janitor.wait()
 
 
@@ -245,17 +246,6 @@ def _dead_agents(children: Sequence[Child]) -> list[Child]:
     return sorted(dead, key=lambda c: c.proc.returncode >= 0)
 
 
-def _signal(proc: subprocess.Popen, sig: int) -> None:
-    try:
-        os.kill(proc.pid, sig)
-    except ProcessLookupError:
-        pass
-
-
-def _reader(stream, out: queue.Queue) -> None:
-    for line in stream:
-        out.put(line)
-    out.put(None)
 
 
 def launch(config: str, *, sc, overrides: Sequence[str] = (), method: str | None = None,
@@ -296,7 +286,7 @@ class _Supervisor:
         self.endpoint = self.job.prepare(sc)
         world = self.job.start_world(self.endpoint)
         lines: queue.Queue = queue.Queue()
-        threading.Thread(target=_reader, args=(world.proc.stdout, lines), daemon=True).start()
+        threading.Thread(target=pump_lines, args=(world.proc.stdout, lines), daemon=True).start()
         while True:
             try:
                 line = lines.get(timeout=0.1)
